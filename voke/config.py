@@ -1,0 +1,533 @@
+"""Typed, frozen configuration objects and strict YAML loading.
+
+Every YAML file under ``configs/`` maps onto one of the dataclasses below. Loading is strict: an
+unknown key, a missing required key or a value of the wrong type raises :class:`ConfigError`
+naming the file and the dotted key path. Lists in YAML become tuples so that configs stay frozen
+and hashable. :func:`config_to_dict` and :func:`dump_config` write a config back; reloading the
+written file gives an equal object.
+
+Units follow DESIGN.md: metres and radians everywhere.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import tempfile
+import types
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal, TypeVar, Union, get_args, get_origin, get_type_hints
+
+import yaml
+
+T = TypeVar("T")
+
+
+class ConfigError(ValueError):
+    """A config file (or dict) does not match its dataclass; the message names file and key."""
+
+
+# --------------------------------------------------------------------------------------------
+# Robots
+# --------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class KeypointConfig:
+    """A key point on the backbone.
+
+    Attributes:
+        name: column prefix in frames.csv (``p1`` gives ``p1_x, p1_y, p1_z``).
+        s_m: arc length from the base to the key point, metres.
+    """
+
+    name: str
+    s_m: float
+
+
+@dataclass(frozen=True)
+class StripesConfig:
+    """Black stripes painted perpendicular to the backbone.
+
+    Attributes:
+        pitch_m: distance between the starts of two neighbouring stripes, metres.
+        width_m: width of each black stripe along the backbone, metres.
+    """
+
+    pitch_m: float
+    width_m: float
+
+
+@dataclass(frozen=True)
+class MotionConfig:
+    """How the simulated robot moves.
+
+    Attributes:
+        kind: ``circles`` (WaxCast: each section's bending plane turns with its own period),
+            ``random`` (SoPrA: smooth random actuation) or ``strokes`` (fish tail: planar
+            oscillation).
+        periods_s: one period per section (circles: turn period; strokes: stroke period;
+            random: correlation time of the random actuation), seconds.
+        max_curvature: largest curvature per section, 1/m.
+    """
+
+    kind: Literal["circles", "random", "strokes"]
+    periods_s: tuple[float, ...]
+    max_curvature: tuple[float, ...]
+
+
+@dataclass(frozen=True)
+class RobotConfig:
+    """A soft robot: sections along a backbone, key points, look and motion.
+
+    The base frame has z along the backbone at rest; section 1 starts at the base origin.
+
+    Attributes:
+        name: short name (``waxcast``).
+        sections_m: length of each constant-curvature section, metres, base to tip.
+        length_m: total length used for percent-of-length reports (may exceed the sum of the
+            sections by a rigid tip cap), metres.
+        diameter_m: outer diameter of the body, metres.
+        keypoints: key points in output order.
+        color_rgb: body colour, each channel 0..1.
+        stripes: optional black stripes.
+        motion: the simulated motion.
+    """
+
+    name: str
+    sections_m: tuple[float, ...]
+    length_m: float
+    diameter_m: float
+    keypoints: tuple[KeypointConfig, ...]
+    motion: MotionConfig
+    color_rgb: tuple[float, float, float] = (0.92, 0.92, 0.88)
+    stripes: StripesConfig | None = None
+
+    def __post_init__(self) -> None:
+        if not self.sections_m:
+            raise ConfigError(f"robot {self.name!r}: needs at least one section")
+        if any(length <= 0 for length in self.sections_m):
+            raise ConfigError(f"robot {self.name!r}: section lengths must be > 0")
+        if self.length_m + 1e-9 < sum(self.sections_m):
+            raise ConfigError(
+                f"robot {self.name!r}: length_m {self.length_m} is shorter than the sections' "
+                f"sum {sum(self.sections_m)}"
+            )
+        for kp in self.keypoints:
+            if not 0 <= kp.s_m <= sum(self.sections_m) + 1e-9:
+                raise ConfigError(
+                    f"robot {self.name!r}: key point {kp.name!r} at s={kp.s_m} m lies outside "
+                    f"the backbone (0..{sum(self.sections_m)} m)"
+                )
+        n = len(self.sections_m)
+        for key in ("periods_s", "max_curvature"):
+            if len(getattr(self.motion, key)) != n:
+                raise ConfigError(
+                    f"robot {self.name!r}: motion.{key} needs {n} entries (one per section), "
+                    f"got {len(getattr(self.motion, key))}"
+                )
+
+    @property
+    def n_sections(self) -> int:
+        return len(self.sections_m)
+
+    @property
+    def keypoint_names(self) -> tuple[str, ...]:
+        return tuple(kp.name for kp in self.keypoints)
+
+    @property
+    def keypoint_s_m(self) -> tuple[float, ...]:
+        return tuple(kp.s_m for kp in self.keypoints)
+
+
+# --------------------------------------------------------------------------------------------
+# Rigs (cameras)
+# --------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class IntrinsicsConfig:
+    """Pinhole intrinsics in pixels with OpenCV's distortion vector (k1, k2, p1, p2[, k3...])."""
+
+    fx: float
+    fy: float
+    cx: float
+    cy: float
+    dist: tuple[float, ...] = (0.0, 0.0, 0.0, 0.0, 0.0)
+
+
+@dataclass(frozen=True)
+class CropConfig:
+    """Square crop box in pixels of the raw image: top-left corner and edge length."""
+
+    x: int
+    y: int
+    size: int
+
+
+@dataclass(frozen=True)
+class SimPoseConfig:
+    """Where a simulated camera sits: its centre and the point it looks at, base frame, metres.
+
+    ``up`` is the base-frame direction that appears upward in the image.
+    """
+
+    position_m: tuple[float, float, float]
+    look_at_m: tuple[float, float, float]
+    up: tuple[float, float, float] = (0.0, 0.0, 1.0)
+
+
+@dataclass(frozen=True)
+class CameraConfig:
+    """One camera of a rig.
+
+    Attributes:
+        name: ``cam0``, ``cam1``, ...
+        source: where frames come from: ``sim``, ``uvc:0``, ``realsense:SERIAL``, ``video:PATH``,
+            ``images:DIR``.
+        image_size: (width, height) in pixels.
+        intrinsics: inline intrinsics, or None when ``calibration_file`` is given.
+        calibration_file: OpenCV YAML calibration (relative to the rig file), or None.
+        crop: square crop for preprocessing, or None for a centred square.
+        sim_pose: pose of the camera in the simulated rig; None for real cameras.
+    """
+
+    name: str
+    source: str
+    image_size: tuple[int, int]
+    intrinsics: IntrinsicsConfig | None = None
+    calibration_file: str | None = None
+    crop: CropConfig | None = None
+    sim_pose: SimPoseConfig | None = None
+
+    def __post_init__(self) -> None:
+        if (self.intrinsics is None) == (self.calibration_file is None):
+            raise ConfigError(
+                f"camera {self.name!r}: give exactly one of 'intrinsics' and 'calibration_file'"
+            )
+
+
+@dataclass(frozen=True)
+class RigConfig:
+    """A set of cameras (VOKE uses two)."""
+
+    name: str
+    cameras: tuple[CameraConfig, ...]
+
+    def __post_init__(self) -> None:
+        names = [c.name for c in self.cameras]
+        if len(set(names)) != len(names):
+            raise ConfigError(f"rig {self.name!r}: camera names must be unique, got {names}")
+
+    @property
+    def camera_names(self) -> tuple[str, ...]:
+        return tuple(c.name for c in self.cameras)
+
+    def camera(self, name: str) -> CameraConfig:
+        """The camera called ``name``; a KeyError naming the rig's cameras otherwise."""
+        for cam in self.cameras:
+            if cam.name == name:
+                return cam
+        raise KeyError(
+            f"camera {name!r} is not in rig {self.name!r} (cameras: {self.camera_names})"
+        )
+
+
+# --------------------------------------------------------------------------------------------
+# Tag boards
+# --------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class TagConfig:
+    """One tag on the board: its id and the pose of its centre in the base frame.
+
+    The tag frame: origin at the tag centre, x to the right and y up as the tag is printed
+    upright, z out of the printed side (towards a camera that sees it). ``rpy_rad`` are extrinsic
+    x-y-z Euler angles of the tag frame in the base frame (radians).
+    """
+
+    id: int
+    center_m: tuple[float, float, float]
+    rpy_rad: tuple[float, float, float] = (0.0, 0.0, 0.0)
+
+
+@dataclass(frozen=True)
+class BoardConfig:
+    """An AprilTag board fixed to the robot base.
+
+    Attributes:
+        name: short name.
+        family: AprilTag family (``tag36h11``).
+        tag_size_m: edge of the black square, metres.
+        tags: the tags with their poses.
+        board_size_m: (width, height) of the printed sheet area around the base frame origin.
+    """
+
+    name: str
+    family: str
+    tag_size_m: float
+    tags: tuple[TagConfig, ...]
+    board_size_m: tuple[float, float] = (0.3, 0.3)
+
+    def __post_init__(self) -> None:
+        ids = [t.id for t in self.tags]
+        if len(set(ids)) != len(ids):
+            raise ConfigError(f"board {self.name!r}: tag ids must be unique, got {ids}")
+        if self.tag_size_m <= 0:
+            raise ConfigError(f"board {self.name!r}: tag_size_m must be > 0")
+
+    @property
+    def tag_ids(self) -> tuple[int, ...]:
+        return tuple(t.id for t in self.tags)
+
+
+# --------------------------------------------------------------------------------------------
+# Preprocessing, training, live
+# --------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class PreprocessConfig:
+    """The paper's mask pipeline; every step can be changed (defaults: the paper's values)."""
+
+    output_size: int = 256
+    median_ksize: int = 7
+    threshold_block_size: int = 11
+    threshold_c: float = 2.0
+    invert: bool = False
+    morph_ksize: int = 7
+    erode_iterations: int = 3
+    dilate_iterations: int = 3
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """The training recipe (defaults: the paper's)."""
+
+    net: str = "vgg_s_bn"
+    target: Literal["keypoints", "pcc"] = "keypoints"
+    optimizer: Literal["adamw"] = "adamw"
+    lr: float = 1e-4
+    lr_halve_every_epochs: int = 200
+    weight_decay: float = 1e-2
+    loss: Literal["l1", "mse"] = "l1"
+    batch_size: int = 64
+    dropout: float = 0.5
+    max_epochs: int = 450
+    early_stopping_patience: int = 50
+    train_fraction: float = 0.9
+    val_fraction: float = 0.1
+    seed: int = 0
+    num_workers: int = 0
+    preprocess: PreprocessConfig = field(default_factory=PreprocessConfig)
+
+
+@dataclass(frozen=True)
+class LiveConfig:
+    """The online pipeline."""
+
+    queue_size: int = 2
+    max_pair_skew_s: float = 0.010
+    camera_timeout_s: float = 2.0
+    reconnect: bool = False
+    backend: Literal["torch", "torchscript", "onnx", "torch-int8"] = "torch"
+    threads: int = 2
+
+
+# --------------------------------------------------------------------------------------------
+# Strict loading
+# --------------------------------------------------------------------------------------------
+
+
+def _type_name(tp: Any) -> str:
+    return getattr(tp, "__name__", None) or str(tp).replace("typing.", "")
+
+
+def _convert(value: Any, tp: Any, where: str) -> Any:
+    """Convert a YAML value to type ``tp``; raise ConfigError mentioning ``where``."""
+    origin = get_origin(tp)
+    if origin in (Union, types.UnionType):
+        args = get_args(tp)
+        if value is None and type(None) in args:
+            return None
+        errors = []
+        for arg in args:
+            if arg is type(None):
+                continue
+            try:
+                return _convert(value, arg, where)
+            except ConfigError as err:
+                errors.append(str(err))
+        raise ConfigError(errors[0] if len(errors) == 1 else f"{where}: no type matched: {errors}")
+    if origin is Literal:
+        if value not in get_args(tp):
+            raise ConfigError(f"{where}: expected one of {list(get_args(tp))}, got {value!r}")
+        return value
+    if origin is tuple:
+        args = get_args(tp)
+        if not isinstance(value, list | tuple):
+            raise ConfigError(f"{where}: expected a list, got {type(value).__name__} {value!r}")
+        if len(args) == 2 and args[1] is Ellipsis:
+            return tuple(_convert(v, args[0], f"{where}[{i}]") for i, v in enumerate(value))
+        if len(value) != len(args):
+            raise ConfigError(f"{where}: expected a list of {len(args)} values, got {len(value)}")
+        return tuple(_convert(v, a, f"{where}[{i}]") for i, (v, a) in enumerate(zip(value, args)))
+    if dataclasses.is_dataclass(tp):
+        return _from_dict(value, tp, where)
+    if tp is float:
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise ConfigError(f"{where}: expected a number, got {type(value).__name__} {value!r}")
+        return float(value)
+    if tp is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ConfigError(f"{where}: expected an integer, got {type(value).__name__} {value!r}")
+        return value
+    if tp is bool:
+        if not isinstance(value, bool):
+            raise ConfigError(f"{where}: expected true or false, got {value!r}")
+        return value
+    if tp is str:
+        if not isinstance(value, str):
+            raise ConfigError(f"{where}: expected a string, got {type(value).__name__} {value!r}")
+        return value
+    if tp is Any:
+        return value
+    raise ConfigError(f"{where}: unsupported field type {_type_name(tp)}")
+
+
+def _from_dict(data: Any, cls: type[T], where: str) -> T:
+    if not isinstance(data, dict):
+        raise ConfigError(f"{where}: expected a mapping for {cls.__name__}, got {data!r}")
+    hints = get_type_hints(cls)
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    prefix = f"{where}." if where else ""
+    unknown = sorted(set(data) - set(fields))
+    if unknown:
+        raise ConfigError(
+            f"{prefix}{unknown[0]}: unknown key (allowed keys of {cls.__name__}: {sorted(fields)})"
+        )
+    kwargs = {}
+    for name, f in fields.items():
+        key = f"{prefix}{name}"
+        if name not in data:
+            no_default = (
+                f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING
+            )
+            if no_default:
+                raise ConfigError(f"{key}: missing required key")
+            continue
+        kwargs[name] = _convert(data[name], hints[name], key)
+    try:
+        return cls(**kwargs)
+    except ConfigError as err:
+        raise ConfigError(f"{where or cls.__name__}: {err}") from None
+
+
+def config_from_dict(data: Any, cls: type[T], source: str = "<dict>") -> T:
+    """Build ``cls`` from a plain dict, strictly.
+
+    Args:
+        data: the parsed YAML mapping.
+        cls: the config dataclass.
+        source: the file name used in error messages.
+
+    Raises:
+        ConfigError: ``"<source>: <dotted.key>: <problem>"``.
+    """
+    try:
+        return _from_dict(data, cls, "")
+    except ConfigError as err:
+        raise ConfigError(f"{source}: {err}") from None
+
+
+def load_config(path: str | os.PathLike, cls: type[T]) -> T:
+    """Load a YAML file into the frozen dataclass ``cls``.
+
+    Raises:
+        ConfigError: unreadable file, invalid YAML, unknown/missing key or wrong type; the message
+            starts with the file name.
+    """
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except OSError as err:
+        raise ConfigError(f"{path}: cannot read config ({err.strerror})") from None
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as err:
+        raise ConfigError(f"{path}: invalid YAML: {err}") from None
+    return config_from_dict(data, cls, str(path))
+
+
+def config_to_dict(cfg: Any) -> Any:
+    """A plain-Python (YAML-ready) copy of a config: dataclasses to dicts, tuples to lists."""
+    if dataclasses.is_dataclass(cfg):
+        return {f.name: config_to_dict(getattr(cfg, f.name)) for f in dataclasses.fields(cfg)}
+    if isinstance(cfg, tuple | list):
+        return [config_to_dict(v) for v in cfg]
+    return cfg
+
+
+def atomic_write_text(path: str | os.PathLike, text: str) -> None:
+    """Write ``text`` to a temporary file beside ``path`` and rename it into place."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "w") as fh:
+            fh.write(text)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def dump_config(cfg: Any, path: str | os.PathLike) -> None:
+    """Write a config as YAML (atomically); :func:`load_config` reads it back equal."""
+    atomic_write_text(path, yaml.safe_dump(config_to_dict(cfg), sort_keys=False))
+
+
+def load_robot(path: str | os.PathLike) -> RobotConfig:
+    """Load ``configs/robots/*.yaml``."""
+    return load_config(path, RobotConfig)
+
+
+def load_rig(path: str | os.PathLike) -> RigConfig:
+    """Load ``configs/rigs/*.yaml``."""
+    return load_config(path, RigConfig)
+
+
+def load_board(path: str | os.PathLike) -> BoardConfig:
+    """Load ``configs/boards/*.yaml``."""
+    return load_config(path, BoardConfig)
+
+
+__all__ = [
+    "BoardConfig",
+    "CameraConfig",
+    "ConfigError",
+    "CropConfig",
+    "IntrinsicsConfig",
+    "KeypointConfig",
+    "LiveConfig",
+    "MotionConfig",
+    "PreprocessConfig",
+    "RigConfig",
+    "RobotConfig",
+    "SimPoseConfig",
+    "StripesConfig",
+    "TagConfig",
+    "TrainConfig",
+    "atomic_write_text",
+    "config_from_dict",
+    "config_to_dict",
+    "dump_config",
+    "load_board",
+    "load_config",
+    "load_rig",
+    "load_robot",
+]

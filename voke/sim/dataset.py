@@ -1,0 +1,58 @@
+"""Write simulated datasets (format v1) from the simulated rig."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from voke.config import BoardConfig, RigConfig, RobotConfig
+from voke.data.dataset import DatasetMeta, DatasetWriter
+from voke.sim.rig import SimOptions, SimRig
+
+
+def write_sim_dataset(
+    out: str | os.PathLike,
+    robot: RobotConfig,
+    rig: RigConfig,
+    board: BoardConfig,
+    n_frames: int,
+    rate_hz: float = 30.0,
+    options: SimOptions | None = None,
+    progress: bool = True,
+) -> Path:
+    """Render ``n_frames`` frame pairs of the robot's simulated motion into a new dataset.
+
+    Frames are taken at ``rate_hz`` from t = 0; key points and per-section PCC parameters
+    (kappa, phi) are the simulator's exact ground truth.
+
+    Returns:
+        The dataset folder.
+    """
+    if n_frames < 1:
+        raise ValueError(f"n_frames must be >= 1, got {n_frames}")
+    sizes = {cam.image_size for cam in rig.cameras}
+    if len(sizes) != 1:
+        raise ValueError(f"rig {rig.name!r}: all cameras must share one image size, got {sizes}")
+    options = options or SimOptions()
+    meta = DatasetMeta(
+        name=Path(out).name,
+        robot=robot,
+        cameras=rig.camera_names,
+        image_size=sizes.pop(),
+        keypoints=robot.keypoint_names,
+        rate_hz=float(rate_hz),
+        source=f"voke sim (seed {options.seed})",
+        rig=rig,
+    )
+    with (
+        SimRig(robot, rig, board, options) as sim,
+        DatasetWriter(out, meta, pcc_sections=robot.n_sections) as writer,
+    ):
+        for i in tqdm(range(n_frames), desc="render", unit="frame", disable=not progress):
+            t = i / rate_hz
+            frame = sim.render(t)
+            writer.add(frame.images, t, frame.keypoints, np.column_stack([frame.kappa, frame.phi]))
+    return Path(out)

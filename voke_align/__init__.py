@@ -1,0 +1,1 @@
+"""voke_align: AprilTag-based camera realignment for VOKE rigs."""
