@@ -152,3 +152,20 @@ def test_image_noise_and_light_jitter(robot, rig, board, sim_rig):
     with SimRig(robot, rig, board, SimOptions(light_jitter=0.5, seed=1)) as sim:
         means = [sim.render(1.0, kxy=kxy).images["cam0"].mean() for _ in range(4)]
     assert np.ptp(means) > 0.5, "the light changes from frame to frame"
+
+
+def test_sim_frame_command_writes_a_picture(tmp_path, repo_root, capsys):
+    import cv2
+
+    from voke.cli import main
+
+    out = tmp_path / "frame.png"
+    configs = repo_root / "configs"
+    args = ["sim", "frame", "--robot", str(configs / "robots/waxcast-stripes.yaml")]
+    args += ["--rig", str(configs / "rigs/sim.yaml"), "--board", str(configs / "boards/base.yaml")]
+    assert main([*args, "--time", "1.5", "--out", str(out)]) == 0
+    picture = cv2.imread(str(out))
+    assert picture.shape == (480, 1280, 3)
+    assert (picture[..., 2] > 200).sum() > 50, "red key point markers are drawn"
+    assert main([*args, "--out", str(tmp_path / "frame.gif")]) == 2
+    assert ".png or .jpg" in capsys.readouterr().err

@@ -53,6 +53,26 @@ def _cmd_sim_dataset(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def _cmd_sim_frame(args: argparse.Namespace) -> int:
+    import cv2
+
+    from voke.config import atomic_write_bytes, load_board, load_rig, load_robot
+    from voke.sim.preview import annotate_frame
+    from voke.sim.rig import SimOptions, SimRig
+
+    if not args.out.lower().endswith((".png", ".jpg", ".jpeg")):
+        raise CommandError(f"--out must end in .png or .jpg, got {args.out!r}")
+    robot, rig, board = load_robot(args.robot), load_rig(args.rig), load_board(args.board)
+    with SimRig(robot, rig, board, SimOptions(seed=args.seed)) as sim:
+        picture = annotate_frame(sim, sim.render(args.time))
+    ok, encoded = cv2.imencode(args.out[args.out.rfind(".") :], cv2.cvtColor(picture, cv2.COLOR_RGB2BGR))
+    if not ok:
+        raise CommandError(f"could not encode {args.out}")
+    atomic_write_bytes(args.out, encoded.tobytes())
+    print(f"wrote {args.out}")
+    return EXIT_OK
+
+
 def _add_sim(sub: argparse._SubParsersAction) -> None:
     sim = sub.add_parser("sim", help="the simulated rig", description="The simulated rig.")
     simsub = sim.add_subparsers(dest="sim_command", required=True, metavar="COMMAND")
@@ -96,6 +116,21 @@ def _add_sim(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--out", required=True, help="new dataset folder (must not exist or be empty)")
     p.set_defaults(handler=_cmd_sim_dataset)
+    p = simsub.add_parser(
+        "frame",
+        help="render one frame pair with its ground truth drawn over it",
+        description=(
+            "Render both rig cameras at one instant of the simulated motion and write a picture "
+            "with the projected ground-truth key points and tag corners, to check a rig or board."
+        ),
+    )
+    p.add_argument("--robot", default="configs/robots/waxcast-stripes.yaml", help="robot config (default: %(default)s)")
+    p.add_argument("--rig", default="configs/rigs/sim.yaml", help="rig config (default: %(default)s)")
+    p.add_argument("--board", default="configs/boards/base.yaml", help="board config (default: %(default)s)")
+    p.add_argument("--time", type=float, default=0.0, help="simulated time in seconds (default: %(default)s)")
+    p.add_argument("--seed", type=int, default=0, help="motion seed (default: %(default)s)")
+    p.add_argument("--out", required=True, help="picture to write (.png or .jpg)")
+    p.set_defaults(handler=_cmd_sim_frame)
 
 
 # --------------------------------------------------------------------------------------------

@@ -290,16 +290,51 @@ class BoardConfig:
 
 @dataclass(frozen=True)
 class PreprocessConfig:
-    """The paper's mask pipeline; every step can be changed (defaults: the paper's values)."""
+    """The paper's mask pipeline (voke.preprocess); every step can be changed.
+
+    Defaults are the paper's values: 256x256 output, 7x7 median, adaptive threshold, erosion and
+    dilation with a 7x7 kernel three times each.
+
+    Attributes:
+        output_size: edge of the square mask, pixels.
+        median_ksize: median filter size (odd; 1 switches it off).
+        threshold_method: adaptive threshold over the local ``mean`` or a ``gaussian``-weighted
+            mean.
+        threshold_block_size: neighbourhood of the adaptive threshold (odd, >= 3), pixels.
+        threshold_c: constant subtracted from the local mean, grey levels.
+        morph_ksize: edge of the square erosion/dilation kernel, pixels.
+        erode_iterations: erosions (first).
+        dilate_iterations: dilations (after the erosions).
+        invert: the mask is True where the morphology leaves black (the robot, for a bright
+            robot on a dark background); False keeps the white pixels.
+    """
 
     output_size: int = 256
     median_ksize: int = 7
+    threshold_method: Literal["mean", "gaussian"] = "mean"
     threshold_block_size: int = 11
     threshold_c: float = 2.0
-    invert: bool = False
     morph_ksize: int = 7
     erode_iterations: int = 3
     dilate_iterations: int = 3
+    invert: bool = True
+
+    def __post_init__(self) -> None:
+        if self.output_size < 8:
+            raise ConfigError(f"output_size must be >= 8 pixels, got {self.output_size}")
+        if self.median_ksize < 1 or self.median_ksize % 2 == 0:
+            raise ConfigError(f"median_ksize must be odd and >= 1, got {self.median_ksize}")
+        if self.threshold_block_size < 3 or self.threshold_block_size % 2 == 0:
+            raise ConfigError(
+                f"threshold_block_size must be odd and >= 3, got {self.threshold_block_size}"
+            )
+        if self.morph_ksize < 1:
+            raise ConfigError(f"morph_ksize must be >= 1, got {self.morph_ksize}")
+        if self.erode_iterations < 0 or self.dilate_iterations < 0:
+            raise ConfigError(
+                f"erode_iterations and dilate_iterations must be >= 0, got "
+                f"{self.erode_iterations} and {self.dilate_iterations}"
+            )
 
 
 @dataclass(frozen=True)
@@ -470,20 +505,26 @@ def config_to_dict(cfg: Any) -> Any:
     return cfg
 
 
-def atomic_write_text(path: str | os.PathLike, text: str) -> None:
-    """Write ``text`` to a temporary file beside ``path`` and rename it into place."""
+def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> None:
+    """Write ``data`` to a temporary file beside ``path`` and rename it into place, so that a
+    reader never sees a half-written file and a failed write leaves the old file intact."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
-        with os.fdopen(fd, "w") as fh:
-            fh.write(text)
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(data)
             fh.flush()
             os.fsync(fh.fileno())
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
+
+
+def atomic_write_text(path: str | os.PathLike, text: str) -> None:
+    """:func:`atomic_write_bytes` for UTF-8 text."""
+    atomic_write_bytes(path, text.encode("utf-8"))
 
 
 def dump_config(cfg: Any, path: str | os.PathLike) -> None:
@@ -522,6 +563,7 @@ __all__ = [
     "StripesConfig",
     "TagConfig",
     "TrainConfig",
+    "atomic_write_bytes",
     "atomic_write_text",
     "config_from_dict",
     "config_to_dict",

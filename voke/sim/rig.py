@@ -30,6 +30,16 @@ from voke.sim.motion import BackboneOptions, backbone_frames, motion_kxy
 CV_FROM_MJ = np.diag([1.0, -1.0, -1.0])
 
 TUBE_STEP_M = 0.005
+#: joint spheres sit inside the cylinders, also inside their polygon facets (MuJoCo draws 28
+#: slices: facets lie 0.6 % inside the radius), so they never poke through; they
+#: only show where the tube bends and the cylinders' outer edges part
+JOINT_RADIUS_SCALE = 0.985
+#: body-coloured cylinders overlap their neighbours (closing rasterisation cracks where the
+#: tessellated cylinders meet at slightly different angles) ...
+TUBE_OVERLAP_M = 5e-4
+#: ... and stripe cylinders are drawn a hair thicker and exactly as long as the stripe, so they
+#: cover the overlaps and the stripe edges stay sharp (no z-fighting between colours)
+STRIPE_RADIUS_SCALE = 1.004
 TIP_CAP_COLOR = (0.75, 0.75, 0.72)
 
 
@@ -110,14 +120,16 @@ def _scene_xml(robot, rig, board, options, tube_breaks, stripe) -> str:
     pieces = []
     for j in range(len(tube_breaks) - 1):
         color = "0.03 0.03 0.03" if stripe[j] else rgb
+        radius = r * STRIPE_RADIUS_SCALE if stripe[j] else r
         pieces.append(
             f'<body name="piece{j}" mocap="true"><geom name="piece{j}" type="cylinder" '
-            f'size="{r} 0.001" rgba="{color} 1" contype="0" conaffinity="0"/></body>'
+            f'size="{radius} 0.001" rgba="{color} 1" contype="0" conaffinity="0"/></body>'
         )
     for j in range(1, len(tube_breaks) - 1):
         color = "0.03 0.03 0.03" if stripe[j - 1] and stripe[j] else rgb
         pieces.append(
-            f'<body name="joint{j}" mocap="true"><geom name="joint{j}" type="sphere" size="{r}" '
+            f'<body name="joint{j}" mocap="true"><geom name="joint{j}" type="sphere" '
+            f'size="{r * JOINT_RADIUS_SCALE}" '
             f'rgba="{color} 1" contype="0" conaffinity="0"/></body>'
         )
     cap = robot.length_m - float(sum(robot.sections_m))
@@ -208,6 +220,7 @@ class SimRig:
                 )
         self._breaks = _tube_breaks(robot)
         stripe = _is_stripe(robot, 0.5 * (self._breaks[:-1] + self._breaks[1:]))
+        self._piece_overlap = np.where(stripe, 0.0, TUBE_OVERLAP_M)
         texture = board_image(board, pixels_per_m=4000, background=0)
         ok, png = cv2.imencode(".png", texture)
         assert ok
@@ -303,8 +316,7 @@ class SimRig:
         np_ = self._n_pieces
         self.data.mocap_pos[:np_] = mid
         self.data.mocap_quat[:np_] = quat
-        for j in range(np_):
-            self.model.geom_size[self._robot_geoms[j], 1] = half[j] + 1e-4
+        self.model.geom_size[self._robot_geoms[:np_], 1] = half + self._piece_overlap
         self.data.mocap_pos[np_ : np_ + nb - 2] = pos[1:-1]
         if self._has_cap:
             cap = robot.length_m - float(ends[-1])
