@@ -1,0 +1,99 @@
+"""Networks by name: VGG-s-bn and the torchvision zoo, each with the paper's parameter count."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+from torch import nn
+
+from voke.nets.vgg_s_bn import VGGsBN
+from voke.nets.zoo import ZOO_NAMES, build_zoo_net
+
+
+@dataclass(frozen=True)
+class NetInfo:
+    """A registered network.
+
+    Attributes:
+        name: registry name (``vgg_s_bn``, ``resnet18``, ...).
+        label: the name the paper's Table 2 uses.
+        paper_params_m: parameter count in the paper's Table 2 (millions, 6 outputs), or None
+            where the table gives none.
+        builder: ``(output_size, dropout, in_channels) -> nn.Module``.
+    """
+
+    name: str
+    label: str
+    paper_params_m: float | None
+    builder: Callable[[int, float, int], nn.Module]
+
+
+def _zoo_builder(name: str) -> Callable[[int, float, int], nn.Module]:
+    def build(output_size: int, dropout: float, in_channels: int) -> nn.Module:
+        return build_zoo_net(name, output_size, dropout, in_channels)
+
+    return build
+
+
+_LABELS = {
+    "vgg11": ("VGG11", 129.0),
+    "vgg11_bn": ("VGG11-bn", None),
+    "vgg13": ("VGG13", 128.0),
+    "vgg13_bn": ("VGG13-bn", None),
+    "resnet18": ("ResNet18", 11.2),
+    "resnet34": ("ResNet34", 21.3),
+    "resnet50": ("ResNet50", 23.5),
+    "efficientnet_b0": ("EffNet-B0", 4.01),
+    "efficientnet_b1": ("EffNet-B1", 6.52),
+    "efficientnet_b3": ("EffNet-B3", 10.7),
+    "efficientnet_b5": ("EffNet-B5", 28.4),
+    "efficientnet_v2_s": ("EffNetV2-s", 20.2),
+    "efficientnet_v2_m": ("EffNetV2-m", 52.9),
+}
+
+REGISTRY: dict[str, NetInfo] = {
+    "vgg_s_bn": NetInfo(
+        "vgg_s_bn",
+        "VGG-s-bn",
+        8.30,
+        lambda output_size, dropout, in_channels: VGGsBN(output_size, dropout, in_channels),
+    ),
+    **{name: NetInfo(name, *_LABELS[name], _zoo_builder(name)) for name in ZOO_NAMES},
+}
+
+
+def list_nets() -> list[str]:
+    """Registered network names, VGG-s-bn first."""
+    return list(REGISTRY)
+
+
+def net_info(name: str) -> NetInfo:
+    """The registry entry of ``name``; a KeyError listing the known names otherwise."""
+    if name not in REGISTRY:
+        raise KeyError(f"unknown network {name!r}; known: {', '.join(REGISTRY)}")
+    return REGISTRY[name]
+
+
+def build_net(name: str, output_size: int, dropout: float = 0.5, in_channels: int = 2) -> nn.Module:
+    """Build the untrained network ``name``.
+
+    Args:
+        name: a registry name (:func:`list_nets`).
+        output_size: number of regression outputs.
+        dropout: dropout probability of the head.
+        in_channels: input channels (2: one mask per camera).
+
+    Returns:
+        A module mapping (B, in_channels, 256, 256) float to (B, output_size).
+    """
+    if output_size < 1:
+        raise ValueError(f"output_size must be >= 1, got {output_size}")
+    if not 0 <= dropout < 1:
+        raise ValueError(f"dropout must be in [0, 1), got {dropout}")
+    return net_info(name).builder(output_size, dropout, in_channels)
+
+
+def count_parameters(net: nn.Module) -> int:
+    """Number of trainable parameters."""
+    return sum(p.numel() for p in net.parameters() if p.requires_grad)

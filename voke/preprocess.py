@@ -1,0 +1,259 @@
+"""The paper's image pipeline: one camera image -> one binary mask of the robot.
+
+Steps, each a :class:`~voke.config.PreprocessConfig` parameter (defaults: the paper's values):
+
+1. grayscale (``cv2.COLOR_RGB2GRAY``),
+2. square crop around the robot (the camera's ``crop`` in the rig config, else the centred
+   square of edge ``min(W, H)``),
+3. resize to ``output_size`` x ``output_size`` (``INTER_AREA``),
+4. median filter ``median_ksize`` x ``median_ksize``,
+5. adaptive threshold (local mean or Gaussian-weighted mean over ``threshold_block_size``
+   pixels, minus ``threshold_c``),
+6. erosion, then dilation, with a ``morph_ksize`` square kernel, ``erode_iterations`` and
+   ``dilate_iterations`` times.
+
+On a bright robot in front of a dark background the adaptive threshold leaves everything white
+except a dark rim just outside the robot's outline and its dark stripes; the erosion merges rim
+and stripes into one black blob and the dilation shrinks it back to the robot's outline. With
+``invert`` (the default) the mask is True on that blob, i.e. on the robot.
+
+The two cameras' masks stack into the network input, (2, S, S) bool (:func:`preprocess_pair`).
+All functions are pure.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from voke.config import CropConfig, PreprocessConfig, RigConfig
+
+_THRESHOLD_METHODS = {
+    "mean": cv2.ADAPTIVE_THRESH_MEAN_C,
+    "gaussian": cv2.ADAPTIVE_THRESH_GAUSSIAN_C,
+}
+
+
+def default_crop(width: int, height: int) -> CropConfig:
+    """The centred square of edge ``min(width, height)`` (used when a camera has no crop)."""
+    size = min(width, height)
+    return CropConfig(x=(width - size) // 2, y=(height - size) // 2, size=size)
+
+
+def resolve_crop(crop: CropConfig | None, width: int, height: int) -> CropConfig:
+    """``crop``, or the centred square when None; checks that it lies inside the image.
+
+    Raises:
+        ValueError: the crop box leaves the ``width`` x ``height`` image or is empty.
+    """
+    box = default_crop(width, height) if crop is None else crop
+    if box.size < 1 or box.x < 0 or box.y < 0 or box.x + box.size > width:
+        raise ValueError(
+            f"crop box x={box.x}, y={box.y}, size={box.size} does not fit a {width}x{height} image"
+        )
+    if box.y + box.size > height:
+        raise ValueError(
+            f"crop box x={box.x}, y={box.y}, size={box.size} does not fit a {width}x{height} image"
+        )
+    return box
+
+
+def to_gray(image: np.ndarray) -> np.ndarray:
+    """(H, W, 3) uint8 RGB or (H, W) uint8 gray -> (H, W) uint8 gray."""
+    image = np.asarray(image)
+    if image.dtype != np.uint8:
+        raise ValueError(f"expected a uint8 image, got dtype {image.dtype}")
+    if image.ndim == 2:
+        return image
+    if image.ndim == 3 and image.shape[2] == 3:
+        return cv2.cvtColor(image, cv2.COLOR_RGB2GRAY)
+    raise ValueError(f"expected an (H, W, 3) RGB or (H, W) gray image, got shape {image.shape}")
+
+
+def crop_and_resize(gray: np.ndarray, crop: CropConfig | None, output_size: int) -> np.ndarray:
+    """Cut the square ``crop`` (None: the centred square) and resize it with INTER_AREA.
+
+    Args:
+        gray: (H, W) uint8.
+        crop: the square box in pixels of ``gray``.
+        output_size: edge of the result, pixels.
+
+    Returns:
+        (output_size, output_size) uint8.
+    """
+    box = resolve_crop(crop, gray.shape[1], gray.shape[0])
+    square = gray[box.y : box.y + box.size, box.x : box.x + box.size]
+    if box.size == output_size:
+        return np.ascontiguousarray(square)
+    return cv2.resize(square, (output_size, output_size), interpolation=cv2.INTER_AREA)
+
+
+@dataclass(frozen=True)
+class PreprocessSteps:
+    """Every intermediate image of the pipeline for one camera (for previews and tests).
+
+    Attributes:
+        gray: (H, W) uint8, the whole grayscale image.
+        crop: the crop box used.
+        resized: (S, S) uint8 after crop and resize.
+        median: (S, S) uint8 after the median filter.
+        threshold: (S, S) uint8 (0 or 255) after the adaptive threshold.
+        eroded: (S, S) uint8 after the erosion.
+        dilated: (S, S) uint8 after the dilation.
+        mask: (S, S) bool, the output.
+    """
+
+    gray: np.ndarray
+    crop: CropConfig
+    resized: np.ndarray
+    median: np.ndarray
+    threshold: np.ndarray
+    eroded: np.ndarray
+    dilated: np.ndarray
+    mask: np.ndarray
+
+
+def _mask_from_resized(resized: np.ndarray, cfg: PreprocessConfig) -> tuple[np.ndarray, ...]:
+    """Steps 4-6 and the output on an (S, S) uint8 image; returns (median, thr, eroded,
+    dilated, mask)."""
+    median = cv2.medianBlur(resized, cfg.median_ksize) if cfg.median_ksize > 1 else resized
+    thr = cv2.adaptiveThreshold(
+        median,
+        255,
+        _THRESHOLD_METHODS[cfg.threshold_method],
+        cv2.THRESH_BINARY,
+        cfg.threshold_block_size,
+        cfg.threshold_c,
+    )
+    kernel = np.ones((cfg.morph_ksize, cfg.morph_ksize), np.uint8)
+    eroded = cv2.erode(thr, kernel, iterations=cfg.erode_iterations)
+    dilated = cv2.dilate(eroded, kernel, iterations=cfg.dilate_iterations)
+    mask = dilated == 0 if cfg.invert else dilated > 0
+    return median, thr, eroded, dilated, mask
+
+
+def preprocess_steps(
+    image: np.ndarray, crop: CropConfig | None, cfg: PreprocessConfig
+) -> PreprocessSteps:
+    """Run the pipeline on one camera image and keep every intermediate image.
+
+    Args:
+        image: (H, W, 3) uint8 RGB (or (H, W) uint8 gray).
+        crop: the camera's square crop box, or None for the centred square.
+        cfg: the pipeline's parameters.
+    """
+    gray = to_gray(image)
+    box = resolve_crop(crop, gray.shape[1], gray.shape[0])
+    resized = crop_and_resize(gray, box, cfg.output_size)
+    median, thr, eroded, dilated, mask = _mask_from_resized(resized, cfg)
+    return PreprocessSteps(gray, box, resized, median, thr, eroded, dilated, mask)
+
+
+def preprocess_image(
+    image: np.ndarray, crop: CropConfig | None, cfg: PreprocessConfig
+) -> np.ndarray:
+    """One camera image -> its binary mask.
+
+    Args:
+        image: (H, W, 3) uint8 RGB (or (H, W) uint8 gray).
+        crop: the camera's square crop box, or None for the centred square.
+        cfg: the pipeline's parameters.
+
+    Returns:
+        (S, S) bool, S = ``cfg.output_size``; True on the robot (with ``cfg.invert``).
+    """
+    resized = crop_and_resize(to_gray(image), crop, cfg.output_size)
+    return _mask_from_resized(resized, cfg)[-1]
+
+
+def preprocess_pair(
+    images: Sequence[np.ndarray], crops: Sequence[CropConfig | None], cfg: PreprocessConfig
+) -> np.ndarray:
+    """Both cameras' images -> the network input.
+
+    Args:
+        images: one (H, W, 3) uint8 RGB image per camera, in the rig's camera order.
+        crops: one crop box (or None) per camera, same order.
+        cfg: the pipeline's parameters.
+
+    Returns:
+        (C, S, S) bool, C = number of cameras (2 for VOKE).
+    """
+    if len(images) != len(crops):
+        raise ValueError(f"expected one crop per image, got {len(images)} images, {len(crops)}")
+    return np.stack([preprocess_image(img, c, cfg) for img, c in zip(images, crops)])
+
+
+def rig_crops(rig: RigConfig | None, cameras: Sequence[str]) -> list[CropConfig | None]:
+    """The crop box of each named camera in ``rig`` (None where the rig has none or no rig)."""
+    if rig is None:
+        return [None] * len(cameras)
+    return [rig.camera(name).crop for name in cameras]
+
+
+# --------------------------------------------------------------------------------------------
+# Auto-crop
+# --------------------------------------------------------------------------------------------
+
+
+def crop_around(region: np.ndarray, margin_frac: float, min_size: int = 32) -> CropConfig:
+    """The square crop box that holds every True pixel of ``region`` plus a margin.
+
+    The box is centred on the region's bounding box, its edge is the bounding box's longer edge
+    times ``1 + 2 * margin_frac`` (at least ``min_size``), and it is moved (and if needed shrunk
+    to ``min(W, H)``) to lie inside the image.
+
+    Args:
+        region: (H, W) bool, e.g. the union of the robot's silhouettes over all frames.
+        margin_frac: margin on each side, as a fraction of the bounding box's longer edge.
+        min_size: smallest edge, pixels.
+
+    Raises:
+        ValueError: ``region`` has no True pixel.
+    """
+    ys, xs = np.nonzero(region)
+    if len(xs) == 0:
+        raise ValueError("cannot place a crop: the region holds no pixel of the robot")
+    H, W = region.shape
+    x0, x1, y0, y1 = xs.min(), xs.max() + 1, ys.min(), ys.max() + 1
+    size = int(np.ceil(max(x1 - x0, y1 - y0) * (1 + 2 * margin_frac)))
+    size = min(max(size, min_size), W, H)
+    cx, cy = (x0 + x1) / 2, (y0 + y1) / 2
+    x = int(np.clip(round(cx - size / 2), 0, W - size))
+    y = int(np.clip(round(cy - size / 2), 0, H - size))
+    return CropConfig(x=x, y=y, size=size)
+
+
+def moving_foreground(grays: Sequence[np.ndarray], diff_threshold: float = 25.0) -> np.ndarray:
+    """Estimate the union of the robot's silhouettes over frames of one fixed camera.
+
+    The static background is the per-pixel median over ``grays``. A frame's robot pixels are the
+    bright connected components (Otsu threshold) of that frame that hold at least one pixel
+    differing from the background by more than ``diff_threshold`` grey levels: the robot moves,
+    and its static base belongs to the same component as its moving part, while static objects
+    (the tag board) do not touch anything that moves.
+
+    Args:
+        grays: N >= 2 frames (H, W) uint8 of one camera.
+        diff_threshold: grey-level change that counts as motion.
+
+    Returns:
+        (H, W) bool, the union over the frames.
+    """
+    stack = np.stack(list(grays))
+    if len(stack) < 2:
+        raise ValueError(f"need at least 2 frames to find what moves, got {len(stack)}")
+    background = np.median(stack, axis=0)
+    union = np.zeros(stack.shape[1:], dtype=bool)
+    for gray in stack:
+        moving = np.abs(gray.astype(np.float32) - background) > diff_threshold
+        if not moving.any():
+            continue
+        _, bright = cv2.threshold(gray, 0, 255, cv2.THRESH_BINARY + cv2.THRESH_OTSU)
+        _, labels = cv2.connectedComponents(bright)
+        touched = np.unique(labels[moving & (bright > 0)])
+        union |= np.isin(labels, touched[touched > 0]) | moving
+    return union
