@@ -1,0 +1,167 @@
+"""The threaded pipeline: drop-oldest queues, bounded latency, lossless replay, slow sinks,
+failures; over a real dataset replay and the real mask preprocessing."""
+
+from __future__ import annotations
+
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from voke.config import PreprocessConfig
+from voke.live.pipeline import DropOldestQueue, Pipeline, QueueClosedError
+from voke.live.sources import DatasetSource
+from voke.preprocess import preprocess_pair
+
+CFG = PreprocessConfig()
+
+
+def _preprocess(frame):
+    return preprocess_pair([frame.images["cam0"], frame.images["cam1"]], [None, None], CFG)
+
+
+def _mask_centroid_infer(delay_s: float = 0.0):
+    """A stand-in network: the key points are a function of the masks (so every estimate is
+    traceable to its own frame), after ``delay_s`` of work."""
+
+    def infer(masks):
+        if delay_s:
+            time.sleep(delay_s)
+        ys, xs = np.nonzero(masks[0])
+        return np.array([[xs.mean(), ys.mean(), masks.sum()]], dtype=float), None
+
+    return infer
+
+
+class Collect:
+    """A sink keeping every estimate."""
+
+    name = "collect"
+
+    def __init__(self):
+        self.received = []
+
+    def send(self, estimate):
+        self.received.append(estimate)
+
+    def close(self):
+        pass
+
+
+def test_queue_drops_oldest_when_full():
+    q = DropOldestQueue(2)
+    assert q.put(1) and q.put(2)
+    assert not q.put(3)  # 1 is dropped
+    assert q.dropped == 1 and len(q) == 2
+    assert [q.get(), q.get()] == [2, 3]
+    q.close()
+    with pytest.raises(QueueClosedError):
+        q.get()
+
+
+def test_queue_lossless_blocks_instead_of_dropping():
+    q = DropOldestQueue(1, lossless=True)
+    q.put("a")
+    done = threading.Event()
+    threading.Thread(target=lambda: (q.put("b"), done.set()), daemon=True).start()
+    assert not done.wait(0.2)  # the producer waits for room
+    assert q.get() == "a"
+    assert done.wait(2.0)
+    assert q.get() == "b" and q.dropped == 0
+
+
+def test_queue_get_times_out():
+    with pytest.raises(TimeoutError):
+        DropOldestQueue(1).get(timeout=0.05)
+
+
+def test_slow_inference_drops_oldest_and_latency_stays_bounded(sim_dataset):
+    # The replay delivers as fast as it decodes (~5 ms a pair), inference takes 40 ms.
+    source = DatasetSource(sim_dataset, loop=True)
+    collect = Collect()
+    pipe = Pipeline(source, _preprocess, _mask_centroid_infer(0.040), sinks=[collect],
+                    queue_size=2, max_estimates=20, window=50)  # fmt: skip
+    stats = pipe.run()
+    estimates = collect.received
+    assert stats.estimates == 20 and len(estimates) == 20
+    assert stats.dropped["preprocess"] + stats.dropped["inference"] > 0
+    seqs = [e.seq for e in estimates]
+    assert seqs == sorted(seqs) and len(set(seqs)) == 20
+    assert seqs[-1] - seqs[0] > 20  # frames were skipped, never queued up
+    latency = np.array([e.latency_s for e in estimates])
+    # With 2 + 2 queued pairs at most, a pair waits for at most a few inference times.
+    assert latency.max() < 0.6
+    assert np.median(latency[-7:]) < 2 * np.median(latency[3:10]) + 0.05  # no growth
+    # Each estimate belongs to its own frame: recompute the stand-in output from the frame.
+    ds = source.dataset
+    last = estimates[-1]
+    masks = preprocess_pair(
+        [ds.load_image("cam0", last.index), ds.load_image("cam1", last.index)], [None, None], CFG
+    )
+    np.testing.assert_allclose(last.keypoints, _mask_centroid_infer()(masks)[0])
+    np.testing.assert_array_equal(last.truth.keypoints, ds.keypoints[last.index])
+
+
+def test_lossless_replay_estimates_every_frame_in_order(sim_dataset):
+    source = DatasetSource(sim_dataset, frames=12)
+    pipe = Pipeline(source, _preprocess, _mask_centroid_infer(0.01), lossless=True,
+                    keep_images=True)  # fmt: skip
+    stats = pipe.run()
+    assert stats.estimates == 12 and stats.dropped_total == 0
+    latest = pipe.latest()
+    assert latest.seq == 11 and latest.index == 11
+    assert latest.masks.shape == (2, 256, 256) and latest.images["cam0"].shape == (480, 640, 3)
+    assert set(latest.stage_ms) == {"capture", "preprocess", "inference", "queued"}
+    assert latest.stage_ms["inference"] >= 10.0
+
+
+def test_slow_sink_never_stalls_the_pipeline(sim_dataset):
+    class SlowSink:
+        name = "slow"
+
+        def __init__(self):
+            self.received = []
+
+        def send(self, estimate):
+            time.sleep(0.5)
+            self.received.append(estimate.seq)
+
+        def close(self):
+            pass
+
+    slow = SlowSink()
+    source = DatasetSource(sim_dataset, loop=True)
+    pipe = Pipeline(source, _preprocess, _mask_centroid_infer(), sinks=[slow], max_estimates=15,
+                    sink_queue_size=3)  # fmt: skip
+    pipe.start()
+    assert pipe.wait(30), "the pipeline did not reach 15 estimates"
+    # 15 estimates were made while the sink handled at most a couple (0.5 s each).
+    assert len(slow.received) <= 3
+    stats = pipe.stop(timeout_s=0.1)
+    assert stats.estimates == 15 and stats.sink_dropped["slow"] >= 10
+
+
+def test_background_run_reports_stats_and_latest(sim_dataset):
+    source = DatasetSource(sim_dataset, rate_hz=60, loop=True)
+    pipe = Pipeline(source, _preprocess, _mask_centroid_infer()).start()
+    try:
+        assert pipe.wait_for_estimates(8, timeout=30)
+        stats = pipe.stats()
+        assert stats.running and stats.estimates >= 8 and 20 < stats.fps < 80
+        assert stats.latency_ms["median"] > 0 and stats.stage_ms["preprocess"] > 0
+        line = stats.status_line()
+        assert "fps" in line and "latency" in line and "dropped" in line
+        assert pipe.latest().seq >= 7
+    finally:
+        final = pipe.stop()
+    assert not final.running
+
+
+def test_failing_stage_is_reported(sim_dataset):
+    def broken(masks):
+        raise ValueError("network exploded")
+
+    pipe = Pipeline(DatasetSource(sim_dataset, frames=3), _preprocess, broken)
+    with pytest.raises(RuntimeError, match="inference stage failed: network exploded"):
+        pipe.run()

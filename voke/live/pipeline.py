@@ -1,0 +1,651 @@
+"""The online pipeline: capture, preprocessing and inference in threads, results to sinks.
+
+::
+
+    source.read() ─► [queue] ─► preprocess ─► [queue] ─► infer ─► Estimate ─► latest()
+    (capture thread)            (preprocess thread)      (inference thread)  └─► sink workers
+
+Each stage runs in its own thread; the queues between them are bounded (``queue_size``) and
+drop their oldest item when full, so a slow stage makes the pipeline skip frames instead of
+falling behind: the capture-to-estimate latency stays bounded by the stage times, whatever the
+source's rate. (``lossless=True`` makes the queues block instead: for offline replays where
+every frame must be estimated.) Every sink has its own thread and bounded queue, so a slow sink
+(or a network receiver that reads nothing) never stalls inference.
+
+The pipeline takes the work as callables, so it runs without a trained network in tests:
+
+* ``preprocess(frame: StereoFrame) -> (C, S, S) bool`` masks,
+* ``infer(masks) -> (keypoints (K, 3) metres base frame, pcc (n, 2) or None)``.
+
+:class:`Estimator` bundles both for a trained run (:meth:`Estimator.from_run`) and also gives
+the synchronous path ``estimate(images)`` that ``voke bench`` times.
+
+For a user interface (the web app): ``start()`` runs the pipeline in the background;
+``latest()`` returns the newest :class:`Estimate` (with the frame's images and the masks when
+``keep_images``); ``stats()`` returns :class:`PipelineStats` (estimates per second, latency,
+dropped frames, queue depths, per-stage times); ``stop()`` ends it. Sinks (the
+:class:`voke.live.sinks.Sink` protocol) receive every estimate, in order, from their own thread.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections import deque
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from voke.live.sources import FrameSource, GroundTruth, StereoFrame
+
+PreprocessFn = Callable[[StereoFrame], np.ndarray]
+InferFn = Callable[[np.ndarray], tuple[np.ndarray, np.ndarray | None]]
+
+
+# --------------------------------------------------------------------------------------------
+# Results
+# --------------------------------------------------------------------------------------------
+
+
+@dataclass
+class Estimate:
+    """The pipeline's result for one frame pair.
+
+    Attributes:
+        seq: the frame pair's sequence number (from the source).
+        t_capture_s: host wall-clock time of the capture (``time.time()``).
+        t_estimate_s: host wall-clock time when the estimate was ready.
+        keypoints: (K, 3) key points, metres, base frame.
+        pcc: (n, 2) kappa (1/m), phi (rad) per section for PCC runs, else None.
+        stage_ms: milliseconds per stage: ``capture`` (inside ``source.read``), ``preprocess``,
+            ``inference``, ``queued`` (waiting between stages).
+        truth: the source's ground truth, when it has one.
+        index: position in a recording, or None.
+        time_s: simulated or recorded time of the frame, or None.
+        images: ``{camera: (H, W, 3) uint8 RGB}`` when the pipeline keeps images, else None.
+        masks: (C, S, S) bool network input when the pipeline keeps images, else None.
+    """
+
+    seq: int
+    t_capture_s: float
+    t_estimate_s: float
+    keypoints: np.ndarray
+    pcc: np.ndarray | None = None
+    stage_ms: dict[str, float] = field(default_factory=dict)
+    truth: GroundTruth | None = None
+    index: int | None = None
+    time_s: float | None = None
+    images: dict[str, np.ndarray] | None = None
+    masks: np.ndarray | None = None
+
+    @property
+    def latency_s(self) -> float:
+        """Capture-to-estimate latency, seconds."""
+        return self.t_estimate_s - self.t_capture_s
+
+
+def _quantiles(values: Sequence[float]) -> dict[str, float]:
+    if len(values) == 0:
+        return {"median": float("nan"), "p90": float("nan")}
+    arr = np.asarray(values, dtype=float)
+    return {"median": float(np.median(arr)), "p90": float(np.percentile(arr, 90))}
+
+
+@dataclass(frozen=True)
+class PipelineStats:
+    """A snapshot of a running (or finished) pipeline.
+
+    Attributes:
+        captured: frame pairs read from the source.
+        estimates: estimates made.
+        dropped: frame pairs dropped by the drop-oldest queues, ``{"preprocess": n,
+            "inference": n}`` (the queue in front of each stage).
+        source_dropped: frames the source discarded (no partner within the skew, no stamp,
+            overflow), when the source reports it.
+        fps: estimates per second over the recent window.
+        latency_ms: capture-to-estimate latency over the recent window: ``median``, ``p90``.
+        stage_ms: median milliseconds per stage over the recent window.
+        queue_depth: items waiting in front of each stage now.
+        sink_dropped: ``{sink name: estimates a sink's full queue dropped}``.
+        elapsed_s: seconds since start.
+        running: whether the threads still run.
+    """
+
+    captured: int
+    estimates: int
+    dropped: dict[str, int]
+    source_dropped: int
+    fps: float
+    latency_ms: dict[str, float]
+    stage_ms: dict[str, float]
+    queue_depth: dict[str, int]
+    sink_dropped: dict[str, int]
+    elapsed_s: float
+    running: bool
+
+    @property
+    def dropped_total(self) -> int:
+        return sum(self.dropped.values()) + self.source_dropped
+
+    def status_line(self) -> str:
+        """One line for a terminal: rate, latency, queue depth, drops."""
+        depth = "+".join(str(v) for v in self.queue_depth.values())
+        return (
+            f"{self.estimates} estimates | {self.fps:5.1f} fps | latency "
+            f"{self.latency_ms['median']:5.1f} ms (p90 {self.latency_ms['p90']:5.1f}) | queue "
+            f"{depth} | dropped {self.dropped_total}"
+        )
+
+
+# --------------------------------------------------------------------------------------------
+# Queues and sink workers
+# --------------------------------------------------------------------------------------------
+
+
+class QueueClosedError(Exception):
+    """Raised by :meth:`DropOldestQueue.get` when the queue is closed and empty."""
+
+
+class DropOldestQueue:
+    """A bounded FIFO whose ``put`` drops the oldest item when full (or blocks when lossless).
+
+    Args:
+        maxsize: capacity (>= 1).
+        lossless: block in ``put`` until there is room instead of dropping.
+    """
+
+    def __init__(self, maxsize: int, lossless: bool = False) -> None:
+        if maxsize < 1:
+            raise ValueError(f"queue size must be >= 1, got {maxsize}")
+        self.maxsize = maxsize
+        self.lossless = lossless
+        self._items: deque = deque()
+        self._cond = threading.Condition()
+        self._closed = False
+        self.dropped = 0
+
+    def __len__(self) -> int:
+        with self._cond:
+            return len(self._items)
+
+    def put(self, item) -> bool:
+        """Add ``item``; returns False if an old item was dropped to make room (or closed)."""
+        with self._cond:
+            if self.lossless:
+                while len(self._items) >= self.maxsize and not self._closed:
+                    self._cond.wait(0.1)
+            if self._closed:
+                return False
+            dropped = len(self._items) >= self.maxsize
+            if dropped:
+                self._items.popleft()
+                self.dropped += 1
+            self._items.append(item)
+            self._cond.notify_all()
+            return not dropped
+
+    def get(self, timeout: float | None = None):
+        """The oldest item; waits for one. Raises QueueClosedError when closed and empty, TimeoutError
+        after ``timeout`` seconds."""
+        deadline = None if timeout is None else time.perf_counter() + timeout
+        with self._cond:
+            while not self._items:
+                if self._closed:
+                    raise QueueClosedError
+                remaining = None if deadline is None else deadline - time.perf_counter()
+                if remaining is not None and remaining <= 0:
+                    raise TimeoutError("queue empty")
+                self._cond.wait(0.1 if remaining is None else min(remaining, 0.1))
+            item = self._items.popleft()
+            self._cond.notify_all()
+            return item
+
+    def close(self) -> None:
+        """No more puts; ``get`` drains what is left, then raises QueueClosedError."""
+        with self._cond:
+            self._closed = True
+            self._cond.notify_all()
+
+
+class SinkWorker:
+    """Runs one sink in its own thread behind a bounded drop-oldest queue.
+
+    Args:
+        sink: the sink (``send(estimate)``, ``close()``, optional ``name``).
+        queue_size: estimates waiting at most; beyond, the oldest is dropped.
+    """
+
+    def __init__(self, sink, queue_size: int = 1024) -> None:
+        self.sink = sink
+        self.name = getattr(sink, "name", type(sink).__name__)
+        self.queue = DropOldestQueue(queue_size)
+        self.error: BaseException | None = None
+        self.sent = 0
+        self._thread = threading.Thread(target=self._loop, name=f"voke-sink-{self.name}")
+        self._thread.daemon = True
+        self._thread.start()
+
+    def _loop(self) -> None:
+        while True:
+            try:
+                estimate = self.queue.get()
+            except QueueClosedError:
+                return
+            if self.error is not None:
+                continue
+            try:
+                self.sink.send(estimate)
+                self.sent += 1
+            except Exception as err:  # reported by the pipeline; the sink is skipped from now on
+                self.error = err
+
+    def put(self, estimate: Estimate) -> None:
+        self.queue.put(estimate)
+
+    def close(self, timeout_s: float = 10.0) -> None:
+        """Deliver what is queued (up to ``timeout_s``), then close the sink."""
+        self.queue.close()
+        self._thread.join(timeout_s)
+        self.sink.close()
+
+
+# --------------------------------------------------------------------------------------------
+# The pipeline
+# --------------------------------------------------------------------------------------------
+
+
+@dataclass
+class _Item:
+    frame: StereoFrame
+    t_read_s: float
+    capture_ms: float
+    masks: np.ndarray | None = None
+    preprocess_ms: float = 0.0
+    t_preprocessed_s: float = 0.0
+
+
+class Pipeline:
+    """Capture, preprocessing and inference in three threads; estimates to sinks.
+
+    Args:
+        source: the frame source (closed by :meth:`stop`).
+        preprocess: ``StereoFrame -> (C, S, S)`` masks.
+        infer: masks -> ``(keypoints (K, 3), pcc (n, 2) or None)``.
+        sinks: receivers of every estimate (each gets its own thread).
+        queue_size: capacity of each queue between stages (drop-oldest).
+        lossless: block instead of dropping (offline replay).
+        keep_images: keep each estimate's images and masks (for views; costs memory only for
+            the latest).
+        window: number of recent estimates the rates and latencies are computed over.
+        max_estimates: stop after this many estimates (None: until the source ends or stop()).
+        sink_queue_size: capacity of each sink's queue.
+    """
+
+    STAGES = ("preprocess", "inference")
+
+    def __init__(
+        self,
+        source: FrameSource,
+        preprocess: PreprocessFn,
+        infer: InferFn,
+        sinks: Sequence = (),
+        queue_size: int = 2,
+        lossless: bool = False,
+        keep_images: bool = False,
+        window: int = 120,
+        max_estimates: int | None = None,
+        sink_queue_size: int = 4096,
+    ) -> None:
+        self.source = source
+        self.preprocess = preprocess
+        self.infer = infer
+        self._sinks = list(sinks)
+        self.sink_queue_size = sink_queue_size
+        self.keep_images = keep_images
+        self.max_estimates = max_estimates
+        self.queues = {stage: DropOldestQueue(queue_size, lossless) for stage in self.STAGES}
+        self._recent: deque[Estimate] = deque(maxlen=window)
+        self._lock = threading.Lock()
+        self._latest: Estimate | None = None
+        self._captured = 0
+        self._estimates = 0
+        self._stop = threading.Event()
+        self._done = threading.Event()
+        self._threads: list[threading.Thread] = []
+        self._workers: list[SinkWorker] = []
+        self._errors: list[tuple[str, BaseException]] = []
+        self._t_start = 0.0
+        self._new_estimate = threading.Condition(self._lock)
+
+    # -- threads ---------------------------------------------------------------------------
+
+    def _fail(self, stage: str, err: BaseException) -> None:
+        with self._lock:
+            self._errors.append((stage, err))
+        self._stop.set()
+
+    def _capture_loop(self) -> None:
+        queue = self.queues["preprocess"]
+        try:
+            while not self._stop.is_set():
+                start = time.perf_counter()
+                frame = self.source.read()
+                if frame is None:
+                    return
+                t_read = time.time()
+                with self._lock:
+                    self._captured += 1
+                queue.put(_Item(frame, t_read, (time.perf_counter() - start) * 1e3))
+        except BaseException as err:
+            self._fail("capture", err)
+        finally:
+            queue.close()
+
+    def _preprocess_loop(self) -> None:
+        queue_in, queue_out = self.queues["preprocess"], self.queues["inference"]
+        try:
+            while True:
+                try:
+                    item = queue_in.get()
+                except QueueClosedError:
+                    return
+                if self._stop.is_set():
+                    return
+                start = time.perf_counter()
+                item.masks = self.preprocess(item.frame)
+                item.preprocess_ms = (time.perf_counter() - start) * 1e3
+                item.t_preprocessed_s = time.time()
+                queue_out.put(item)
+        except BaseException as err:
+            self._fail("preprocess", err)
+        finally:
+            queue_out.close()
+
+    def _inference_loop(self) -> None:
+        queue = self.queues["inference"]
+        try:
+            while True:
+                try:
+                    item = queue.get()
+                except QueueClosedError:
+                    return
+                if self._stop.is_set():
+                    return
+                start = time.perf_counter()
+                keypoints, pcc = self.infer(item.masks)
+                t_done = time.time()
+                inference_ms = (time.perf_counter() - start) * 1e3
+                frame = item.frame
+                latency_ms = (t_done - frame.t_capture_s) * 1e3
+                stage_ms = {
+                    "capture": item.capture_ms,
+                    "preprocess": item.preprocess_ms,
+                    "inference": inference_ms,
+                }
+                stage_ms["queued"] = max(
+                    0.0,
+                    latency_ms
+                    - item.preprocess_ms
+                    - inference_ms
+                    - (item.t_read_s - frame.t_capture_s) * 1e3,
+                )
+                estimate = Estimate(
+                    seq=frame.seq,
+                    t_capture_s=frame.t_capture_s,
+                    t_estimate_s=t_done,
+                    keypoints=np.asarray(keypoints, dtype=float),
+                    pcc=None if pcc is None else np.asarray(pcc, dtype=float),
+                    stage_ms=stage_ms,
+                    truth=frame.truth,
+                    index=frame.index,
+                    time_s=frame.time_s,
+                    images=frame.images if self.keep_images else None,
+                    masks=item.masks if self.keep_images else None,
+                )
+                self._publish(estimate)
+                if self.max_estimates is not None and self._estimates >= self.max_estimates:
+                    self._stop.set()
+                    return
+        except BaseException as err:
+            self._fail("inference", err)
+        finally:
+            self._done.set()
+            self._stop.set()
+
+    def _publish(self, estimate: Estimate) -> None:
+        for worker in self._workers:
+            worker.put(estimate)
+        with self._lock:
+            self._latest = estimate
+            self._recent.append(estimate)
+            self._estimates += 1
+            self._new_estimate.notify_all()
+
+    # -- control ---------------------------------------------------------------------------
+
+    def start(self) -> Pipeline:
+        """Start the threads (returns at once)."""
+        if self._threads:
+            raise RuntimeError("the pipeline was already started")
+        self._t_start = time.perf_counter()
+        self._workers = [SinkWorker(sink, self.sink_queue_size) for sink in self._sinks]
+        for name, target in (
+            ("capture", self._capture_loop),
+            ("preprocess", self._preprocess_loop),
+            ("inference", self._inference_loop),
+        ):
+            thread = threading.Thread(target=target, name=f"voke-{name}", daemon=True)
+            thread.start()
+            self._threads.append(thread)
+        return self
+
+    @property
+    def running(self) -> bool:
+        return bool(self._threads) and not self._done.is_set()
+
+    @property
+    def errors(self) -> list[tuple[str, BaseException]]:
+        """``(stage, exception)`` for every stage or sink that failed."""
+        with self._lock:
+            errors = list(self._errors)
+        return errors + [(f"sink {w.name}", w.error) for w in self._workers if w.error]
+
+    def wait(self, timeout: float | None = None) -> bool:
+        """Wait until the pipeline ends (source exhausted, ``max_estimates`` or an error);
+        returns whether it ended."""
+        return self._done.wait(timeout)
+
+    def wait_for_estimates(self, count: int, timeout: float | None = None) -> bool:
+        """Wait until at least ``count`` estimates were made (or the pipeline ended)."""
+        deadline = None if timeout is None else time.perf_counter() + timeout
+        with self._new_estimate:
+            while self._estimates < count and not self._done.is_set():
+                remaining = None if deadline is None else deadline - time.perf_counter()
+                if remaining is not None and remaining <= 0:
+                    return False
+                self._new_estimate.wait(0.1 if remaining is None else min(0.1, remaining))
+            return self._estimates >= count
+
+    def stop(self, timeout_s: float = 10.0) -> PipelineStats:
+        """Stop the threads, close the source, deliver what the sinks have queued and close
+        them; returns the final stats."""
+        self._stop.set()
+        for queue in self.queues.values():
+            queue.close()
+        for thread in self._threads:
+            thread.join(timeout_s)
+        self._done.set()
+        self.source.close()
+        for worker in self._workers:
+            worker.close(timeout_s)
+        return self.stats()
+
+    def run(
+        self,
+        on_status: Callable[[PipelineStats], None] | None = None,
+        status_every_s: float = 0.5,
+    ) -> PipelineStats:
+        """Run in the calling thread's control until the pipeline ends; calls ``on_status``
+        every ``status_every_s``. Stops on KeyboardInterrupt too. Returns the final stats.
+
+        Raises:
+            RuntimeError: a stage failed (the first failure is chained).
+        """
+        self.start()
+        try:
+            while not self.wait(status_every_s):
+                if on_status is not None:
+                    on_status(self.stats())
+        finally:
+            stats = self.stop()
+        failures = [(stage, err) for stage, err in self.errors]
+        if failures:
+            stage, err = failures[0]
+            raise RuntimeError(f"the {stage} stage failed: {err}") from err
+        return stats
+
+    # -- results ---------------------------------------------------------------------------
+
+    def latest(self) -> Estimate | None:
+        """The newest estimate (None before the first)."""
+        with self._lock:
+            return self._latest
+
+    def stats(self) -> PipelineStats:
+        """Rates, latencies, drops and queue depths now."""
+        with self._lock:
+            recent = list(self._recent)
+            captured, estimates = self._captured, self._estimates
+        fps = 0.0
+        if len(recent) >= 2:
+            span = recent[-1].t_estimate_s - recent[0].t_estimate_s
+            fps = (len(recent) - 1) / span if span > 0 else 0.0
+        stages = ("capture", "preprocess", "inference", "queued")
+        matcher = getattr(self.source, "matcher", None)
+        return PipelineStats(
+            captured=captured,
+            estimates=estimates,
+            dropped={stage: q.dropped for stage, q in self.queues.items()},
+            source_dropped=matcher.stats.dropped if matcher is not None else 0,
+            fps=fps,
+            latency_ms=_quantiles([e.latency_s * 1e3 for e in recent]),
+            stage_ms={s: _quantiles([e.stage_ms[s] for e in recent])["median"] for s in stages},
+            queue_depth={stage: len(q) for stage, q in self.queues.items()},
+            sink_dropped={w.name: w.queue.dropped for w in self._workers},
+            elapsed_s=time.perf_counter() - self._t_start if self._t_start else 0.0,
+            running=self.running,
+        )
+
+
+# --------------------------------------------------------------------------------------------
+# A trained run as preprocess + infer
+# --------------------------------------------------------------------------------------------
+
+
+class Estimator:
+    """Two frames to key points with a trained run: masks, forward pass, decoding.
+
+    Args:
+        mask_fn: ``(images in camera order) -> (C, S, S) bool`` masks.
+        backend: forward pass ``(B, C, S, S) float32 -> (B, D)``.
+        decode: ``(B, D) outputs -> ((B, K, 3) key points, (B, n, 2) pcc or None)``.
+        cameras: camera names in input-channel order.
+    """
+
+    def __init__(
+        self,
+        mask_fn: Callable[[Sequence[np.ndarray]], np.ndarray],
+        backend: Callable[[np.ndarray], np.ndarray],
+        decode: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray | None]],
+        cameras: Sequence[str],
+    ) -> None:
+        self.mask_fn = mask_fn
+        self.backend = backend
+        self.decode = decode
+        self.cameras = tuple(cameras)
+
+    @classmethod
+    def from_run(
+        cls,
+        run,
+        backend: str = "torch",
+        threads: int | None = None,
+        parallel: bool = True,
+        model_file=None,
+    ) -> Estimator:
+        """The estimator of a loaded run (``voke.training.load_run``).
+
+        Args:
+            run: the loaded run.
+            backend: a back-end name (:data:`voke.live.backends.BACKENDS`).
+            threads: intra-op threads of the back-end.
+            parallel: preprocess the cameras in parallel threads.
+            model_file: an exported model for the ``torchscript``/``onnx`` back-ends.
+        """
+        from voke.live.backends import make_backend
+        from voke.live.fast_preprocess import PairMasker
+        from voke.shapes.pcc import pcc_from_kxy
+
+        size = run.preprocess.output_size
+        shape = (1, len(run.cameras), size, size)
+        forward = make_backend(backend, run.net, shape, threads, model_file)
+        masker = PairMasker(run.crops, run.preprocess, parallel=parallel)
+        codec, robot = run.codec, run.robot
+
+        def decode(outputs: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
+            keypoints = codec.keypoints(outputs, robot)
+            if codec.kind != "pcc":
+                return keypoints, None
+            kappa, phi = pcc_from_kxy(codec.decode(outputs).reshape(len(outputs), -1, 2))
+            return keypoints, np.stack([kappa, phi], axis=-1)
+
+        return cls(masker, forward, decode, run.cameras)
+
+    def masks(self, images: dict[str, np.ndarray] | Sequence[np.ndarray]) -> np.ndarray:
+        """(C, S, S) bool masks from ``{camera: image}`` or images in camera order."""
+        if isinstance(images, dict):
+            missing = [c for c in self.cameras if c not in images]
+            if missing:
+                raise ValueError(
+                    f"expected images of cameras {list(self.cameras)}, got {sorted(images)}"
+                )
+            images = [images[c] for c in self.cameras]
+        return self.mask_fn(images)
+
+    def predict(self, masks: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
+        """(C, S, S) masks -> (key points (K, 3), pcc (n, 2) or None)."""
+        outputs = self.backend(np.ascontiguousarray(masks[None], dtype=np.float32))
+        keypoints, pcc = self.decode(outputs)
+        return keypoints[0], None if pcc is None else pcc[0]
+
+    def estimate(
+        self, images: dict[str, np.ndarray] | Sequence[np.ndarray]
+    ) -> tuple[np.ndarray, np.ndarray | None]:
+        """The whole path: images -> (key points (K, 3), pcc (n, 2) or None)."""
+        return self.predict(self.masks(images))
+
+    def preprocess_frame(self, frame: StereoFrame) -> np.ndarray:
+        """The pipeline's preprocess callable."""
+        return self.masks(frame.images)
+
+    def pipeline(self, source: FrameSource, **kwargs) -> Pipeline:
+        """A :class:`Pipeline` running this estimator on ``source`` (kwargs: Pipeline's)."""
+        missing = [c for c in self.cameras if c not in source.camera_names]
+        if missing:
+            raise ValueError(
+                f"the run expects cameras {list(self.cameras)}, the source has "
+                f"{list(source.camera_names)}"
+            )
+        return Pipeline(source, self.preprocess_frame, self.predict, **kwargs)
+
+
+__all__ = [
+    "QueueClosedError",
+    "DropOldestQueue",
+    "Estimate",
+    "Estimator",
+    "Pipeline",
+    "PipelineStats",
+    "SinkWorker",
+]
