@@ -252,11 +252,16 @@ def _cmd_dataset_import(args: argparse.Namespace) -> int:
     for note in session.notes if session else []:
         print(f"note: {note}")
     rig = load_rig(args.rig) if args.rig else (session.meta.rig if session else None)
+    unfinished = session is not None and not session.meta.complete and not args.mocap
+    if unfinished:
+        print(
+            f"note: {args.session} was not closed cleanly; an unfinished last mocap row is skipped"
+        )
     report = import_dataset(
         args.out,
         robot,
         cameras,
-        read_mocap(mocap_files[0], columns),
+        read_mocap(mocap_files[0], columns, skip_partial_last_line=unfinished),
         markers,
         markers_path,
         sync=args.sync,
@@ -515,6 +520,460 @@ def _add_record(sub: argparse._SubParsersAction) -> None:
 
 
 # --------------------------------------------------------------------------------------------
+# The estimator: voke preprocess, nets, train, evaluate, robustness, compare, bench-accuracy
+# --------------------------------------------------------------------------------------------
+
+
+def _load_train_config(path: str | None):
+    from voke.config import TrainConfig, load_config
+
+    return TrainConfig() if path is None else load_config(path, TrainConfig)
+
+
+def _dataset_rig(dataset, rig_path: str | None):
+    """The rig given on the command line, else the dataset's (None when neither has one)."""
+    from voke.config import load_rig
+
+    return load_rig(rig_path) if rig_path else dataset.meta.rig
+
+
+def _cmd_preprocess_auto_crop(args: argparse.Namespace) -> int:
+    import json
+    from pathlib import Path
+
+    from voke.config import config_to_dict, dump_config
+    from voke.data.dataset import read_dataset
+    from voke.training.autocrop import (
+        plot_crops,
+        propose_crops,
+        rig_with_crops,
+        silhouette_unions,
+    )
+
+    dataset = read_dataset(args.dataset)
+    if args.out and Path(args.out).exists() and not args.force:
+        raise CommandError(f"{args.out}: already exists; choose another --out or add --force")
+    unions = silhouette_unions(dataset, args.frames)
+    crops = propose_crops(unions, args.margin)
+    if args.json:
+        print(json.dumps({cam: config_to_dict(c) for cam, c in crops.items()}, indent=2))
+    else:
+        for cam, c in crops.items():
+            print(f"{cam}: crop: {{x: {c.x}, y: {c.y}, size: {c.size}}}")
+    if args.out:
+        rig = _dataset_rig(dataset, args.rig)
+        if rig is None:
+            raise CommandError(f"{args.dataset}: dataset.yaml holds no rig; give --rig")
+        dump_config(rig_with_crops(rig, crops), args.out)
+        print(f"wrote {args.out}")
+    if args.plot:
+        plot_crops(dataset, unions, crops, Path(args.plot))
+        print(f"wrote {args.plot}")
+    return EXIT_OK
+
+
+def _cmd_preprocess_preview(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    import cv2
+
+    from voke.config import atomic_write_bytes
+    from voke.data.dataset import read_dataset
+    from voke.preprocess import preview_image, rig_crops
+
+    dataset = read_dataset(args.dataset)
+    if not 0 <= args.frame < len(dataset):
+        raise CommandError(f"--frame must be in 0..{len(dataset) - 1}, got {args.frame}")
+    cfg = _load_train_config(args.config).preprocess
+    crops = rig_crops(_dataset_rig(dataset, args.rig), dataset.meta.cameras)
+    images = [dataset.load_image(cam, args.frame) for cam in dataset.meta.cameras]
+    picture = preview_image(images, crops, cfg, list(dataset.meta.cameras))
+    suffix = Path(args.out).suffix or ".png"
+    ok, encoded = cv2.imencode(suffix, cv2.cvtColor(picture, cv2.COLOR_RGB2BGR))
+    if not ok:
+        raise CommandError(f"could not encode {args.out} (use .png or .jpg)")
+    atomic_write_bytes(args.out, encoded.tobytes())
+    print(f"wrote {args.out} ({picture.shape[1]}x{picture.shape[0]})")
+    return EXIT_OK
+
+
+def _add_preprocess(sub: argparse._SubParsersAction) -> None:
+    pre = sub.add_parser(
+        "preprocess",
+        help="the mask pipeline: crop boxes and previews",
+        description="The image pipeline that turns camera images into the network's masks.",
+    )
+    presub = pre.add_subparsers(dest="preprocess_command", required=True, metavar="COMMAND")
+    p = presub.add_parser(
+        "auto-crop",
+        help="propose each camera's square crop box from a dataset",
+        description=(
+            "Propose each camera's square crop box: the union of the robot's silhouette over "
+            "the dataset's frames (what moves, together with the bright body it belongs to), "
+            "plus a margin. Prints the boxes; --out writes a copy of the rig config with them."
+        ),
+    )
+    p.add_argument("dataset", help="dataset folder")
+    p.add_argument(
+        "--margin",
+        type=float,
+        default=0.1,
+        help="margin on each side, fraction of the silhouette's size (default: %(default)s)",
+    )
+    p.add_argument(
+        "--frames",
+        type=_positive_int,
+        default=300,
+        help="frames to look at, evenly spaced (default: %(default)s)",
+    )
+    p.add_argument("--rig", help="rig config to add the boxes to (default: the dataset's rig)")
+    p.add_argument("--out", help="write the rig config with the crop boxes here")
+    p.add_argument("--force", action="store_true", help="overwrite --out if it exists")
+    p.add_argument("--plot", help="write a picture of the silhouettes and boxes (.png)")
+    p.add_argument("--json", action="store_true", help="print the boxes as JSON")
+    p.set_defaults(handler=_cmd_preprocess_auto_crop)
+    p = presub.add_parser(
+        "preview",
+        help="show raw, gray and mask of one frame for both cameras",
+        description=(
+            "Write one picture with a row per camera: the raw image with its crop box, the "
+            "cropped grayscale, the median-filtered image, the adaptive threshold, and the "
+            "final mask the network sees."
+        ),
+    )
+    p.add_argument("dataset", help="dataset folder")
+    p.add_argument("--frame", type=int, default=0, help="frame index (default: %(default)s)")
+    p.add_argument(
+        "--config", help="training config whose preprocess section to use (default: paper's)"
+    )
+    p.add_argument("--rig", help="rig config with crop boxes (default: the dataset's rig)")
+    p.add_argument("--out", required=True, help="picture to write (.png)")
+    p.set_defaults(handler=_cmd_preprocess_preview)
+
+
+def _cmd_nets(args: argparse.Namespace) -> int:
+    import json
+
+    import torch
+
+    from voke.nets import build_net, count_parameters, list_nets, net_info
+
+    rows = []
+    for name in list_nets():
+        with torch.device("meta"):
+            params = count_parameters(build_net(name, args.output_size))
+        info = net_info(name)
+        paper = info.paper_params_m
+        diff = None if paper is None else 100 * (params / 1e6 / paper - 1)
+        rows.append(
+            {
+                "name": name,
+                "label": info.label,
+                "params": params,
+                "params_m": params / 1e6,
+                "paper_params_m": paper,
+                "diff_pct": diff,
+            }
+        )
+    if args.json:
+        print(json.dumps(rows, indent=2))
+        return EXIT_OK
+    print(f"networks for 2 input masks of 256x256 and {args.output_size} outputs")
+    print(f"{'name':<20}{'paper name':<13}{'params (M)':>11}{'paper (M)':>11}{'diff %':>8}")
+    for r in rows:
+        paper = "-" if r["paper_params_m"] is None else f"{r['paper_params_m']:.2f}"
+        diff = "-" if r["diff_pct"] is None else f"{r['diff_pct']:+.2f}"
+        print(f"{r['name']:<20}{r['label']:<13}{r['params_m']:>11.2f}{paper:>11}{diff:>8}")
+    return EXIT_OK
+
+
+def _add_nets(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "nets",
+        help="list the networks with their parameter counts",
+        description=(
+            "List the registered networks (VGG-s-bn and the torchvision zoo of the paper's "
+            "Table 2, adapted to 2 input masks and a regression head) with their parameter "
+            "count for the given output size, next to the paper's count."
+        ),
+    )
+    p.add_argument(
+        "--output-size",
+        type=_positive_int,
+        default=6,
+        help="regression outputs (default: %(default)s)",
+    )
+    p.add_argument("--json", action="store_true", help="print JSON")
+    p.set_defaults(handler=_cmd_nets)
+
+
+def _cmd_train(args: argparse.Namespace) -> int:
+    import os
+    from pathlib import Path
+
+    from voke.config import TrainConfig, load_config, load_rig
+    from voke.training import apply_overrides, train
+    from voke.training.bench import preload_triton
+    from voke.training.run import read_run_meta
+
+    preload_triton()
+    out = Path(args.out)
+    if args.resume:
+        meta = read_run_meta(out)
+        cfg = load_config(args.config or out / "train.yaml", TrainConfig)
+        dataset = args.dataset or meta["dataset"]
+    else:
+        if not args.dataset:
+            raise CommandError("--dataset is required (except with --resume)")
+        cfg, dataset = _load_train_config(args.config), args.dataset
+    cfg = apply_overrides(cfg, args.epochs, args.batch_size, args.time_budget_min)
+    rig = load_rig(args.rig) if args.rig else None
+    result = train(
+        dataset,
+        cfg,
+        out,
+        rig=rig,
+        resume=args.resume,
+        cache_dir=args.cache_dir,
+        progress=not args.no_progress,
+    )
+    if int(os.environ.get("RANK", "0")) == 0:
+        from voke.evaluate import plot_learning_curve
+
+        plot_learning_curve(out / "metrics.csv", out / "learning_curve.png")
+        best = result.history[result.best_epoch - 1] if result.best_epoch else None
+        tip = f", validation tip error {best['val_tip_error_mm']:.2f} mm" if best else ""
+        print(
+            f"{result.epochs} epochs in {result.elapsed_s / 60:.1f} min (stopped by "
+            f"{result.stop_reason}); best epoch {result.best_epoch}{tip}; run in {out}"
+        )
+    return EXIT_OK
+
+
+def _add_train(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "train",
+        help="train a network on a dataset",
+        description=(
+            "Train a network (VGG-s-bn by default) to regress key points or PCC parameters "
+            "from the two cameras' masks. The dataset is split by contiguous blocks of time "
+            "(a 'split' column in frames.csv wins); masks are computed once and cached next to "
+            "the dataset. Writes the run folder: resolved configs, target statistics, "
+            "metrics.csv, best.pt, last.pt and learning_curve.png. Several processes (GPUs or "
+            "CPU gloo): torchrun --nproc-per-node N -m voke train ..."
+        ),
+    )
+    p.add_argument("--dataset", help="dataset folder (default with --resume: the run's)")
+    p.add_argument(
+        "--config",
+        help="training config, configs/train/*.yaml (default: the paper's recipe; with "
+        "--resume: the run's train.yaml)",
+    )
+    p.add_argument("--out", required=True, help="run folder (new, or the run to --resume)")
+    p.add_argument("--rig", help="rig config with crop boxes (default: the dataset's rig)")
+    p.add_argument("--resume", action="store_true", help="continue the run in --out exactly")
+    p.add_argument("--epochs", type=_positive_int, help="override max_epochs")
+    p.add_argument("--batch-size", type=_positive_int, help="override batch_size")
+    p.add_argument("--time-budget-min", type=float, help="override time_budget_min (minutes)")
+    p.add_argument("--cache-dir", help="mask cache folder (default: DATASET/.cache)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bars")
+    p.set_defaults(handler=_cmd_train)
+
+
+def _cmd_evaluate(args: argparse.Namespace) -> int:
+    import json
+
+    from voke.evaluate import evaluate_run
+
+    report = evaluate_run(
+        args.run,
+        args.dataset,
+        args.split,
+        out_dir=args.out,
+        cache_dir=args.cache_dir,
+        progress=not args.json,
+    )
+    if args.json:
+        print(json.dumps(report.to_dict(), indent=2))
+    else:
+        print((report.out_dir / "report.md").read_text())
+        print(f"wrote {report.out_dir}")
+    return EXIT_OK
+
+
+def _add_evaluate(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "evaluate",
+        help="score a trained run: key point errors, report and plots",
+        description=(
+            "Score a run on a dataset split: for every key point the mean, standard deviation "
+            "and maximum Euclidean error in mm and in percent of the robot length, the same on "
+            "the training split, and the overfit ratio (split over train mean tip error). "
+            "Writes report.md, report.csv, report.json, predictions.csv, keypoints_3d.png and "
+            "errors.png."
+        ),
+    )
+    p.add_argument("--run", required=True, help="run folder of 'voke train'")
+    p.add_argument("--dataset", help="dataset folder (default: the run's training dataset)")
+    p.add_argument(
+        "--split",
+        default="test",
+        choices=("test", "val", "train", "all"),
+        help="split to score (default: %(default)s)",
+    )
+    p.add_argument("--out", help="report folder (default: RUN/eval-SPLIT)")
+    p.add_argument("--cache-dir", help="mask cache folder (default: DATASET/.cache)")
+    p.add_argument("--json", action="store_true", help="print the report as JSON")
+    p.set_defaults(handler=_cmd_evaluate)
+
+
+def _parse_levels(text: str) -> list[float]:
+    try:
+        return [float(v) for v in text.split(",") if v.strip()]
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"expected comma-separated numbers, got {text!r}"
+        ) from None
+
+
+def _cmd_robustness(args: argparse.Namespace) -> int:
+    from voke.robustness import DEFAULT_LEVELS, run_robustness
+
+    levels = {
+        name: getattr(args, name) for name in DEFAULT_LEVELS if getattr(args, name) is not None
+    }
+    rows, out = run_robustness(
+        args.run,
+        args.dataset,
+        split=args.split,
+        frames=args.frames,
+        keypoint=args.keypoint,
+        perturbations=args.only or tuple(DEFAULT_LEVELS),
+        levels=levels,
+        out_dir=args.out,
+        progress=not args.json,
+    )
+    if args.json:
+        print((out / "robustness.json").read_text())
+    else:
+        print((out / "robustness.md").read_text())
+        print(f"wrote {out}")
+    return EXIT_OK
+
+
+def _add_robustness(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "robustness",
+        help="tip error under brightness shifts, noise and occlusions",
+        description=(
+            "The paper's Figure 5: tip error of a run against a brightness shift "
+            "(-100..+100 grey levels), Gaussian noise (sigma 0..50) and black strips of growing "
+            "height (0..40 px) across a key point's projection, applied to the raw images "
+            "before the mask pipeline. Writes a table (robustness.md/.csv/.json) and a plot "
+            "per perturbation."
+        ),
+    )
+    p.add_argument("--run", required=True, help="run folder of 'voke train'")
+    p.add_argument("--dataset", help="dataset folder (default: the run's training dataset)")
+    p.add_argument(
+        "--split", default="test", choices=("test", "val", "train", "all"), help="frames to use"
+    )
+    p.add_argument(
+        "--frames",
+        type=_positive_int,
+        default=100,
+        help="evenly spaced frames of the split (default: %(default)s)",
+    )
+    p.add_argument(
+        "--keypoint", help="key point the occlusion strips cover (default: the middle one)"
+    )
+    p.add_argument(
+        "--only",
+        nargs="+",
+        choices=("brightness", "noise", "occlusion"),
+        help="run only these sweeps",
+    )
+    p.add_argument("--brightness", type=_parse_levels, help="levels, e.g. -100,-50,0,50,100")
+    p.add_argument("--noise", type=_parse_levels, help="sigmas, e.g. 0,10,20")
+    p.add_argument("--occlusion", type=_parse_levels, help="strip heights in px, e.g. 0,20,40")
+    p.add_argument("--out", help="output folder (default: RUN/robustness)")
+    p.add_argument("--json", action="store_true", help="print JSON")
+    p.set_defaults(handler=_cmd_robustness)
+
+
+def _cmd_compare(args: argparse.Namespace) -> int:
+    from voke.compare_runs import compare_runs, rows_json, rows_markdown
+    from voke.config import atomic_write_text
+
+    rows = compare_runs(args.runs, repeats=args.repeats, progress=not args.json)
+    text = rows_json(rows) if args.json else rows_markdown(rows)
+    print(text, end="")
+    if args.out:
+        atomic_write_text(args.out, text)
+    return EXIT_OK
+
+
+def _add_compare(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "compare",
+        help="one table across trained runs (the paper's Table 2)",
+        description=(
+            "One table across runs: network, parameters, forward rate on this machine "
+            "(batch 1), mean and maximum test tip error, overfit ratio. Runs without an "
+            "eval-test report are evaluated first."
+        ),
+    )
+    p.add_argument("runs", nargs="+", help="run folders")
+    p.add_argument("--repeats", type=_positive_int, default=30, help="timed forward passes per run")
+    p.add_argument("--out", help="also write the table to this file")
+    p.add_argument("--json", action="store_true", help="JSON instead of Markdown")
+    p.set_defaults(handler=_cmd_compare)
+
+
+def _cmd_bench_accuracy(args: argparse.Namespace) -> int:
+    from voke.training.bench import bench_accuracy
+
+    result = bench_accuracy(
+        args.workdir, args.frames, args.budget_min, args.config, progress=not args.no_progress
+    )
+    print((result.workdir / "summary.md").read_text())
+    return EXIT_OK if result.passed else EXIT_PROBLEMS
+
+
+def _add_bench_accuracy(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "bench-accuracy",
+        help="the accuracy benchmark: simulated WaxCast, VGG-s-bn, time-boxed training",
+        description=(
+            "Render the simulated WaxCast-with-stripes dataset when missing, propose crop "
+            "boxes, train VGG-s-bn within a time budget, evaluate on the test split and write "
+            "summary.md, the report and the learning curve. An interrupted benchmark resumes "
+            "its run. Exit status 0 when the mean tip error is at most 0.5 %% and the maximum "
+            "below 3 %% of the robot length, 1 otherwise."
+        ),
+    )
+    p.add_argument(
+        "--workdir", default=".cache/bench-accuracy", help="work folder (default: %(default)s)"
+    )
+    p.add_argument(
+        "--frames", type=_positive_int, default=6000, help="frame pairs (default: %(default)s)"
+    )
+    p.add_argument(
+        "--budget-min",
+        type=float,
+        default=60.0,
+        help="training time budget, minutes (default: %(default)s)",
+    )
+    p.add_argument(
+        "--config",
+        default="configs/train/vgg-s-bn-cpu.yaml",
+        help="training config (default: %(default)s)",
+    )
+    p.add_argument("--no-progress", action="store_true", help="no progress bars")
+    p.set_defaults(handler=_cmd_bench_accuracy)
+
+
+# --------------------------------------------------------------------------------------------
 
 
 def _positive_int(text: str) -> int:
@@ -529,6 +988,13 @@ SUBCOMMANDS: list[Callable[[argparse._SubParsersAction], None]] = [
     _add_sim,
     _add_dataset,
     _add_record,
+    _add_preprocess,
+    _add_nets,
+    _add_train,
+    _add_evaluate,
+    _add_robustness,
+    _add_compare,
+    _add_bench_accuracy,
 ]
 
 

@@ -545,10 +545,18 @@ def load_column_map(path: str | os.PathLike) -> CsvColumnMap:
     return load_config(path, CsvColumnMap)
 
 
-def read_mocap_csv(path: str | os.PathLike, columns: CsvColumnMap) -> MocapRecording:
+def read_mocap_csv(
+    path: str | os.PathLike, columns: CsvColumnMap, skip_partial_last_line: bool = False
+) -> MocapRecording:
     """Read a plain CSV mocap file through a column map.
 
     Empty cells and ``NaN`` are missing (never 0).
+
+    Args:
+        path: the CSV file.
+        columns: its column map.
+        skip_partial_last_line: drop a last line with too few fields or a broken number (the
+            unfinished row of a killed recorder) instead of raising.
 
     Raises:
         MocapError: naming the file and line: a mapped column missing from the header, a row
@@ -579,6 +587,13 @@ def read_mocap_csv(path: str | os.PathLike, columns: CsvColumnMap) -> MocapRecor
             f"in the header (columns: {header})"
         )
     body = [(ln, r) for ln, r in enumerate(rows[h + 1 :], start=h + 2) if any(c.strip() for c in r)]
+    if skip_partial_last_line and body:
+        try:
+            if len(body[-1][1]) < len(header):
+                raise ValueError
+            [_tsv_float(c) for c in body[-1][1]]
+        except ValueError:
+            body = body[:-1]
     n = len(body)
     scale = UNIT_SCALE_M[columns.units]
     pos_idx = [index[c] for c in wanted[: 3 * len(columns.markers)]]
@@ -638,9 +653,11 @@ def read_mocap_csv(path: str | os.PathLike, columns: CsvColumnMap) -> MocapRecor
     )
 
 
-def read_mocap(path: str | os.PathLike, columns: CsvColumnMap | None = None) -> MocapRecording:
+def read_mocap(
+    path: str | os.PathLike, columns: CsvColumnMap | None = None, skip_partial_last_line=False
+) -> MocapRecording:
     """Read any supported mocap file by its extension: ``.c3d``, ``.tsv`` (QTM), ``.csv`` (needs
-    a column map)."""
+    a column map; ``skip_partial_last_line`` as in :func:`read_mocap_csv`)."""
     path = Path(path)
     suffix = path.suffix.lower()
     if suffix == ".c3d":
@@ -650,5 +667,5 @@ def read_mocap(path: str | os.PathLike, columns: CsvColumnMap | None = None) -> 
     if suffix == ".csv":
         if columns is None:
             raise MocapError(f"{path}: a CSV mocap file needs a column map (--columns MAP.yaml)")
-        return read_mocap_csv(path, columns)
+        return read_mocap_csv(path, columns, skip_partial_last_line)
     raise MocapError(f"{path}: unknown mocap format {suffix!r}: expected .c3d, .tsv or .csv")

@@ -45,6 +45,10 @@ from voke.data.mocap import MocapError, MocapRecording
 from voke.geometry import invert_T, make_T
 from voke.shapes.pcc import fit_pcc_frames, pcc_forward
 
+#: Largest marker movement from the reference sample for a sample to count as "at rest" when
+#: the layouts are averaged, metres.
+STILL_M = 0.001
+
 
 @dataclass(frozen=True)
 class RingConfig:
@@ -92,9 +96,10 @@ class MarkerConfig:
         base_origin: where the base frame's origin lies (see the module docstring).
         reference_frame: 0-based sample index of the reference sample (robot straight), or None
             for the first sample where every ring is complete.
-        reference_window_s: marker positions for the layouts are averaged over the complete
-            samples from the reference sample to this much later (the robot at rest), seconds;
-            0 uses the reference sample alone.
+        reference_window_s: marker positions for the layouts are averaged over the samples
+            from the reference sample to this much later where every marker is seen within
+            1 mm of its reference position (the robot at rest), seconds; 0 uses the reference
+            sample alone.
         min_markers: fewest visible markers of a ring for a frame (>= 3).
     """
 
@@ -373,11 +378,13 @@ def _ring_complete(rec: MocapRecording, ring: RingConfig, wanted_by: str) -> np.
 
 def _reference_markers(rec: MocapRecording, config: MarkerConfig, ref: int) -> np.ndarray:
     """(M, 3) every marker averaged over the samples from ``ref`` to ``reference_window_s``
-    later in which all the config's markers are seen (always including ``ref`` itself)."""
+    later in which all the config's markers are seen within ``STILL_M`` of where they are in
+    ``ref`` (the robot at rest; always including ``ref`` itself)."""
     idx = rec.marker_indices(config.marker_names)
     window = rec.time_s <= rec.time_s[ref] + config.reference_window_s
     window &= np.arange(len(rec)) >= ref
-    window &= np.isfinite(rec.markers_m[:, idx]).all(axis=(1, 2))
+    moved = np.linalg.norm(rec.markers_m[:, idx] - rec.markers_m[ref, idx], axis=2)
+    window &= np.all(moved <= STILL_M, axis=1)  # False where a marker is missing (NaN)
     window[ref] = True
     return rec.markers_m[window].mean(axis=0)
 
