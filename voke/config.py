@@ -339,7 +339,30 @@ class PreprocessConfig:
 
 @dataclass(frozen=True)
 class TrainConfig:
-    """The training recipe (defaults: the paper's)."""
+    """The training recipe (voke.training); defaults are the paper's.
+
+    Attributes:
+        net: network name in the registry (``voke nets``).
+        target: regress ``keypoints`` (3 per key point) or ``pcc`` (wrap-free kx, ky per
+            section).
+        optimizer: ``adamw``.
+        lr: initial learning rate.
+        lr_halve_every_epochs: the learning rate halves every this many epochs.
+        weight_decay: AdamW weight decay.
+        loss: ``l1`` (mean absolute error) or ``mse`` on the standardised targets.
+        batch_size: frames per optimisation step (all processes together under DDP).
+        dropout: dropout probability of the network's head.
+        max_epochs: most epochs.
+        early_stopping_patience: stop after this many epochs without a lower validation loss
+            (0: never stop early).
+        train_fraction: share of each time block used for training + validation (rest: test).
+        val_fraction: share of the training part kept for validation.
+        split_blocks: number of contiguous time blocks the split cuts (1: test is the end).
+        seed: seed of the weights, the batch order and dropout.
+        time_budget_min: stop before an epoch that would end after this many minutes of
+            training (None: no limit).
+        preprocess: the mask pipeline.
+    """
 
     net: str = "vgg_s_bn"
     target: Literal["keypoints", "pcc"] = "keypoints"
@@ -354,9 +377,32 @@ class TrainConfig:
     early_stopping_patience: int = 50
     train_fraction: float = 0.9
     val_fraction: float = 0.1
+    split_blocks: int = 1
     seed: int = 0
-    num_workers: int = 0
+    time_budget_min: float | None = None
     preprocess: PreprocessConfig = field(default_factory=PreprocessConfig)
+
+    def __post_init__(self) -> None:
+        for name in ("lr_halve_every_epochs", "batch_size", "max_epochs", "split_blocks"):
+            if getattr(self, name) < 1:
+                raise ConfigError(f"{name} must be >= 1, got {getattr(self, name)}")
+        if self.lr <= 0 or self.weight_decay < 0:
+            raise ConfigError(
+                f"expected lr > 0 and weight_decay >= 0, got {self.lr} and {self.weight_decay}"
+            )
+        if not 0 <= self.dropout < 1:
+            raise ConfigError(f"dropout must be in [0, 1), got {self.dropout}")
+        if self.early_stopping_patience < 0:
+            raise ConfigError(
+                f"early_stopping_patience must be >= 0, got {self.early_stopping_patience}"
+            )
+        if not 0 < self.train_fraction <= 1 or not 0 <= self.val_fraction < 1:
+            raise ConfigError(
+                f"expected 0 < train_fraction <= 1 and 0 <= val_fraction < 1, got "
+                f"{self.train_fraction} and {self.val_fraction}"
+            )
+        if self.time_budget_min is not None and self.time_budget_min <= 0:
+            raise ConfigError(f"time_budget_min must be > 0 or null, got {self.time_budget_min}")
 
 
 @dataclass(frozen=True)

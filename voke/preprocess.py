@@ -257,3 +257,66 @@ def moving_foreground(grays: Sequence[np.ndarray], diff_threshold: float = 25.0)
         touched = np.unique(labels[moving & (bright > 0)])
         union |= np.isin(labels, touched[touched > 0]) | moving
     return union
+
+
+# --------------------------------------------------------------------------------------------
+# Preview
+# --------------------------------------------------------------------------------------------
+
+
+def preview_image(
+    images: Sequence[np.ndarray],
+    crops: Sequence[CropConfig | None],
+    cfg: PreprocessConfig,
+    names: Sequence[str],
+) -> np.ndarray:
+    """One picture of the pipeline: a row per camera with the raw image (crop box in green),
+    the cropped grayscale, the median-filtered image, the threshold and the final mask.
+
+    Args:
+        images: one (H, W, 3) uint8 RGB image per camera.
+        crops: one crop box (or None) per camera.
+        cfg: the pipeline's parameters.
+        names: camera names for the labels.
+
+    Returns:
+        (rows * S, W', 3) uint8 RGB.
+    """
+    size = cfg.output_size
+    rows = []
+    for image, crop, name in zip(images, crops, names):
+        steps = preprocess_steps(image, crop, cfg)
+        raw = np.ascontiguousarray(
+            image if image.ndim == 3 else cv2.cvtColor(image, cv2.COLOR_GRAY2RGB)
+        )
+        box = steps.crop
+        thickness = max(2, raw.shape[0] // 160)
+        cv2.rectangle(
+            raw,
+            (box.x, box.y),
+            (box.x + box.size - 1, box.y + box.size - 1),
+            (0, 255, 0),
+            thickness,
+        )
+        scale = size / raw.shape[0]
+        raw = cv2.resize(raw, (round(raw.shape[1] * scale), size), interpolation=cv2.INTER_AREA)
+        panels = [raw] + [
+            cv2.cvtColor(p, cv2.COLOR_GRAY2RGB)
+            for p in (
+                steps.resized,
+                steps.median,
+                steps.threshold,
+                steps.mask.astype(np.uint8) * 255,
+            )
+        ]
+        labels = [f"{name} raw", "gray crop", f"median {cfg.median_ksize}", "threshold", "mask"]
+        for panel, label in zip(panels, labels):
+            cv2.putText(
+                panel, label, (4, 16), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (255, 64, 64), 1, cv2.LINE_AA
+            )
+        separator = np.full((size, 4, 3), 128, np.uint8)
+        row = [panels[0]]
+        for panel in panels[1:]:
+            row += [separator, panel]
+        rows.append(np.hstack(row))
+    return np.vstack(rows)

@@ -20,17 +20,18 @@ class NetInfo:
         label: the name the paper's Table 2 uses.
         paper_params_m: parameter count in the paper's Table 2 (millions, 6 outputs), or None
             where the table gives none.
-        builder: ``(output_size, dropout, in_channels) -> nn.Module``.
+        builder: ``(output_size, dropout, in_channels, input_size) -> nn.Module``.
     """
 
     name: str
     label: str
     paper_params_m: float | None
-    builder: Callable[[int, float, int], nn.Module]
+    builder: Callable[[int, float, int, int], nn.Module]
 
 
-def _zoo_builder(name: str) -> Callable[[int, float, int], nn.Module]:
-    def build(output_size: int, dropout: float, in_channels: int) -> nn.Module:
+def _zoo_builder(name: str) -> Callable[[int, float, int, int], nn.Module]:
+    def build(output_size: int, dropout: float, in_channels: int, input_size: int) -> nn.Module:
+        # the zoo networks pool adaptively: any input size works
         return build_zoo_net(name, output_size, dropout, in_channels)
 
     return build
@@ -57,7 +58,9 @@ REGISTRY: dict[str, NetInfo] = {
         "vgg_s_bn",
         "VGG-s-bn",
         8.30,
-        lambda output_size, dropout, in_channels: VGGsBN(output_size, dropout, in_channels),
+        lambda output_size, dropout, in_channels, input_size: VGGsBN(
+            output_size, dropout, in_channels, input_size
+        ),
     ),
     **{name: NetInfo(name, *_LABELS[name], _zoo_builder(name)) for name in ZOO_NAMES},
 }
@@ -75,7 +78,9 @@ def net_info(name: str) -> NetInfo:
     return REGISTRY[name]
 
 
-def build_net(name: str, output_size: int, dropout: float = 0.5, in_channels: int = 2) -> nn.Module:
+def build_net(
+    name: str, output_size: int, dropout: float = 0.5, in_channels: int = 2, input_size: int = 256
+) -> nn.Module:
     """Build the untrained network ``name``.
 
     Args:
@@ -83,15 +88,16 @@ def build_net(name: str, output_size: int, dropout: float = 0.5, in_channels: in
         output_size: number of regression outputs.
         dropout: dropout probability of the head.
         in_channels: input channels (2: one mask per camera).
+        input_size: edge of the square input masks, pixels (the paper's: 256).
 
     Returns:
-        A module mapping (B, in_channels, 256, 256) float to (B, output_size).
+        A module mapping (B, in_channels, input_size, input_size) float to (B, output_size).
     """
     if output_size < 1:
         raise ValueError(f"output_size must be >= 1, got {output_size}")
     if not 0 <= dropout < 1:
         raise ValueError(f"dropout must be in [0, 1), got {dropout}")
-    return net_info(name).builder(output_size, dropout, in_channels)
+    return net_info(name).builder(output_size, dropout, in_channels, input_size)
 
 
 def count_parameters(net: nn.Module) -> int:

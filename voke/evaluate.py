@@ -1,0 +1,419 @@
+"""Scoring a trained run: key point errors per split, reports and plots (the paper's Table 2 and
+Figure 4).
+
+For every key point: the mean, standard deviation and maximum of the Euclidean error, in mm and
+in percent of the robot's length, on the evaluated split and on the run's training split, and
+the overfit ratio (evaluated split's mean tip error over the training split's). PCC runs are
+scored on the key points their forward kinematics give.
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import io
+import json
+import os
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+
+from voke.config import atomic_write_text
+from voke.data.dataset import Dataset, read_dataset
+from voke.shapes.points import keypoint_errors_m
+from voke.training.masks import load_or_compute_masks, unpack_masks
+from voke.training.run import LoadedRun, load_run
+from voke.training.splits import resolve_split, split_indices
+from voke.training.targets import tip_index
+
+EVAL_SPLITS = ("test", "val", "train", "all")
+
+
+@dataclass(frozen=True)
+class KeypointStats:
+    """Error statistics of one key point over the frames where its ground truth exists.
+
+    Attributes:
+        name: key point name.
+        n: number of frames scored.
+        mean_mm, std_mm, max_mm: Euclidean error, millimetres (population std).
+        mean_pct, std_pct, max_pct: the same in percent of the robot's length.
+    """
+
+    name: str
+    n: int
+    mean_mm: float
+    std_mm: float
+    max_mm: float
+    mean_pct: float
+    std_pct: float
+    max_pct: float
+
+
+def keypoint_stats(
+    predicted: np.ndarray, truth: np.ndarray, names: Sequence[str], length_m: float
+) -> list[KeypointStats]:
+    """Per key point error statistics.
+
+    Args:
+        predicted: (N, K, 3) metres.
+        truth: (N, K, 3) metres; NaN where the ground truth is missing (those frames are left
+            out of that key point's statistics).
+        names: the K key point names.
+        length_m: the robot length for percentages, metres.
+    """
+    errors_mm = keypoint_errors_m(predicted, truth) * 1000.0
+    stats = []
+    for k, name in enumerate(names):
+        e = errors_mm[:, k][np.isfinite(errors_mm[:, k])]
+        if len(e) == 0:
+            mean = std = top = float("nan")
+        else:
+            mean, std, top = float(e.mean()), float(e.std()), float(e.max())
+        pct = 100.0 / (length_m * 1000.0)
+        stats.append(KeypointStats(name, len(e), mean, std, top, mean * pct, std * pct, top * pct))
+    return stats
+
+
+@dataclass(frozen=True)
+class EvalReport:
+    """The outcome of :func:`evaluate_run`.
+
+    Attributes:
+        run: the run folder.
+        dataset: the evaluated dataset folder.
+        split: the evaluated split.
+        frames: (M,) frame numbers evaluated.
+        predicted, truth: (M, K, 3) metres.
+        stats: per key point statistics on ``split``.
+        train_stats: per key point statistics on the run's training split.
+        tip: name of the tip key point.
+        overfit_ratio: mean tip error on ``split`` over that on the training split.
+        out_dir: where the report files were written (None when not written).
+    """
+
+    run: Path
+    dataset: Path
+    split: str
+    frames: np.ndarray
+    predicted: np.ndarray
+    truth: np.ndarray
+    stats: list[KeypointStats]
+    train_stats: list[KeypointStats]
+    tip: str
+    overfit_ratio: float
+    out_dir: Path | None = None
+
+    def tip_stats(self, train: bool = False) -> KeypointStats:
+        rows = self.train_stats if train else self.stats
+        return next(s for s in rows if s.name == self.tip)
+
+    def to_dict(self) -> dict:
+        return {
+            "run": str(self.run),
+            "dataset": str(self.dataset),
+            "split": self.split,
+            "n_frames": int(len(self.frames)),
+            "tip": self.tip,
+            "keypoints": [asdict(s) for s in self.stats],
+            "train_keypoints": [asdict(s) for s in self.train_stats],
+            "overfit_ratio": self.overfit_ratio,
+        }
+
+
+def predict_frames(
+    run: LoadedRun, packed: np.ndarray, indices: np.ndarray, batch_size: int = 128
+) -> np.ndarray:
+    """Key points (M, K, 3) predicted from the packed masks of the frames ``indices``."""
+    size = run.preprocess.output_size
+    out = [
+        run.predict_keypoints(unpack_masks(packed[indices[i : i + batch_size]], size))
+        for i in range(0, len(indices), batch_size)
+    ]
+    return np.concatenate(out) if out else np.zeros((0, len(run.robot.keypoints), 3))
+
+
+def _frames_to_indices(dataset: Dataset, frames: Sequence[int]) -> np.ndarray:
+    position = {int(f): i for i, f in enumerate(dataset.frame)}
+    missing = [f for f in frames if int(f) not in position]
+    if missing:
+        raise ValueError(
+            f"{dataset.root}: frames {missing[:5]} of the run's splits are not in the dataset"
+        )
+    return np.array([position[int(f)] for f in frames], dtype=int)
+
+
+def split_of(run: LoadedRun, dataset: Dataset, split: str) -> np.ndarray:
+    """Indices of ``split`` in ``dataset``: the run's own splits.json when ``dataset`` is the
+    run's training dataset, else the dataset's split column or the run's block split."""
+    if split not in EVAL_SPLITS:
+        raise ValueError(f"split must be one of {EVAL_SPLITS}, got {split!r}")
+    if split == "all":
+        return np.arange(len(dataset))
+    if Path(run.meta["dataset"]).resolve() == dataset.root.resolve():
+        saved = json.loads((run.path / "splits.json").read_text())
+        return _frames_to_indices(dataset, saved[split])
+    cfg = run.train_cfg
+    names = resolve_split(
+        dataset.time_s, dataset.split, cfg.train_fraction, cfg.val_fraction, cfg.split_blocks
+    )
+    return split_indices(names)[split]
+
+
+def _check_dataset_matches(run: LoadedRun, dataset: Dataset) -> None:
+    if tuple(dataset.meta.cameras) != run.cameras:
+        raise ValueError(
+            f"{dataset.root}: cameras {list(dataset.meta.cameras)} differ from the run's "
+            f"{list(run.cameras)}"
+        )
+    if tuple(dataset.meta.keypoints) != run.robot.keypoint_names:
+        raise ValueError(
+            f"{dataset.root}: key points {list(dataset.meta.keypoints)} differ from the run's "
+            f"{list(run.robot.keypoint_names)}"
+        )
+
+
+def evaluate_run(
+    run_dir: str | os.PathLike,
+    dataset_root: str | os.PathLike | None = None,
+    split: str = "test",
+    out_dir: str | os.PathLike | None = None,
+    cache_dir: str | os.PathLike | None = None,
+    write: bool = True,
+    progress: bool = True,
+) -> EvalReport:
+    """Score a run on a dataset split (and on its training split) and write the report.
+
+    Args:
+        run_dir: the run folder.
+        dataset_root: the dataset (default: the run's training dataset).
+        split: ``test``, ``val``, ``train`` or ``all``.
+        out_dir: where to write (default ``RUN/eval-<split>`` for the run's dataset,
+            ``RUN/eval-<dataset name>-<split>`` for another).
+        cache_dir: mask cache folder (default: next to each dataset).
+        write: write report.md, report.csv, report.json, predictions.csv and the plots.
+        progress: progress bars.
+    """
+    run = load_run(run_dir)
+    dataset = read_dataset(dataset_root or run.meta["dataset"])
+    _check_dataset_matches(run, dataset)
+    packed = load_or_compute_masks(dataset, run.preprocess, run.crops, cache_dir, progress)
+    indices = split_of(run, dataset, split)
+    if len(indices) == 0:
+        raise ValueError(f"{dataset.root}: the {split!r} split holds no frame")
+    predicted = predict_frames(run, packed, indices)
+    truth = dataset.keypoints[indices]
+    names, length = run.robot.keypoint_names, run.robot.length_m
+    stats = keypoint_stats(predicted, truth, names, length)
+
+    own_root = Path(run.meta["dataset"])
+    if own_root.resolve() == dataset.root.resolve():
+        own, own_packed = dataset, packed
+    else:
+        own = read_dataset(own_root)
+        own_packed = load_or_compute_masks(own, run.preprocess, run.crops, cache_dir, progress)
+    train_idx = split_of(run, own, "train")
+    train_stats = keypoint_stats(
+        predict_frames(run, own_packed, train_idx), own.keypoints[train_idx], names, length
+    )
+    tip = names[tip_index(run.robot)]
+    test_tip = next(s for s in stats if s.name == tip).mean_mm
+    train_tip = next(s for s in train_stats if s.name == tip).mean_mm
+    report = EvalReport(
+        run=run.path,
+        dataset=dataset.root,
+        split=split,
+        frames=dataset.frame[indices],
+        predicted=predicted,
+        truth=truth,
+        stats=stats,
+        train_stats=train_stats,
+        tip=tip,
+        overfit_ratio=test_tip / train_tip if train_tip > 0 else float("nan"),
+    )
+    if not write:
+        return report
+    if out_dir is None:
+        name = f"eval-{split}" if own is dataset else f"eval-{dataset.meta.name}-{split}"
+        out_dir = run.path / name
+    out_dir = Path(out_dir)
+    write_report(report, out_dir)
+    return dataclasses.replace(report, out_dir=out_dir)
+
+
+# --------------------------------------------------------------------------------------------
+# Report files
+# --------------------------------------------------------------------------------------------
+
+STAT_COLUMNS = ("n", "mean_mm", "std_mm", "max_mm", "mean_pct", "std_pct", "max_pct")
+
+
+def report_csv(report: EvalReport) -> str:
+    """One row per split and key point."""
+    buf = io.StringIO()
+    writer = csv.writer(buf, lineterminator="\n")
+    writer.writerow(["split", "keypoint", *STAT_COLUMNS])
+    for split, rows in ((report.split, report.stats), ("train", report.train_stats)):
+        for s in rows:
+            writer.writerow([split, s.name, *(getattr(s, c) for c in STAT_COLUMNS)])
+    return buf.getvalue()
+
+
+def _md_table(rows: list[KeypointStats]) -> list[str]:
+    lines = [
+        "| key point | frames | mean mm | std mm | max mm | mean % | std % | max % |",
+        "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: |",
+    ]
+    for s in rows:
+        lines.append(
+            f"| {s.name} | {s.n} | {s.mean_mm:.2f} | {s.std_mm:.2f} | {s.max_mm:.2f} | "
+            f"{s.mean_pct:.3f} | {s.std_pct:.3f} | {s.max_pct:.3f} |"
+        )
+    return lines
+
+
+def report_markdown(report: EvalReport) -> str:
+    """The human-readable report."""
+    tip, tip_train = report.tip_stats(), report.tip_stats(train=True)
+    lines = [
+        f"# Evaluation of {report.run}",
+        "",
+        f"- dataset: `{report.dataset}`, split `{report.split}` ({len(report.frames)} frames)",
+        f"- tip ({report.tip}): mean {tip.mean_mm:.2f} mm ({tip.mean_pct:.3f} % of the robot "
+        f"length), max {tip.max_mm:.2f} mm ({tip.max_pct:.3f} %)",
+        f"- training split: mean tip error {tip_train.mean_mm:.2f} mm; overfit ratio "
+        f"(split / train) {report.overfit_ratio:.2f}",
+        "",
+        f"## Split `{report.split}`",
+        "",
+        *_md_table(report.stats),
+        "",
+        "## Training split",
+        "",
+        *_md_table(report.train_stats),
+        "",
+        "![predicted and true key points](keypoints_3d.png)",
+        "",
+        "![error distribution](errors.png)",
+        "",
+    ]
+    return "\n".join(lines)
+
+
+def predictions_csv(report: EvalReport, names: Sequence[str]) -> str:
+    """frame, then predicted and true coordinates of every key point (metres)."""
+    buf = io.StringIO()
+    writer = csv.writer(buf, lineterminator="\n")
+    header = ["frame"]
+    for n in names:
+        header += [f"{n}_{a}_pred" for a in "xyz"] + [f"{n}_{a}_true" for a in "xyz"]
+    writer.writerow(header)
+    for f, p, t in zip(report.frames, report.predicted, report.truth):
+        row: list = [int(f)]
+        for k in range(len(names)):
+            row += [repr(float(v)) for v in p[k]] + [repr(float(v)) for v in t[k]]
+        writer.writerow(row)
+    return buf.getvalue()
+
+
+def write_report(report: EvalReport, out_dir: Path) -> None:
+    """report.md, report.csv, report.json, predictions.csv, keypoints_3d.png, errors.png."""
+    out_dir.mkdir(parents=True, exist_ok=True)
+    names = [s.name for s in report.stats]
+    atomic_write_text(out_dir / "report.md", report_markdown(report))
+    atomic_write_text(out_dir / "report.csv", report_csv(report))
+    atomic_write_text(out_dir / "report.json", json.dumps(report.to_dict(), indent=2) + "\n")
+    atomic_write_text(out_dir / "predictions.csv", predictions_csv(report, names))
+    plot_keypoints_3d(report, names, out_dir / "keypoints_3d.png")
+    plot_errors(report, names, out_dir / "errors.png")
+
+
+def save_figure(fig, path: Path) -> None:
+    """Save a matplotlib figure atomically (temporary file + rename) and close it."""
+    import matplotlib.pyplot as plt
+
+    tmp = path.with_name(f".{path.stem}.tmp{path.suffix}")
+    fig.savefig(tmp, dpi=120, bbox_inches="tight")
+    plt.close(fig)
+    os.replace(tmp, path)
+
+
+def plot_keypoints_3d(report: EvalReport, names: Sequence[str], path: Path) -> None:
+    """Predicted against true key points in 3D, one colour per key point (paper Figure 4)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig = plt.figure(figsize=(7, 6))
+    ax = fig.add_subplot(projection="3d")
+    colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    for k, name in enumerate(names):
+        c = colors[k % len(colors)]
+        t, p = report.truth[:, k] * 1000, report.predicted[:, k] * 1000
+        ax.scatter(*t.T, s=6, color=c, alpha=0.35, marker="o", label=f"{name} true")
+        ax.scatter(*p.T, s=6, color=c, alpha=0.9, marker="x", label=f"{name} predicted")
+    ax.set_xlabel("x (mm)")
+    ax.set_ylabel("y (mm)")
+    ax.set_zlabel("z (mm)")
+    ax.set_title(f"key points, split {report.split} ({len(report.frames)} frames)")
+    ax.legend(fontsize=7, loc="upper left", ncol=2)
+    save_figure(fig, path)
+
+
+def plot_errors(report: EvalReport, names: Sequence[str], path: Path) -> None:
+    """Error distribution per key point (histograms, mm)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    errors = keypoint_errors_m(report.predicted, report.truth) * 1000
+    fig, axes = plt.subplots(1, len(names), figsize=(4 * len(names), 3.2), squeeze=False)
+    for k, (ax, name) in enumerate(zip(axes[0], names)):
+        e = errors[:, k][np.isfinite(errors[:, k])]
+        ax.hist(e, bins=40, color="tab:blue")
+        ax.axvline(e.mean() if len(e) else 0, color="tab:red", label="mean")
+        ax.set_title(name)
+        ax.set_xlabel("error (mm)")
+        ax.legend(fontsize=7)
+    axes[0][0].set_ylabel("frames")
+    fig.suptitle(f"key point error, split {report.split}")
+    save_figure(fig, path)
+
+
+def read_metrics(path: str | os.PathLike) -> dict[str, np.ndarray]:
+    """A run's metrics.csv as ``{column: (E,) float}``."""
+    with open(path, newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    if not rows:
+        raise ValueError(f"{path}: no epoch recorded")
+    return {k: np.array([float(r[k]) for r in rows]) for k in rows[0]}
+
+
+def plot_learning_curve(metrics_csv: str | os.PathLike, path: Path) -> None:
+    """Training and validation loss, and validation tip error, against the epoch."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    m = read_metrics(metrics_csv)
+    fig, (ax_loss, ax_tip) = plt.subplots(1, 2, figsize=(10, 3.6))
+    ax_loss.semilogy(m["epoch"], m["train_loss"], label="train loss")
+    ax_loss.semilogy(m["epoch"], m["val_loss"], label="validation loss")
+    ax_loss.set_xlabel("epoch")
+    ax_loss.set_ylabel("loss (standardised targets)")
+    ax_loss.legend()
+    ax_loss.grid(alpha=0.3, which="both")
+    ax_tip.semilogy(m["epoch"], m["val_tip_error_mm"], label="mean")
+    ax_tip.semilogy(m["epoch"], m["val_tip_error_max_mm"], label="max", alpha=0.6)
+    ax_tip.set_xlabel("epoch")
+    ax_tip.set_ylabel("validation tip error (mm)")
+    ax_tip.legend()
+    ax_tip.grid(alpha=0.3, which="both")
+    minutes = m["elapsed_s"][-1] / 60
+    fig.suptitle(f"learning curve: {len(m['epoch'])} epochs, {minutes:.1f} min of training")
+    save_figure(fig, path)

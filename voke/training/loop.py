@@ -1,0 +1,496 @@
+"""The training loop: one process, or several under torchrun with DistributedDataParallel.
+
+Determinism: the weights come from ``seed``; the batch order of epoch e is a permutation drawn
+from ``(seed, e)``, and torch's generator (dropout) is reseeded from ``(seed, e, rank)`` at the
+start of every epoch. So a run resumed from its last checkpoint (weights, optimizer and
+scheduler state, epoch, early-stopping state) repeats exactly what the uninterrupted run would
+have done: the random state at an epoch start is a function of the epoch, not of the history.
+On the CPU ``torch.use_deterministic_algorithms(True)`` is on.
+
+Distributed: ``torchrun --nproc-per-node N -m voke train ...`` starts N processes; each takes
+every N-th frame of every batch (``batch_size`` is the global batch), gradients are averaged by
+DDP, validation sums are all-reduced, and rank 0 writes the run folder. The backend is NCCL on
+GPUs and gloo on the CPU.
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import io
+import json
+import math
+import os
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.distributed as dist
+import yaml
+from torch import nn
+from tqdm import tqdm
+
+from voke.config import (
+    RigConfig,
+    TrainConfig,
+    atomic_write_text,
+    config_to_dict,
+    dump_config,
+    load_config,
+)
+from voke.data.dataset import Dataset, read_dataset
+from voke.nets import build_net, count_parameters
+from voke.preprocess import rig_crops
+from voke.shapes.points import keypoint_errors_m
+from voke.training.masks import load_or_compute_masks, unpack_masks
+from voke.training.run import RUN_FORMAT, atomic_torch_save, write_json
+from voke.training.splits import resolve_split, split_indices
+from voke.training.targets import TargetCodec, raw_targets, target_names, tip_index
+
+METRIC_COLUMNS = (
+    "epoch",
+    "lr",
+    "train_loss",
+    "val_loss",
+    "val_tip_error_mm",
+    "val_tip_error_max_mm",
+    "epoch_time_s",
+    "elapsed_s",
+)
+#: TrainConfig fields that ``--resume`` may change (to extend or shorten the run).
+RESUMABLE_CHANGES = ("max_epochs", "time_budget_min", "early_stopping_patience")
+
+
+@dataclass(frozen=True)
+class TrainResult:
+    """What a finished (or stopped) training did.
+
+    Attributes:
+        run_dir: the run folder.
+        epochs: epochs done in total.
+        best_epoch: epoch with the lowest validation loss (1-based; 0 when none).
+        best_val_loss: that loss (standardised units), or NaN.
+        stop_reason: ``max_epochs``, ``early_stopping`` or ``time_budget``.
+        elapsed_s: training time over all sessions, seconds.
+        history: one dict per epoch with :data:`METRIC_COLUMNS`.
+    """
+
+    run_dir: Path
+    epochs: int
+    best_epoch: int
+    best_val_loss: float
+    stop_reason: str
+    elapsed_s: float
+    history: list[dict]
+
+
+@dataclass(frozen=True)
+class _Dist:
+    rank: int
+    world: int
+    device: torch.device
+
+    @property
+    def main(self) -> bool:
+        return self.rank == 0
+
+
+def _setup_distributed() -> _Dist:
+    world = int(os.environ.get("WORLD_SIZE", "1"))
+    if world > 1 and not dist.is_initialized():
+        dist.init_process_group("nccl" if torch.cuda.is_available() else "gloo")
+    rank = dist.get_rank() if world > 1 else 0
+    if torch.cuda.is_available():
+        local = int(os.environ.get("LOCAL_RANK", "0"))
+        torch.cuda.set_device(local)
+        device = torch.device("cuda", local)
+    else:
+        device = torch.device("cpu")
+        local_world = int(os.environ.get("LOCAL_WORLD_SIZE", str(world)))
+        if local_world > 1:
+            torch.set_num_threads(max(1, (os.cpu_count() or 1) // local_world))
+    return _Dist(rank, world, device)
+
+
+def _all_reduce(values: Sequence[float], d: _Dist) -> np.ndarray:
+    t = torch.tensor(list(values), dtype=torch.float64, device=d.device)
+    if d.world > 1:
+        dist.all_reduce(t)
+    return t.cpu().numpy()
+
+
+def _broadcast_flag(flag: bool, d: _Dist) -> bool:
+    t = torch.tensor([1.0 if flag else 0.0], device=d.device)
+    if d.world > 1:
+        dist.broadcast(t, src=0)
+    return bool(t.item())
+
+
+def _barrier(d: _Dist) -> None:
+    if d.world > 1:
+        dist.barrier()
+
+
+def _epoch_seed(seed: int, epoch: int, rank: int = 0) -> int:
+    return int(np.random.SeedSequence([seed, epoch, rank]).generate_state(1)[0])
+
+
+def _batches(train_idx: np.ndarray, batch_size: int, seed: int, epoch: int) -> list[np.ndarray]:
+    """The epoch's batches (global) of training frame indices, in a seeded random order."""
+    order = np.random.default_rng([seed, epoch]).permutation(train_idx)
+    return [order[i : i + batch_size] for i in range(0, len(order), batch_size)]
+
+
+def _to_input(packed: np.ndarray, size: int, device: torch.device) -> torch.Tensor:
+    return torch.from_numpy(unpack_masks(packed, size)).to(device=device, dtype=torch.float32)
+
+
+def _loss_fn(name: str) -> nn.Module:
+    return nn.L1Loss() if name == "l1" else nn.MSELoss()
+
+
+def _prepare_run_dir(out: Path, resume: bool) -> None:
+    if resume:
+        if not (out / "last.pt").is_file():
+            raise FileNotFoundError(
+                f"{out / 'last.pt'}: not found; nothing to resume (start without --resume)"
+            )
+    elif out.exists() and (not out.is_dir() or any(out.iterdir())):
+        raise ValueError(
+            f"{out}: already exists and is not empty; choose a new --out or add --resume"
+        )
+
+
+def check_resume_config(saved: TrainConfig, asked: TrainConfig) -> None:
+    """Raise ValueError when ``asked`` differs from the run's config beyond
+    :data:`RESUMABLE_CHANGES`."""
+    a, b = config_to_dict(saved), config_to_dict(asked)
+    changed = sorted(k for k in a if a[k] != b[k] and k not in RESUMABLE_CHANGES)
+    if changed:
+        raise ValueError(
+            f"--resume: the config differs from the run's train.yaml in {changed}; only "
+            f"{list(RESUMABLE_CHANGES)} may change when resuming"
+        )
+
+
+def _write_metrics(path: Path, history: list[dict]) -> None:
+    buf = io.StringIO()
+    writer = csv.DictWriter(buf, fieldnames=METRIC_COLUMNS, lineterminator="\n")
+    writer.writeheader()
+    for row in history:
+        writer.writerow({k: row[k] for k in METRIC_COLUMNS})
+    atomic_write_text(path, buf.getvalue())
+
+
+def _write_run_files(
+    out: Path,
+    dataset: Dataset,
+    cfg: TrainConfig,
+    rig: RigConfig | None,
+    codec: TargetCodec,
+    splits: dict[str, np.ndarray],
+    net: nn.Module,
+    d: _Dist,
+) -> None:
+    out.mkdir(parents=True, exist_ok=True)
+    meta = {
+        "format": RUN_FORMAT,
+        "dataset": str(dataset.root.resolve()),
+        "dataset_name": dataset.meta.name,
+        "cameras": list(dataset.meta.cameras),
+        "net": cfg.net,
+        "output_size": codec.size,
+        "target": cfg.target,
+        "created": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+        "torch": str(torch.__version__),
+        "world_size": d.world,
+        "device": d.device.type,
+    }
+    atomic_write_text(out / "run.yaml", yaml.safe_dump(meta, sort_keys=False))
+    dump_config(cfg, out / "train.yaml")
+    dump_config(cfg.preprocess, out / "preprocess.yaml")
+    dump_config(dataset.meta.robot, out / "robot.yaml")
+    if rig is not None:
+        dump_config(rig, out / "rig.yaml")
+    network = {
+        "name": cfg.net,
+        "output_size": codec.size,
+        "dropout": cfg.dropout,
+        "in_channels": len(dataset.meta.cameras),
+        "parameters": count_parameters(net),
+    }
+    atomic_write_text(out / "network.yaml", yaml.safe_dump(network, sort_keys=False))
+    write_json(
+        out / "targets.json",
+        {**codec.to_dict(), "names": target_names(cfg.target, dataset.meta.robot)},
+    )
+    write_json(out / "splits.json", {k: dataset.frame[v].tolist() for k, v in splits.items()})
+
+
+def _usable_splits(
+    dataset: Dataset, cfg: TrainConfig, targets: np.ndarray
+) -> dict[str, np.ndarray]:
+    """Split indices, without frames whose targets are incomplete (NaN)."""
+    split = resolve_split(
+        dataset.time_s, dataset.split, cfg.train_fraction, cfg.val_fraction, cfg.split_blocks
+    )
+    complete = np.isfinite(targets).all(axis=1)
+    return {k: v[complete[v]] for k, v in split_indices(split).items()}
+
+
+@torch.no_grad()
+def _validate(
+    net: nn.Module,
+    packed: np.ndarray,
+    encoded: np.ndarray,
+    truth_kp: np.ndarray,
+    val_idx: np.ndarray,
+    codec: TargetCodec,
+    dataset: Dataset,
+    cfg: TrainConfig,
+    d: _Dist,
+) -> tuple[float, float, float]:
+    """(validation loss, mean tip error mm, max tip error mm) over all ranks' shards."""
+    mine = val_idx[d.rank :: d.world]
+    net.eval()
+    loss_sum, tip_sum, tip_max, count = 0.0, 0.0, 0.0, 0
+    tip = tip_index(dataset.meta.robot)
+    size = cfg.preprocess.output_size
+    for start in range(0, len(mine), 128):
+        idx = mine[start : start + 128]
+        out = net(_to_input(packed[idx], size, d.device)).cpu()
+        y = torch.from_numpy(encoded[idx])
+        if cfg.loss == "l1":
+            loss_sum += (out - y).abs().sum().item()
+        else:
+            loss_sum += ((out - y) ** 2).sum().item()
+        pred = codec.keypoints(out.numpy(), dataset.meta.robot)
+        err = keypoint_errors_m(pred[:, tip], truth_kp[idx, tip]) * 1000
+        tip_sum += float(np.nansum(err))
+        tip_max = max(tip_max, float(np.nanmax(err, initial=0.0)))
+        count += int(np.isfinite(err).sum())
+    loss_total, tip_total, n = _all_reduce([loss_sum, tip_sum, count], d)
+    if d.world > 1:
+        t = torch.tensor([tip_max], dtype=torch.float64, device=d.device)
+        dist.all_reduce(t, op=dist.ReduceOp.MAX)
+        tip_max = t.item()
+    n_values = len(val_idx) * codec.size
+    return loss_total / n_values, tip_total / max(n, 1), tip_max
+
+
+def train(
+    dataset_root: str | os.PathLike,
+    cfg: TrainConfig,
+    out: str | os.PathLike,
+    rig: RigConfig | None = None,
+    resume: bool = False,
+    cache_dir: str | os.PathLike | None = None,
+    progress: bool = True,
+) -> TrainResult:
+    """Train a network on a dataset and write the run folder (see :mod:`voke.training.run`).
+
+    Args:
+        dataset_root: a VOKE dataset (format v1).
+        cfg: the recipe. With ``resume`` it must equal the run's train.yaml except for
+            :data:`RESUMABLE_CHANGES`.
+        out: the run folder: new (or empty), or an existing run with ``resume``.
+        rig: cameras with crop boxes (default: the dataset's rig; with ``resume``: the run's).
+        resume: continue the run in ``out`` from its last finished epoch.
+        cache_dir: where masks are cached (default ``DATASET/.cache``).
+        progress: show progress bars (rank 0 only).
+
+    Returns:
+        What was done; the weights are in ``out/best.pt`` and ``out/last.pt``.
+    """
+    out = Path(out)
+    d = _setup_distributed()
+    if d.main:
+        _prepare_run_dir(out, resume)
+    _barrier(d)
+    dataset = read_dataset(dataset_root)
+    if resume:
+        check_resume_config(load_config(out / "train.yaml", TrainConfig), cfg)
+        rig = load_config(out / "rig.yaml", RigConfig) if (out / "rig.yaml").is_file() else None
+    elif rig is None:
+        rig = dataset.meta.rig
+    if cfg.batch_size < d.world:
+        raise ValueError(f"batch_size {cfg.batch_size} is smaller than the {d.world} processes")
+    use_cpu_determinism = d.device.type == "cpu"
+    torch.use_deterministic_algorithms(use_cpu_determinism)
+
+    crops = rig_crops(rig, dataset.meta.cameras)
+    if d.main:
+        packed = load_or_compute_masks(dataset, cfg.preprocess, crops, cache_dir, progress)
+    _barrier(d)
+    if not d.main:
+        packed = load_or_compute_masks(dataset, cfg.preprocess, crops, cache_dir, False)
+
+    targets = raw_targets(cfg.target, dataset.keypoints, dataset.pcc)
+    splits = _usable_splits(dataset, cfg, targets)
+    if len(splits["train"]) == 0:
+        raise ValueError(f"{dataset.root}: no training frame with complete ground truth")
+    if resume:
+        codec = TargetCodec.from_dict(json.loads((out / "targets.json").read_text()))
+    else:
+        codec = TargetCodec.fit(cfg.target, targets[splits["train"]])
+    encoded = codec.encode(np.nan_to_num(targets))
+
+    torch.manual_seed(cfg.seed)
+    net = build_net(
+        cfg.net,
+        codec.size,
+        cfg.dropout,
+        in_channels=len(dataset.meta.cameras),
+        input_size=cfg.preprocess.output_size,
+    )
+    net.to(d.device)
+    optimizer = torch.optim.AdamW(net.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+    scheduler = torch.optim.lr_scheduler.StepLR(optimizer, cfg.lr_halve_every_epochs, gamma=0.5)
+    state = {"epoch": 0, "best_val_loss": math.inf, "best_epoch": 0, "bad_epochs": 0}
+    history: list[dict] = []
+    elapsed_before = 0.0
+    if resume:
+        ckpt = torch.load(out / "last.pt", map_location=d.device, weights_only=True)
+        net.load_state_dict(ckpt["model"])
+        optimizer.load_state_dict(ckpt["optimizer"])
+        scheduler.load_state_dict(ckpt["scheduler"])
+        state = ckpt["state"]
+        history = ckpt["history"]
+        elapsed_before = ckpt["elapsed_s"]
+    if d.main:
+        if resume:
+            dump_config(cfg, out / "train.yaml")
+        else:
+            _write_run_files(out, dataset, cfg, rig, codec, splits, net, d)
+    model = nn.parallel.DistributedDataParallel(net) if d.world > 1 else net
+
+    loss_fn = _loss_fn(cfg.loss)
+    size = cfg.preprocess.output_size
+    start_time = time.perf_counter()
+    stop_reason = "max_epochs"
+    last_epoch_s = 0.0
+    for epoch in range(state["epoch"] + 1, cfg.max_epochs + 1):
+        elapsed = elapsed_before + time.perf_counter() - start_time
+        budget = cfg.time_budget_min
+        over_budget = budget is not None and elapsed + last_epoch_s > budget * 60
+        if _broadcast_flag(over_budget, d):
+            stop_reason = "time_budget"
+            break
+        epoch_start = time.perf_counter()
+        torch.manual_seed(_epoch_seed(cfg.seed, epoch, d.rank))
+        model.train()
+        batches = _batches(splits["train"], cfg.batch_size, cfg.seed, epoch)
+        shards = [np.array_split(b, d.world)[d.rank] for b in batches]
+        shards = [s for s, b in zip(shards, batches) if len(b) >= d.world]
+        bar = tqdm(
+            shards,
+            desc=f"epoch {epoch}/{cfg.max_epochs}",
+            unit="batch",
+            disable=not (progress and d.main),
+            leave=True,
+        )
+        loss_sum, loss_count = 0.0, 0
+        for idx in bar:
+            x = _to_input(packed[idx], size, d.device)
+            y = torch.from_numpy(encoded[idx]).to(d.device)
+            loss = loss_fn(model(x), y)
+            optimizer.zero_grad(set_to_none=True)
+            loss.backward()
+            optimizer.step()
+            loss_sum += loss.item() * len(idx)
+            loss_count += len(idx)
+            bar.set_postfix(loss=f"{loss_sum / loss_count:.4f}")
+        lr = optimizer.param_groups[0]["lr"]
+        scheduler.step()
+        total, count = _all_reduce([loss_sum, loss_count], d)
+        train_loss = total / max(count, 1)
+        if len(splits["val"]):
+            val_loss, tip_mm, tip_max_mm = _validate(
+                net, packed, encoded, dataset.keypoints, splits["val"], codec, dataset, cfg, d
+            )
+        else:
+            val_loss, tip_mm, tip_max_mm = train_loss, math.nan, math.nan
+        bar.set_postfix(loss=f"{train_loss:.4f}", val_tip_mm=f"{tip_mm:.2f}")
+        bar.close()
+        last_epoch_s = time.perf_counter() - epoch_start
+        row = {
+            "epoch": epoch,
+            "lr": float(lr),
+            "train_loss": float(train_loss),
+            "val_loss": float(val_loss),
+            "val_tip_error_mm": float(tip_mm),
+            "val_tip_error_max_mm": float(tip_max_mm),
+            "epoch_time_s": round(last_epoch_s, 3),
+            "elapsed_s": round(elapsed_before + time.perf_counter() - start_time, 3),
+        }
+        history.append(row)
+        improved = val_loss < state["best_val_loss"]
+        if improved:
+            state.update(best_val_loss=val_loss, best_epoch=epoch, bad_epochs=0)
+        else:
+            state["bad_epochs"] += 1
+        state["epoch"] = epoch
+        if d.main:
+            if improved:
+                atomic_torch_save({"model": net.state_dict(), "epoch": epoch}, out / "best.pt")
+            _write_checkpoint(out, net, optimizer, scheduler, state, history, row["elapsed_s"])
+            _write_metrics(out / "metrics.csv", history)
+        _barrier(d)
+        patience = cfg.early_stopping_patience
+        if patience and state["bad_epochs"] >= patience:
+            stop_reason = "early_stopping"
+            break
+    elapsed_total = elapsed_before + time.perf_counter() - start_time
+    if d.world > 1:
+        dist.destroy_process_group()
+    return TrainResult(
+        out,
+        state["epoch"],
+        state["best_epoch"],
+        state["best_val_loss"],
+        stop_reason,
+        elapsed_total,
+        history,
+    )
+
+
+def _write_checkpoint(
+    out: Path,
+    net: nn.Module,
+    optimizer: torch.optim.Optimizer,
+    scheduler: torch.optim.lr_scheduler.LRScheduler,
+    state: dict,
+    history: list[dict],
+    elapsed_s: float,
+) -> None:
+    atomic_torch_save(
+        {
+            "model": net.state_dict(),
+            "optimizer": optimizer.state_dict(),
+            "scheduler": scheduler.state_dict(),
+            "state": dict(state),
+            "history": list(history),
+            "elapsed_s": elapsed_s,
+        },
+        out / "last.pt",
+    )
+
+
+def apply_overrides(
+    cfg: TrainConfig,
+    epochs: int | None = None,
+    batch_size: int | None = None,
+    time_budget_min: float | None = None,
+) -> TrainConfig:
+    """``cfg`` with the command line's ``--epochs``, ``--batch-size``, ``--time-budget-min``."""
+    changes = {}
+    if epochs is not None:
+        changes["max_epochs"] = epochs
+    if batch_size is not None:
+        changes["batch_size"] = batch_size
+    if time_budget_min is not None:
+        changes["time_budget_min"] = time_budget_min
+    return dataclasses.replace(cfg, **changes)

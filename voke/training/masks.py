@@ -1,0 +1,113 @@
+"""Preprocessed masks of a whole dataset, computed once and cached next to it, bit-packed.
+
+The cache file ``<cache dir>/masks-<key>.npz`` (default cache dir: ``DATASET/.cache``) holds
+``packed``: (N, C, S, S/8) uint8 (``np.packbits`` along the last axis) and ``frame``: (N,). The
+key hashes everything the masks depend on: the preprocessing config, the crop boxes, the camera
+order and the bytes of frames.csv; so a changed config or dataset gets a new file and an old one
+is never reused by mistake. Files are written through a temporary file and a rename.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import tempfile
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from voke.config import CropConfig, PreprocessConfig, config_to_dict
+from voke.data.dataset import Dataset
+from voke.preprocess import preprocess_pair
+
+CACHE_DIRNAME = ".cache"
+
+
+def cache_key(dataset: Dataset, cfg: PreprocessConfig, crops: Sequence[CropConfig | None]) -> str:
+    """A 16-hex-digit hash of the preprocessing config, crops, cameras and frames.csv."""
+    h = hashlib.sha256()
+    description = {
+        "preprocess": config_to_dict(cfg),
+        "crops": [None if c is None else config_to_dict(c) for c in crops],
+        "cameras": list(dataset.meta.cameras),
+    }
+    h.update(json.dumps(description, sort_keys=True).encode())
+    h.update((dataset.root / "frames.csv").read_bytes())
+    return h.hexdigest()[:16]
+
+
+def cache_path(
+    dataset: Dataset,
+    cfg: PreprocessConfig,
+    crops: Sequence[CropConfig | None],
+    cache_dir: str | os.PathLike | None = None,
+) -> Path:
+    """Where the masks of ``dataset`` under ``cfg`` and ``crops`` are cached."""
+    folder = Path(cache_dir) if cache_dir is not None else dataset.root / CACHE_DIRNAME
+    return folder / f"masks-{cache_key(dataset, cfg, crops)}.npz"
+
+
+def compute_masks(
+    dataset: Dataset,
+    cfg: PreprocessConfig,
+    crops: Sequence[CropConfig | None],
+    indices: Sequence[int] | None = None,
+    progress: bool = True,
+) -> np.ndarray:
+    """Preprocess frames of ``dataset``; returns packed masks (M, C, S, S/8) uint8.
+
+    Args:
+        dataset: the dataset.
+        cfg: the pipeline's parameters.
+        crops: one crop box (or None) per dataset camera.
+        indices: frames to do (default: all).
+        progress: show a progress bar.
+    """
+    indices = range(len(dataset)) if indices is None else indices
+    cams = dataset.meta.cameras
+    out = np.empty((len(indices), len(cams), cfg.output_size, (cfg.output_size + 7) // 8), np.uint8)
+    for j, i in enumerate(tqdm(indices, desc="masks", unit="frame", disable=not progress)):
+        pair = preprocess_pair([dataset.load_image(c, i) for c in cams], crops, cfg)
+        out[j] = np.packbits(pair, axis=-1)
+    return out
+
+
+def load_or_compute_masks(
+    dataset: Dataset,
+    cfg: PreprocessConfig,
+    crops: Sequence[CropConfig | None],
+    cache_dir: str | os.PathLike | None = None,
+    progress: bool = True,
+) -> np.ndarray:
+    """The packed masks (N, C, S, S/8) of every frame, from the cache or computed and cached."""
+    path = cache_path(dataset, cfg, crops, cache_dir)
+    if path.is_file():
+        with np.load(path) as data:
+            packed = data["packed"]
+            if np.array_equal(data["frame"], dataset.frame):
+                return packed
+    packed = compute_masks(dataset, cfg, crops, progress=progress)
+    _atomic_savez(path, packed=packed, frame=dataset.frame)
+    return packed
+
+
+def unpack_masks(packed: np.ndarray, size: int) -> np.ndarray:
+    """(..., S, ceil(S/8)) packed -> (..., S, S) uint8 0/1."""
+    return np.unpackbits(packed, axis=-1, count=size)
+
+
+def _atomic_savez(path: Path, **arrays: np.ndarray) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.stem}.", suffix=".tmp.npz")
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            np.savez_compressed(fh, **arrays)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise

@@ -1,0 +1,168 @@
+"""The run folder written by ``voke train`` and the loader used by evaluation and the live engine.
+
+::
+
+    runs/NAME/
+      run.yaml          format voke-run/1, dataset, cameras, network name and output size,
+                        target kind, versions, world size
+      train.yaml        the resolved TrainConfig (with its preprocess section)
+      preprocess.yaml   the resolved PreprocessConfig (same as train.yaml's, for readers)
+      network.yaml      name, output_size, dropout, in_channels, parameters
+      robot.yaml        the robot (key point names and arc lengths, section lengths)
+      rig.yaml          the cameras with the crop boxes the masks were made with
+      targets.json      target kind, names, training mean and std
+      splits.json       frame numbers of the train / val / test splits
+      metrics.csv       one row per epoch
+      best.pt           weights with the lowest validation loss (state dict)
+      last.pt           the full checkpoint of the last finished epoch (for --resume)
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+import yaml
+
+from voke.config import (
+    CropConfig,
+    PreprocessConfig,
+    RigConfig,
+    RobotConfig,
+    TrainConfig,
+    atomic_write_text,
+    load_config,
+)
+from voke.nets import build_net
+from voke.preprocess import preprocess_pair, rig_crops
+from voke.training.targets import TargetCodec
+
+RUN_FORMAT = "voke-run/1"
+
+
+def write_json(path: str | os.PathLike, data: object) -> None:
+    """Write JSON atomically."""
+    atomic_write_text(path, json.dumps(data, indent=2) + "\n")
+
+
+def atomic_torch_save(obj: object, path: str | os.PathLike) -> None:
+    """``torch.save`` through a temporary file and a rename."""
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.tmp")
+    try:
+        torch.save(obj, tmp)
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+
+
+def read_run_meta(run_dir: str | os.PathLike) -> dict:
+    """run.yaml as a dict; FileNotFoundError / ValueError when ``run_dir`` is no run."""
+    path = Path(run_dir) / "run.yaml"
+    if not path.is_file():
+        raise FileNotFoundError(f"{path}: not found (is {run_dir} a run folder of 'voke train'?)")
+    meta = yaml.safe_load(path.read_text())
+    if not isinstance(meta, dict) or meta.get("format") != RUN_FORMAT:
+        raise ValueError(f"{path}: expected format {RUN_FORMAT!r}, got {meta!r:.80}")
+    return meta
+
+
+@dataclass
+class LoadedRun:
+    """A trained run, ready to predict.
+
+    Attributes:
+        path: the run folder.
+        meta: run.yaml.
+        net: the network in eval mode (CPU), best weights by default.
+        codec: target kind and training statistics.
+        train_cfg: the training config.
+        preprocess: the preprocessing config the network was trained with.
+        robot: the robot.
+        rig: the cameras with the crop boxes used.
+        cameras: camera names in input-channel order.
+        crops: one crop box (or None) per camera, same order.
+    """
+
+    path: Path
+    meta: dict
+    net: torch.nn.Module
+    codec: TargetCodec
+    train_cfg: TrainConfig
+    preprocess: PreprocessConfig
+    robot: RobotConfig
+    rig: RigConfig | None
+    cameras: tuple[str, ...]
+    crops: list[CropConfig | None]
+
+    @property
+    def kind(self) -> str:
+        return self.codec.kind
+
+    def masks(self, images: list[np.ndarray]) -> np.ndarray:
+        """The network input (C, S, S) bool from one raw RGB image per camera (run's order)."""
+        return preprocess_pair(images, self.crops, self.preprocess)
+
+    @torch.no_grad()
+    def predict_outputs(self, masks: np.ndarray) -> np.ndarray:
+        """Raw network outputs (B, D) for masks (B, C, S, S) (bool or 0/1)."""
+        x = torch.from_numpy(np.ascontiguousarray(masks, dtype=np.float32))
+        return self.net(x).numpy()
+
+    def predict_keypoints(self, masks: np.ndarray) -> np.ndarray:
+        """Key points in metres, base frame: (C, S, S) -> (K, 3), or (B, C, S, S) -> (B, K, 3)."""
+        masks = np.asarray(masks)
+        single = masks.ndim == 3
+        batch = masks[None] if single else masks
+        points = self.codec.keypoints(self.predict_outputs(batch), self.robot)
+        return points[0] if single else points
+
+
+def load_run(run_dir: str | os.PathLike, weights: str = "best", device: str = "cpu") -> LoadedRun:
+    """Load a run folder for prediction.
+
+    Args:
+        run_dir: the folder ``voke train --out`` wrote.
+        weights: ``best`` (lowest validation loss) or ``last``.
+        device: torch device for the network.
+    """
+    run_dir = Path(run_dir)
+    meta = read_run_meta(run_dir)
+    train_cfg = load_config(run_dir / "train.yaml", TrainConfig)
+    robot = load_config(run_dir / "robot.yaml", RobotConfig)
+    rig_path = run_dir / "rig.yaml"
+    rig = load_config(rig_path, RigConfig) if rig_path.is_file() else None
+    codec = TargetCodec.from_dict(json.loads((run_dir / "targets.json").read_text()))
+    net = build_net(
+        meta["net"],
+        meta["output_size"],
+        train_cfg.dropout,
+        in_channels=len(meta["cameras"]),
+        input_size=train_cfg.preprocess.output_size,
+    )
+    if weights not in ("best", "last"):
+        raise ValueError(f"weights must be 'best' or 'last', got {weights!r}")
+    path = run_dir / f"{weights}.pt"
+    if not path.is_file():
+        raise FileNotFoundError(f"{path}: not found (has the run finished an epoch?)")
+    state = torch.load(path, map_location=device, weights_only=True)
+    net.load_state_dict(state["model"])
+    net.to(device).eval()
+    cameras = tuple(meta["cameras"])
+    return LoadedRun(
+        run_dir,
+        meta,
+        net,
+        codec,
+        train_cfg,
+        train_cfg.preprocess,
+        robot,
+        rig,
+        cameras,
+        rig_crops(rig, cameras),
+    )
