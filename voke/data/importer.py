@@ -508,7 +508,7 @@ def import_dataset(
         rig=rig,
     )
     rows = np.flatnonzero(inside)
-    residual = np.nanmax(np.where(np.isfinite(fit.end_error_m), fit.end_error_m, np.nan), axis=1)
+    residual = np.where(fit.valid, np.max(np.nan_to_num(fit.end_error_m, nan=0.0), axis=1), np.nan)
     with DatasetWriter(
         out,
         meta,

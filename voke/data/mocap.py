@@ -167,6 +167,9 @@ class MocapRecording:
         w = (times_s - t[left]) / (t[right] - t[left])
         inside = (times_s >= t[0]) & (times_s <= t[-1])
         w = np.where(inside, np.clip(w, 0.0, 1.0), np.nan)
+        # A query on a sample takes that sample alone (its missing neighbour does not matter).
+        left = np.where(w == 1.0, right, left)
+        right = np.where(w == 0.0, left, right)
         markers = (1 - w)[:, None, None] * self.markers_m[left] + w[:, None, None] * (
             self.markers_m[right]
         )

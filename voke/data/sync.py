@@ -93,7 +93,10 @@ def _interp_points(t: np.ndarray, points: np.ndarray, query: np.ndarray) -> np.n
     right = np.clip(np.searchsorted(t, query, side="right"), 1, len(t) - 1)
     left = right - 1
     w = (query - t[left]) / (t[right] - t[left])
-    w = np.where((query >= t[0]) & (query <= t[-1]), w, np.nan)[..., None, None]
+    w = np.where((query >= t[0]) & (query <= t[-1]), w, np.nan)
+    left = np.where(w == 1.0, right, left)  # a query on a sample takes that sample alone
+    right = np.where(w == 0.0, left, right)
+    w = w[..., None, None]
     return (1 - w) * points[left] + w * points[right]
 
 
