@@ -1,0 +1,759 @@
+"""The ``voke-align`` command: AprilTag detection, the printable board, intrinsic calibration,
+and saving and checking reference camera poses.
+
+Each subcommand is added by an ``_add_<name>`` function listed in :data:`SUBCOMMANDS` (the web
+app adds ``serve`` the same way). Heavy modules are imported inside the handlers.
+
+Exit status: 0 success (``check``: every camera aligned), 1 a check that ran and found problems
+(``check``: some camera not aligned; ``detect``: no tag found), 2 bad input or an error (no tag
+visible, unknown camera, unreadable or edited reference ...).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import sys
+import time
+from collections.abc import Callable, Sequence
+from pathlib import Path
+
+from voke.cli import CommandError
+
+EXIT_OK, EXIT_PROBLEMS, EXIT_BAD_INPUT = 0, 1, 2
+
+DEFAULT_FRAMES = 10
+
+
+def _warn(text: str) -> None:
+    print(f"voke-align: warning: {text}", file=sys.stderr)
+
+
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text}")
+    return value
+
+
+def _positive_float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a positive number, got {text!r}") from None
+    if not value > 0:
+        raise argparse.ArgumentTypeError(f"expected a positive number, got {text}")
+    return value
+
+
+# --------------------------------------------------------------------------------------------
+# voke-align detect
+# --------------------------------------------------------------------------------------------
+
+
+def _cmd_detect(args: argparse.Namespace) -> int:
+    from voke_align.tags import (
+        DetectorSettings,
+        detect_tags,
+        detection_to_dict,
+        format_detection,
+        read_image_gray,
+    )
+
+    settings = DetectorSettings(
+        quad_decimate=args.decimate,
+        refine_edges=args.refine_edges,
+        decode_sharpening=args.sharpening,
+    )
+    detections = detect_tags(read_image_gray(args.image), args.family, settings)
+    if args.json:
+        print(
+            json.dumps(
+                {"image": args.image, "detections": [detection_to_dict(d) for d in detections]}
+            )
+        )
+    else:
+        for det in detections:
+            print(format_detection(det))
+        print(f"{len(detections)} {args.family} tag(s) in {args.image}", file=sys.stderr)
+    return EXIT_OK if detections else EXIT_PROBLEMS
+
+
+def _add_detect(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "detect",
+        help="detect AprilTags in an image",
+        description=(
+            "Detect AprilTags in an image and print, per tag, its id, the four corners (x y in "
+            "pixels, in the detector's convention: the top-left pixel's centre is (0.5, 0.5), "
+            "corner order as the AprilTag library gives it), the decision margin and the "
+            "hamming distance. The default settings reproduce the AprilTag C library's own "
+            "test (full resolution, no edge refinement, decode sharpening 0.25). Exit status 1 "
+            "when no tag is found."
+        ),
+    )
+    p.add_argument("image", help="image file (any format OpenCV reads)")
+    p.add_argument("--family", default="tag36h11", help="tag family (default: %(default)s)")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.add_argument(
+        "--decimate",
+        type=_positive_float,
+        default=1.0,
+        help="detect quads at 1/N resolution (2 is about 5x faster; default: %(default)s)",
+    )
+    p.add_argument("--refine-edges", action="store_true", help="snap edges to image gradients")
+    p.add_argument(
+        "--sharpening",
+        type=float,
+        default=0.25,
+        help="decode sharpening (the C library's default: %(default)s)",
+    )
+    p.set_defaults(handler=_cmd_detect)
+
+
+# --------------------------------------------------------------------------------------------
+# voke-align board
+# --------------------------------------------------------------------------------------------
+
+
+def _cmd_board(args: argparse.Namespace) -> int:
+    from voke.config import load_board
+    from voke_align.board_sheet import write_board_sheet
+
+    board = load_board(args.board)
+    layout = write_board_sheet(
+        board, args.out, args.paper, args.orientation, dpi=args.dpi, overwrite=args.force
+    )
+    w, h = layout.page_mm
+    print(
+        f"wrote {args.out}: board {board.name!r} ({len(board.tags)} {board.family} tags, "
+        f"{board.tag_size_m * 1000:g} mm) on {args.paper.upper()} "
+        f"{'landscape' if layout.landscape else 'portrait'} ({w:g} x {h:g} mm). Print at 100 % "
+        f"(actual size) and check that both scale bars measure {layout.scale_length_mm:g} mm."
+    )
+    return EXIT_OK
+
+
+def _add_board(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "board",
+        help="write the printable tag board (PDF, SVG or PNG)",
+        description=(
+            "Write the tag board of a board file as a printable page at exact scale on A4 or "
+            "Letter: every tag where the file puts it, its id beside it, the base origin and "
+            "axes, and an L-shaped scale bar to check the print. The format follows the "
+            "suffix of --out (.pdf, .svg, .png). An existing file is kept unless --force."
+        ),
+    )
+    p.add_argument("--board", required=True, help="board config (configs/boards/*.yaml)")
+    p.add_argument("--out", required=True, help="output file: .pdf, .svg or .png")
+    p.add_argument("--paper", choices=("a4", "letter"), default="a4", help="paper (default: a4)")
+    p.add_argument(
+        "--orientation",
+        choices=("auto", "portrait", "landscape"),
+        default="auto",
+        help="page orientation (default: whichever fits)",
+    )
+    p.add_argument("--dpi", type=_positive_int, default=600, help="PNG resolution (default: 600)")
+    p.add_argument("--force", action="store_true", help="replace an existing output file")
+    p.set_defaults(handler=_cmd_board)
+
+
+# --------------------------------------------------------------------------------------------
+# voke-align calibrate
+# --------------------------------------------------------------------------------------------
+
+
+def _parse_size(text: str) -> tuple[int, int]:
+    from voke_align.calibrate import parse_grid
+
+    try:
+        return parse_grid(text)
+    except ValueError as err:
+        raise argparse.ArgumentTypeError(str(err)) from None
+
+
+def _cmd_calibrate(args: argparse.Namespace) -> int:
+    from voke_align import calibrate as cal
+
+    if Path(args.out).exists() and not args.force:
+        raise CommandError(f"{args.out} exists; choose another --out or pass --force")
+    if args.realsense is not None:
+        if args.images or args.chessboard or args.charuco:
+            raise CommandError(
+                "--realsense reads the device's intrinsics: give no images or boards"
+            )
+        intr, source = cal.realsense_intrinsics(args.realsense or None, args.size)
+        cal.write_calibration(args.out, cal.opencv_yaml(intr, source=source), args.force)
+        print(f"wrote {args.out}: factory intrinsics of {source} at {intr.width}x{intr.height}")
+        return EXIT_OK
+    if (args.chessboard is None) == (args.charuco is None):
+        raise CommandError("give exactly one of --chessboard COLSxROWS and --charuco COLSxROWS")
+    if not args.images:
+        raise CommandError("give the calibration images")
+    if args.square is None:
+        raise CommandError("--square (the square edge in metres) is required")
+    if args.chessboard is not None:
+        target = cal.ChessboardTarget(*args.chessboard, args.square)
+    else:
+        if args.marker is None:
+            raise CommandError("--charuco needs --marker (the marker edge in metres)")
+        target = cal.CharucoTarget(*args.charuco, args.square, args.marker, args.dictionary)
+    views, skipped, size = cal.collect_views(args.images, target, progress=True)
+    flags = 0
+    if args.zero_tangent_dist:
+        flags |= cal.cv2.CALIB_ZERO_TANGENT_DIST
+    if args.fix_principal_point:
+        flags |= cal.cv2.CALIB_FIX_PRINCIPAL_POINT
+    result = cal.calibrate(views, size, flags, args.fix_aspect_ratio, skipped)
+    cal.write_calibration(args.out, cal.opencv_yaml(result.intrinsics, result, target), args.force)
+    i = result.intrinsics
+    print(
+        f"calibrated {len(views)} view(s) of {size[0]}x{size[1]}: fx {i.fx:.2f}, fy {i.fy:.2f}, "
+        f"cx {i.cx:.2f}, cy {i.cy:.2f} px, distortion {', '.join(f'{d:.4f}' for d in i.dist)}; "
+        f"RMS reprojection error {result.rms_px:.3f} px"
+    )
+    for file, err in zip((v.file for v in result.views), result.per_view_rms_px):
+        print(f"  {file}: {err:.3f} px")
+    for warning in result.warnings():
+        _warn(warning)
+    print(f"wrote {args.out}")
+    return EXIT_OK
+
+
+def _add_calibrate(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "calibrate",
+        help="intrinsic calibration (chessboard, ChArUco, RealSense)",
+        description=(
+            "Calibrate a camera's intrinsics (pinhole, 5 distortion terms) from images of a "
+            "chessboard or a ChArUco board, or read a RealSense's factory intrinsics, and write "
+            "them in OpenCV's calibration YAML (the keys of OpenCV's calibration sample), with "
+            "the RMS reprojection error per view and a warning for outlier views. A rig camera "
+            "uses the file through 'calibration_file'."
+        ),
+    )
+    p.add_argument("images", nargs="*", help="calibration images (10-20 from different angles)")
+    p.add_argument(
+        "--chessboard", type=_parse_size, metavar="COLSxROWS", help="inner corners, e.g. 9x6"
+    )
+    p.add_argument("--charuco", type=_parse_size, metavar="COLSxROWS", help="squares, e.g. 5x7")
+    p.add_argument("--square", type=_positive_float, help="square edge, metres (e.g. 0.025)")
+    p.add_argument("--marker", type=_positive_float, help="ChArUco marker edge, metres")
+    p.add_argument(
+        "--dictionary",
+        default="DICT_5X5_100",
+        help="ChArUco ArUco dictionary (default: %(default)s)",
+    )
+    p.add_argument(
+        "--fix-aspect-ratio",
+        type=_positive_float,
+        nargs="?",
+        const=1.0,
+        metavar="FX/FY",
+        help="keep fx/fy fixed (default ratio 1, as OpenCV's sample does with -a 1)",
+    )
+    p.add_argument("--zero-tangent-dist", action="store_true", help="fix p1 = p2 = 0")
+    p.add_argument("--fix-principal-point", action="store_true", help="keep cx, cy at the centre")
+    p.add_argument(
+        "--realsense",
+        nargs="?",
+        const="",
+        metavar="SERIAL",
+        help="read the factory intrinsics of a RealSense (the only one connected, or SERIAL)",
+    )
+    p.add_argument(
+        "--size",
+        type=_parse_size,
+        default=(640, 480),
+        metavar="WxH",
+        help="RealSense colour stream size (default: 640x480)",
+    )
+    p.add_argument("--out", required=True, help="output calibration file (.yaml)")
+    p.add_argument("--force", action="store_true", help="replace an existing output file")
+    p.set_defaults(handler=_cmd_calibrate)
+
+
+# --------------------------------------------------------------------------------------------
+# Frames for save / check: still images or live sources
+# --------------------------------------------------------------------------------------------
+
+
+def _load_rig_and_board(args: argparse.Namespace):
+    from voke.config import load_board, load_rig
+    from voke.geometry import Intrinsics
+
+    rig = load_rig(args.rig)
+    board = load_board(args.board)
+    rig_dir = Path(args.rig).parent
+    intrinsics = {cam.name: Intrinsics.from_config(cam, rig_dir) for cam in rig.cameras}
+    return rig, board, intrinsics
+
+
+def _parse_images(specs: Sequence[str], rig) -> dict[str, list[str]]:
+    """``["cam0=a.png", "cam1=b.png", "cam0=c.png"]`` -> ``{cam0: [a, c], cam1: [b]}``."""
+    out: dict[str, list[str]] = {}
+    for spec in specs:
+        name, sep, path = spec.partition("=")
+        if not sep or not name or not path:
+            raise CommandError(f"--image: expected CAM=PATH, got {spec!r}")
+        if name not in rig.camera_names:
+            raise CommandError(
+                f"--image {spec}: camera {name!r} is not in rig {rig.name!r} "
+                f"(cameras: {', '.join(rig.camera_names)})"
+            )
+        out.setdefault(name, []).append(path)
+    missing = [c for c in rig.camera_names if c not in out]
+    if out and missing:
+        raise CommandError(
+            f"--image is given for {', '.join(out)} but not for {', '.join(missing)}: give an "
+            "image for every camera of the rig (or none, to use the live sources)"
+        )
+    return out
+
+
+def _read_rgb(path: str):
+    import cv2
+
+    if not os.path.isfile(path):
+        raise FileNotFoundError(f"{path}: image not found")
+    bgr = cv2.imread(path, cv2.IMREAD_COLOR)
+    if bgr is None:
+        raise FileNotFoundError(f"{path}: not an image OpenCV can read")
+    return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
+
+
+def _source_spec(rig) -> str:
+    """The live-source spec of a rig whose cameras all have the same kind of source."""
+    kinds = {cam.source.split(":", 1)[0] for cam in rig.cameras}
+    if len(kinds) != 1:
+        raise CommandError(
+            f"rig {rig.name!r} mixes camera sources ({', '.join(c.source for c in rig.cameras)}); "
+            "measure from still images with --image CAM=PATH"
+        )
+    kind = kinds.pop()
+    if kind == "sim":
+        return "sim"
+    targets = [cam.source.split(":", 1)[1] if ":" in cam.source else "" for cam in rig.cameras]
+    return f"{kind}:{','.join(targets)}"
+
+
+def _open_live(args: argparse.Namespace, rig, board):
+    """The rig's live frame source (voke.live.sources)."""
+    from voke.config import load_robot
+    from voke.live.sources import open_source
+
+    spec = _source_spec(rig)
+    robot = None
+    if spec == "sim":
+        if args.robot is None:
+            raise CommandError(
+                f"rig {rig.name!r} is simulated: give --robot (configs/robots/*.yaml) for the "
+                "simulated scene, or measure from still images with --image CAM=PATH"
+            )
+        robot = load_robot(args.robot)
+    return open_source(
+        spec, rig=rig, rig_dir=Path(args.rig).parent, robot=robot, board=board, realtime=False
+    )
+
+
+def _live_frames(source, n: int, progress: bool) -> list[dict]:
+    """``n`` frames ``{camera: RGB image}`` from an open source."""
+    from tqdm import tqdm
+
+    frames = []
+    for _ in tqdm(range(n), desc="reading frames", unit="frame", disable=not progress):
+        frame = source.read()
+        if frame is None:
+            break
+        frames.append(dict(frame.images))
+    if not frames:
+        raise CommandError("the live source delivered no frames")
+    return frames
+
+
+def _still_frames(images: dict[str, list[str]]) -> list[dict]:
+    """Frames ``{camera: RGB image}`` from ``--image`` files (frame i: each camera's i-th)."""
+    counts = {cam: len(paths) for cam, paths in images.items()}
+    if len(set(counts.values())) != 1:
+        raise CommandError(f"give the same number of --image files for every camera, got {counts}")
+    n = next(iter(counts.values()))
+    return [{cam: _read_rgb(paths[i]) for cam, paths in images.items()} for i in range(n)]
+
+
+def _detections(frames: list[dict], board, intrinsics, sources: dict[str, list[str]] | None):
+    """Per camera, per frame, the refined detections of the board's tags."""
+    from voke_align.pose import detect_board_tags
+
+    out = {}
+    for cam, intr in intrinsics.items():
+        per_frame = []
+        for i, frame in enumerate(frames):
+            what = f"{cam} ({sources[cam][i]})" if sources else f"{cam} (live frame {i})"
+            per_frame.append(detect_board_tags(frame[cam], board, intr, what))
+        out[cam] = per_frame
+    return out
+
+
+def _gather(args: argparse.Namespace, rig, board, intrinsics, n_frames: int):
+    """(frames, detections) from --image or the live sources."""
+    images = _parse_images(args.image or [], rig)
+    if images:
+        frames = _still_frames(images)
+    else:
+        with _open_live(args, rig, board) as source:
+            frames = _live_frames(source, n_frames, progress=True)
+    return frames, _detections(frames, board, intrinsics, images or None)
+
+
+# --------------------------------------------------------------------------------------------
+# voke-align save
+# --------------------------------------------------------------------------------------------
+
+
+def _pose_options(args: argparse.Namespace):
+    from voke_align.pose import PoseOptions
+
+    return PoseOptions(max_rms_px=args.max_rms)
+
+
+def _cmd_save(args: argparse.Namespace) -> int:
+    from voke_align.pose import PoseError, measure_camera_pose
+    from voke_align.reference import (
+        FORMAT,
+        Reference,
+        ReferenceBoard,
+        make_camera_reference,
+        now_iso,
+        save_reference,
+        write_snapshot,
+    )
+
+    rig, board, intrinsics = _load_rig_and_board(args)
+    frames, detections = _gather(args, rig, board, intrinsics, args.frames)
+    measurements = {}
+    for cam, intr in intrinsics.items():
+        try:
+            measurements[cam] = measure_camera_pose(
+                detections[cam], board, intr, _pose_options(args)
+            )
+        except PoseError as err:
+            raise CommandError(f"{cam}: {err}") from None
+    stamp = now_iso()
+    cameras = []
+    for cam, m in measurements.items():
+        for warning in m.warnings:
+            _warn(f"{cam}: {warning}")
+        snapshot = write_snapshot(args.out, cam, frames[-1][cam], stamp)
+        intr = intrinsics[cam]
+        cameras.append(
+            make_camera_reference(
+                cam,
+                m.T_base_cam,
+                m.rms_px,
+                m.tag_corners_px,
+                (intr.width, intr.height),
+                m.n_frames,
+                stamp,
+                snapshot,
+            )
+        )
+    reference = Reference(FORMAT, rig.name, ReferenceBoard.of(board), tuple(cameras))
+    backup = save_reference(args.out, reference)
+    for cam, m in measurements.items():
+        x, y, z = m.T_base_cam[:3, 3] * 1000
+        print(
+            f"{cam}: at ({x:.1f}, {y:.1f}, {z:.1f}) mm in the base frame from tags "
+            f"{list(m.tag_ids)}, {m.n_frames} frame(s), RMS {m.rms_px:.3f} px"
+        )
+    if backup is not None:
+        print(f"kept the previous reference as {backup}")
+    print(f"wrote {args.out}")
+    return EXIT_OK
+
+
+def _add_rig_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--rig", required=True, help="rig config (configs/rigs/*.yaml)")
+    p.add_argument("--board", required=True, help="board config (configs/boards/*.yaml)")
+    p.add_argument(
+        "--image",
+        action="append",
+        metavar="CAM=PATH",
+        help="measure from a still image of camera CAM (give one for every camera; repeat a "
+        "camera for several frames); without it the rig's live sources are used",
+    )
+    p.add_argument(
+        "--frames",
+        type=_positive_int,
+        default=DEFAULT_FRAMES,
+        help="live frames per measurement; the median pose is used (default: %(default)s)",
+    )
+    p.add_argument(
+        "--robot", help="robot config for a simulated rig (source: sim), configs/robots/*.yaml"
+    )
+    p.add_argument(
+        "--max-rms",
+        type=_positive_float,
+        default=1.0,
+        help="reject frames whose board reprojection RMS exceeds this, px (default: %(default)s)",
+    )
+
+
+def _add_save(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "save",
+        help="measure every camera's pose and save it as the reference",
+        description=(
+            "Measure each camera's pose from the tag board (all visible tags at once, the "
+            "median over the frames) and write the reference file with a snapshot image per "
+            "camera (in <reference>.snapshots/). An existing reference is first copied to a "
+            "timestamped backup (<name>.<time>.bak.yaml), never overwritten silently."
+        ),
+    )
+    _add_rig_arguments(p)
+    p.add_argument("--out", required=True, help="reference file to write (.yaml)")
+    p.set_defaults(handler=_cmd_save)
+
+
+# --------------------------------------------------------------------------------------------
+# voke-align check
+# --------------------------------------------------------------------------------------------
+
+
+def _tolerances(args: argparse.Namespace):
+    from voke_align.compare import Tolerances
+
+    return Tolerances(
+        translation_m=args.tolerance_mm / 1000,
+        rotation_rad=math.radians(args.tolerance_deg),
+        hysteresis=args.hysteresis,
+    )
+
+
+def _check_all(reference, detections, board, intrinsics, tolerances, options):
+    from voke_align.compare import check_camera
+
+    checks = {}
+    for cam in reference.camera_names:
+        saved = reference.camera(cam)
+        checks[cam] = check_camera(
+            cam,
+            saved.pose,
+            saved.corners,
+            detections[cam],
+            board,
+            intrinsics[cam],
+            tolerances,
+            options,
+        )
+    return checks
+
+
+def _format_check(check, aligned: bool) -> list[str]:
+    d = check.delta
+    right, down, forward = (v * 1000 for v in d.translation_cam_m)
+    pan, tilt, roll = (math.degrees(v) for v in d.pan_tilt_roll_rad)
+    lines = [
+        f"{check.camera}: {'ALIGNED' if aligned else 'NOT ALIGNED'}  "
+        f"{d.translation_m * 1000:.2f} mm (right {right:+.2f}, down {down:+.2f}, forward "
+        f"{forward:+.2f}), {math.degrees(d.rotation_rad):.3f} degrees (pan {pan:+.3f}, tilt "
+        f"{tilt:+.3f}, roll {roll:+.3f}), image shift {d.pixel_shift_px:.2f} px",
+        f"  measured from tags {list(check.tags_compared)}, {check.measurement.n_frames} "
+        f"frame(s), RMS {check.measurement.rms_px:.3f} px",
+    ]
+    lines += [f"  {sentence}" for sentence in check.guidance]
+    lines += [f"  note: {note}" for note in check.notes]
+    return lines
+
+
+def _verify_reference_cameras(reference, rig, path) -> None:
+    missing = [c for c in rig.camera_names if c not in reference.camera_names]
+    if missing:
+        raise CommandError(
+            f"{path}: no saved pose for camera(s) {', '.join(missing)} of rig {rig.name!r} "
+            f"(saved: {', '.join(reference.camera_names)}); save the reference again"
+        )
+
+
+def _cmd_check(args: argparse.Namespace) -> int:
+    from voke_align.reference import check_reference_matches, load_reference
+
+    rig, board, intrinsics = _load_rig_and_board(args)
+    reference = load_reference(args.reference)
+    check_reference_matches(reference, args.reference, rig, board)
+    _verify_reference_cameras(reference, rig, args.reference)
+    tolerances = _tolerances(args)
+    if args.watch:
+        if args.image:
+            raise CommandError("--watch measures from the live sources; leave out --image")
+        return _watch(args, rig, board, intrinsics, reference, tolerances)
+    _, detections = _gather(args, rig, board, intrinsics, args.frames)
+    checks = _check_all(reference, detections, board, intrinsics, tolerances, _pose_options(args))
+    all_aligned = all(c.aligned for c in checks.values())
+    if args.json:
+        print(
+            json.dumps(
+                {"aligned": all_aligned, "cameras": {n: c.to_json() for n, c in checks.items()}}
+            )
+        )
+    else:
+        for check in checks.values():
+            print("\n".join(_format_check(check, check.aligned)))
+        print("all cameras aligned" if all_aligned else "some cameras are not aligned")
+    return EXIT_OK if all_aligned else EXIT_PROBLEMS
+
+
+def _watch(args, rig, board, intrinsics, reference, tolerances) -> int:
+    """Measure again and again from the live sources and redraw the result in place."""
+    from voke_align.compare import AlignmentState, check_camera
+    from voke_align.pose import PoseError
+
+    states = {cam: AlignmentState(tolerances) for cam in reference.camera_names}
+    redraw = sys.stdout.isatty() and not args.json
+    drawn = 0
+    updates = 0
+    all_aligned = False
+    options = _pose_options(args)
+    with _open_live(args, rig, board) as source:
+        try:
+            while args.updates == 0 or updates < args.updates:
+                frames = _live_frames(source, args.frames, progress=False)
+                detections = _detections(frames, board, intrinsics, None)
+                lines, payload = [], {}
+                for cam in reference.camera_names:
+                    saved = reference.camera(cam)
+                    try:
+                        check = check_camera(
+                            cam,
+                            saved.pose,
+                            saved.corners,
+                            detections[cam],
+                            board,
+                            intrinsics[cam],
+                            tolerances,
+                            options,
+                        )
+                    except PoseError as err:
+                        states[cam].aligned = False
+                        lines.append(f"{cam}: no measurement: {err}")
+                        payload[cam] = {"aligned": False, "error": str(err)}
+                        continue
+                    aligned = states[cam].update(check.delta)
+                    lines += _format_check(check, aligned)
+                    payload[cam] = {**check.to_json(), "aligned": aligned}
+                all_aligned = all(s.aligned for s in states.values())
+                updates += 1
+                if args.json:
+                    print(json.dumps({"aligned": all_aligned, "cameras": payload}), flush=True)
+                    continue
+                lines.append(
+                    f"{time.strftime('%H:%M:%S')}  "
+                    + ("all cameras aligned" if all_aligned else "some cameras are not aligned")
+                    + "  (Ctrl-C to stop)"
+                )
+                if redraw and drawn:
+                    sys.stdout.write(f"\x1b[{drawn}F\x1b[J")
+                print("\n".join(lines), flush=True)
+                drawn = len(lines)
+        except KeyboardInterrupt:
+            pass
+    return EXIT_OK if all_aligned else EXIT_PROBLEMS
+
+
+def _add_check(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "check",
+        help="compare every camera's pose with the reference and say how to fix it",
+        description=(
+            "Measure each camera's pose as 'save' does and compare it with the reference: "
+            "translation (total, and along the camera's right/down/forward axes) in mm, "
+            "rotation (angle, and pan/tilt/roll) in degrees, the mean image shift of the "
+            "board's corners, and what to do, most important first. --watch keeps measuring "
+            "from the live sources and redraws in place, with hysteresis on the aligned state. "
+            "Exit status: 0 every camera aligned, 1 some camera not aligned, 2 an error (no tag "
+            "seen, unknown camera, unreadable or edited reference ...)."
+        ),
+    )
+    _add_rig_arguments(p)
+    p.add_argument("--reference", required=True, help="reference file written by 'save'")
+    p.add_argument("--json", action="store_true", help="print one JSON object (per update)")
+    p.add_argument("--watch", action="store_true", help="keep measuring from the live sources")
+    p.add_argument(
+        "--updates",
+        type=int,
+        default=0,
+        help="with --watch: stop after this many updates (default: 0, until Ctrl-C)",
+    )
+    p.add_argument(
+        "--tolerance-mm",
+        type=_positive_float,
+        default=0.5,
+        help="aligned when the camera centre is within this distance, mm (default: %(default)s)",
+    )
+    p.add_argument(
+        "--tolerance-deg",
+        type=_positive_float,
+        default=0.05,
+        help="and its rotation within this angle, degrees (default: %(default)s)",
+    )
+    p.add_argument(
+        "--hysteresis",
+        type=float,
+        default=0.25,
+        help="with --watch: an aligned camera stays aligned until off by (1 + this) times a "
+        "tolerance (default: %(default)s)",
+    )
+    p.set_defaults(handler=_cmd_check)
+
+
+# --------------------------------------------------------------------------------------------
+
+
+#: Functions that each add one top-level subcommand, in the order `voke-align --help` lists them.
+SUBCOMMANDS: list[Callable[[argparse._SubParsersAction], None]] = [
+    _add_detect,
+    _add_board,
+    _add_calibrate,
+    _add_save,
+    _add_check,
+]
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="voke-align",
+        description=(
+            "Camera realignment for VOKE rigs: detect AprilTags, print the tag board, calibrate "
+            "intrinsics, save every camera's pose as a reference and guide the cameras back to "
+            "it."
+        ),
+    )
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    for add in SUBCOMMANDS:
+        add(sub)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of ``voke-align``; returns the exit status."""
+    from voke.config import ConfigError
+
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return args.handler(args)
+    except (CommandError, ConfigError, FileNotFoundError, FileExistsError, ValueError) as err:
+        print(f"voke-align: error: {err}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except KeyboardInterrupt:
+        print("voke-align: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())
