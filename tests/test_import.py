@@ -185,3 +185,28 @@ def test_dataset_split_and_merge(imported, tmp_path, capsys):
     assert merged.extra["source_dataset"][12] == str(copy)
     assert list(merged.split[:12]) == [""] * 12 and list(merged.split[12:]) == list(ds.split)
     assert np.allclose(merged.keypoints[12:], ds.keypoints, equal_nan=True)
+
+
+def test_videos_import_like_image_folders(imported, tmp_path):
+    _, folder_ds = imported
+    videos = []
+    for k, cam in enumerate(("cam0", "cam1")):
+        path = tmp_path / f"{cam}.avi"
+        writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), 100, (80, 60))
+        for i in range(12):
+            img = np.full((60, 80, 3), 20 + k, np.uint8)
+            img[10 + i : 25 + i, 5 + 3 * i : 20 + 3 * i] = 230
+            writer.write(img)
+        writer.release()
+        videos.append(path)
+    code = main(
+        [
+            "dataset", "import", "--images", f"cam0={videos[0]}", "--images", f"cam1={videos[1]}",
+            "--mocap", str(FIXTURES / "qtm-3d.tsv"), "--robot", ROBOT, "--markers", MARKERS,
+            "--sync", "event:sync=3", "--out", str(tmp_path / "ds"),
+        ]
+    )  # fmt: skip
+    assert code == 0
+    ds, ref = read_dataset(tmp_path / "ds"), read_dataset(folder_ds)
+    assert np.allclose(ds.time_s, ref.time_s)  # the container's frame times, 10 ms apart
+    assert np.allclose(ds.keypoints, ref.keypoints, equal_nan=True)
