@@ -1,29 +1,301 @@
-"""Mask preprocessing for the live path: both cameras at once, the same masks as
-:func:`voke.preprocess.preprocess_image`, faster.
+"""Mask preprocessing for the live path: the same masks as :func:`voke.preprocess.preprocess_image`,
+bit for bit, in less time.
 
-:class:`PairMasker` turns one image per camera into the (C, S, S) network input. The cameras are
-preprocessed in parallel threads (OpenCV releases the GIL).
+:func:`voke.preprocess.preprocess_image` stays the definition of the masks (and the reference in
+``tests/test_live_fast_preprocess.py``, which compares both on rendered frames for several
+configs). What differs here:
+
+1. Grayscale conversion of the crop box only (``cv2.cvtColor`` is per pixel, so converting the
+   crop equals cropping the converted image).
+2. The 7 x 7 median (OpenCV's ``medianBlur`` takes a slow histogram path for kernels above 5:
+   2.7 ms of the 4.3 ms per frame) as a sorting network of whole-image ``numpy.minimum`` /
+   ``numpy.maximum`` operations (:class:`Median7`): the rows of each 7-pixel column are sorted
+   once for the whole image (16 comparators), three neighbouring sorted columns are merged
+   (odd-even merges, shared by every output pixel through horizontal shifts), two such
+   21-element runs are merged, and the 25th smallest of that 42-element run and the seventh
+   column is selected with ``min_i max(a_i, b_(25-i))``. Only the comparisons that feed the
+   median are kept: 238 whole-image operations instead of a sort per pixel. Borders are
+   replicated as in OpenCV. Min and max of integers are exact, so the result equals
+   ``cv2.medianBlur(image, 7)`` exactly.
+3. The two cameras run in parallel threads (:class:`PairMasker`; OpenCV and numpy release the
+   GIL).
+
+Every other step calls the same OpenCV function with the same arguments as the reference.
 """
 
 from __future__ import annotations
 
 import threading
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from concurrent.futures import ThreadPoolExecutor
 
+import cv2
 import numpy as np
 
 from voke.config import CropConfig, PreprocessConfig
-from voke.preprocess import preprocess_image
+from voke.preprocess import resolve_crop
+
+_THRESHOLD_METHODS = {
+    "mean": cv2.ADAPTIVE_THRESH_MEAN_C,
+    "gaussian": cv2.ADAPTIVE_THRESH_GAUSSIAN_C,
+}
+
+#: An optimal 16-comparator sorting network for 7 inputs (checked by the 0-1 principle in the
+#: tests).
+SORT7 = (
+    (0, 6), (2, 3), (4, 5), (0, 2), (1, 4), (3, 6), (0, 1), (2, 5),
+    (3, 4), (1, 2), (4, 6), (2, 3), (4, 5), (1, 2), (3, 4), (5, 6),
+)  # fmt: skip
+
+_INF = None  # a wire holding +infinity (padding of a merge); comparisons with it are free
+
+#: A reference to a whole-image signal: (node index, or -1 - k for the k-th padded input row;
+#: horizontal shift in pixels).
+Ref = tuple[int, int]
+
+
+def _odd_even_merge(lo: int, n: int, r: int) -> Iterator[tuple[int, int]]:
+    """Batcher's odd-even merge of wires lo..lo+n-1 whose halves are sorted (n a power of 2)."""
+    step = r * 2
+    if step < n:
+        yield from _odd_even_merge(lo, n, step)
+        yield from _odd_even_merge(lo + r, n, step)
+        yield from ((i, i + r) for i in range(lo + r, lo + n - r, step))
+    else:
+        yield (lo, lo + r)
+
+
+class _Network:
+    """Builds a network of min/max operations on shifted whole-image signals."""
+
+    def __init__(self) -> None:
+        self.nodes: list[tuple[str, Ref, Ref]] = []
+
+    def op(self, kind: str, a: Ref, b: Ref) -> Ref:
+        self.nodes.append((kind, a, b))
+        return (len(self.nodes) - 1, 0)
+
+    def sort(self, wires: list[Ref], comparators) -> list[Ref]:
+        wires = list(wires)
+        for i, j in comparators:
+            a, b = wires[i], wires[j]
+            wires[i], wires[j] = self.op("min", a, b), self.op("max", a, b)
+        return wires
+
+    def merge(self, first: list[Ref], second: list[Ref]) -> list[Ref]:
+        """Merge two sorted runs (odd-even merge, padded with +inf to a power of two)."""
+        m = 1
+        while m < max(len(first), len(second)):
+            m *= 2
+        wires = list(first) + [_INF] * (m - len(first)) + list(second) + [_INF] * (m - len(second))
+        for i, j in _odd_even_merge(0, 2 * m, 1):
+            a, b = wires[i], wires[j]
+            if b is _INF:
+                continue
+            if a is _INF:
+                wires[i], wires[j] = b, a
+                continue
+            wires[i], wires[j] = self.op("min", a, b), self.op("max", a, b)
+        return wires[: len(first) + len(second)]
+
+    def kth_of_two(self, first: list[Ref], second: list[Ref], k: int) -> Ref:
+        """The k-th smallest (1-based) of two sorted runs: min over i of max(a_i, b_(k-i))."""
+        terms = []
+        for i in range(k + 1):
+            j = k - i
+            if i > len(first) or j > len(second):
+                continue
+            if i == 0:
+                terms.append(second[j - 1])
+            elif j == 0:
+                terms.append(first[i - 1])
+            else:
+                terms.append(self.op("max", first[i - 1], second[j - 1]))
+        result = terms[0]
+        for term in terms[1:]:
+            result = self.op("min", result, term)
+        return result
+
+
+def _shift(refs: list[Ref], pixels: int) -> list[Ref]:
+    return [(node, shift + pixels) for node, shift in refs]
+
+
+def median7_network() -> tuple[list[tuple[str, Ref, Ref]], Ref]:
+    """The 7 x 7 median as min/max operations on shifted signals; returns (nodes, output).
+
+    Inputs are the 7 row-shifted copies of the padded image (refs ``(-1 - k, shift)``).
+    """
+    net = _Network()
+    columns = net.sort([(-1 - k, 0) for k in range(7)], SORT7)  # each 7-pixel column, sorted
+    pairs = net.merge(columns, _shift(columns, 1))  # columns x, x+1: 14
+    triples = net.merge(pairs, _shift(columns, 2))  # columns x..x+2: 21
+    sixes = net.merge(triples, _shift(triples, 3))  # columns x..x+5: 42
+    return net.nodes, net.kth_of_two(sixes, _shift(columns, 6), 25)
+
+
+def _live_nodes(nodes, output: Ref) -> list[int]:
+    live, stack = {output[0]}, [output[0]]
+    while stack:
+        _, a, b = nodes[stack.pop()]
+        for node, _shift_px in (a, b):
+            if node >= 0 and node not in live:
+                live.add(node)
+                stack.append(node)
+    return sorted(live)
+
+
+class Median7:
+    """``cv2.medianBlur(image, 7)`` (border replicated), exactly, as a sorting network.
+
+    Every signal is a flat uint8 buffer over the padded image's rows (width W + 6), so that a
+    horizontal shift by s pixels is a flat offset of s and a vertical one of k rows an offset of
+    k * (W + 6): every operation is one contiguous ``numpy.minimum``/``maximum``. Values at
+    positions no output depends on are left unspecified. Buffers are reused once their last
+    reader ran (30 buffers in all). One instance is not thread-safe (it owns its buffers); use
+    one per thread.
+
+    Args:
+        height, width: the image size, pixels.
+    """
+
+    RADIUS = 3
+
+    def __init__(self, height: int, width: int) -> None:
+        r = self.RADIUS
+        self.height, self.width = height, width
+        padded_w, padded_h = width + 2 * r, height + 2 * r
+        nodes, output = median7_network()
+        live = _live_nodes(nodes, output)
+        # Positions each node must hold: the output's, plus each reader's shift, backwards.
+        length = {output[0]: (height - 1) * padded_w + width}
+        for node in reversed(live):
+            _, a, b = nodes[node]
+            for src, shift in (a, b):
+                if src >= 0:
+                    length[src] = max(length.get(src, 0), length[node] + shift)
+        last_reader = {}
+        for node in live:
+            _, a, b = nodes[node]
+            for src, _shift_px in (a, b):
+                if src >= 0:
+                    last_reader[src] = node
+        total = padded_h * padded_w
+        self._padded = np.zeros((padded_h, padded_w), np.uint8)
+        flat_input = self._padded.reshape(-1)
+        buffers: list[np.ndarray] = []
+        free: list[int] = []
+        slot_of: dict[int, int] = {}
+
+        def view(ref: Ref, n: int) -> np.ndarray:
+            src, shift = ref
+            if src < 0:
+                start = (-1 - src) * padded_w + shift
+                return flat_input[start : start + n]
+            return buffers[slot_of[src]][shift : shift + n]
+
+        self._steps = []
+        for node in live:
+            kind, a, b = nodes[node]
+            if free:
+                slot = free.pop()
+            else:
+                buffers.append(np.zeros(total, np.uint8))
+                slot = len(buffers) - 1
+            slot_of[node] = slot
+            n = length[node]
+            ufunc = np.minimum if kind == "min" else np.maximum
+            self._steps.append((ufunc, view(a, n), view(b, n), buffers[slot][:n]))
+            for src in {a[0], b[0]}:
+                if src >= 0 and last_reader.get(src) == node:
+                    free.append(slot_of[src])
+        self.n_operations = len(self._steps)
+        self.n_buffers = len(buffers)
+        out = buffers[slot_of[output[0]]]
+        self._out = out[: height * padded_w].reshape(height, padded_w)[:, :width]
+
+    def __call__(self, image: np.ndarray) -> np.ndarray:
+        """(H, W) uint8 -> (H, W) uint8 median-filtered copy."""
+        if image.shape != (self.height, self.width) or image.dtype != np.uint8:
+            raise ValueError(
+                f"expected a ({self.height}, {self.width}) uint8 image, got {image.shape} "
+                f"{image.dtype}"
+            )
+        r = self.RADIUS
+        cv2.copyMakeBorder(image, r, r, r, r, cv2.BORDER_REPLICATE, dst=self._padded)
+        for ufunc, a, b, out in self._steps:
+            ufunc(a, b, out=out)
+        return self._out.copy()
+
+
+class FastMasker:
+    """:func:`voke.preprocess.preprocess_image` for one camera, bit for bit, faster.
+
+    One instance per thread (it owns the median's buffers).
+
+    Args:
+        crop: the camera's square crop box, or None for the centred square.
+        cfg: the preprocessing parameters.
+    """
+
+    def __init__(self, crop: CropConfig | None, cfg: PreprocessConfig) -> None:
+        if cfg.threshold_method not in _THRESHOLD_METHODS:
+            raise ValueError(
+                f"unknown threshold_method {cfg.threshold_method!r}; expected one of "
+                f"{sorted(_THRESHOLD_METHODS)}"
+            )
+        self.crop = crop
+        self.cfg = cfg
+        self._kernel = np.ones((cfg.morph_ksize, cfg.morph_ksize), np.uint8)
+        self._median = Median7(cfg.output_size, cfg.output_size) if cfg.median_ksize == 7 else None
+
+    def __call__(self, image: np.ndarray) -> np.ndarray:
+        """(H, W, 3) uint8 RGB (or (H, W) uint8 gray) -> (S, S) bool mask."""
+        image = np.asarray(image)
+        if image.dtype != np.uint8 or image.ndim not in (2, 3):
+            raise ValueError(
+                f"expected an (H, W, 3) or (H, W) uint8 image, got {image.shape} {image.dtype}"
+            )
+        cfg = self.cfg
+        box = resolve_crop(self.crop, image.shape[1], image.shape[0])
+        square = image[box.y : box.y + box.size, box.x : box.x + box.size]
+        if square.ndim == 3:
+            if square.shape[2] != 3:
+                raise ValueError(f"expected 3 colour channels, got shape {image.shape}")
+            gray = cv2.cvtColor(square, cv2.COLOR_RGB2GRAY)
+        else:
+            gray = np.ascontiguousarray(square)
+        size = cfg.output_size
+        if box.size != size:
+            gray = cv2.resize(gray, (size, size), interpolation=cv2.INTER_AREA)
+        if self._median is not None:
+            median = self._median(gray)
+        elif cfg.median_ksize > 1:
+            median = cv2.medianBlur(gray, cfg.median_ksize)
+        else:
+            median = gray
+        thr = cv2.adaptiveThreshold(
+            median,
+            255,
+            _THRESHOLD_METHODS[cfg.threshold_method],
+            cv2.THRESH_BINARY,
+            cfg.threshold_block_size,
+            cfg.threshold_c,
+        )
+        eroded = cv2.erode(thr, self._kernel, iterations=cfg.erode_iterations)
+        dilated = cv2.dilate(eroded, self._kernel, iterations=cfg.dilate_iterations)
+        return dilated == 0 if cfg.invert else dilated > 0
 
 
 class PairMasker:
-    """One image per camera -> (C, S, S) bool masks, cameras in parallel threads.
+    """One image per camera -> (C, S, S) bool masks, the cameras in parallel threads.
+
+    Equal to :func:`voke.preprocess.preprocess_pair` (bit for bit).
 
     Args:
         crops: one crop box (or None for the centred square) per camera, in camera order.
         cfg: the preprocessing parameters (the run's).
-        parallel: preprocess the cameras in parallel threads.
+        parallel: preprocess the cameras in parallel threads (camera 0 in the calling thread).
     """
 
     def __init__(
@@ -32,12 +304,15 @@ class PairMasker:
         self.crops = list(crops)
         self.cfg = cfg
         self.parallel = parallel and len(self.crops) > 1
+        self._maskers = [FastMasker(crop, cfg) for crop in self.crops]
+        self._locks = [threading.Lock() for _ in self.crops]
         self._pool: ThreadPoolExecutor | None = None
-        self._lock = threading.Lock()
+        self._pool_lock = threading.Lock()
 
     def mask(self, image: np.ndarray, camera_index: int) -> np.ndarray:
         """(H, W, 3) uint8 RGB of camera ``camera_index`` -> (S, S) bool."""
-        return preprocess_image(image, self.crops[camera_index], self.cfg)
+        with self._locks[camera_index]:
+            return self._maskers[camera_index](image)
 
     def __call__(self, images: Sequence[np.ndarray]) -> np.ndarray:
         if len(images) != len(self.crops):
@@ -50,7 +325,7 @@ class PairMasker:
             for i, image in enumerate(images):
                 out[i] = self.mask(image, i)
             return out
-        with self._lock:
+        with self._pool_lock:
             if self._pool is None:
                 self._pool = ThreadPoolExecutor(len(images) - 1, thread_name_prefix="voke-mask")
         futures = [self._pool.submit(self.mask, images[i], i) for i in range(1, len(images))]
@@ -60,6 +335,11 @@ class PairMasker:
         return out
 
     def close(self) -> None:
-        if self._pool is not None:
-            self._pool.shutdown()
-            self._pool = None
+        """Stop the worker threads."""
+        with self._pool_lock:
+            if self._pool is not None:
+                self._pool.shutdown()
+                self._pool = None
+
+
+__all__ = ["SORT7", "FastMasker", "Median7", "PairMasker", "median7_network"]
