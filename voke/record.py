@@ -166,7 +166,7 @@ class SessionWriter:
             host_time_s: host wall-clock time of the capture, seconds.
             stamps_s: ``{camera: the camera's own capture stamp}``, seconds.
         """
-        from voke.data.dataset import _atomic_imwrite
+        from voke.data.dataset import atomic_imwrite
 
         if set(images) != set(self.meta.cameras):
             raise SessionError(
@@ -182,7 +182,7 @@ class SessionWriter:
                     f"{cam}: expected a {W}x{H} image, got {img.shape[1]}x{img.shape[0]}"
                 )
             rel[cam] = f"images/{cam}/{frame:06d}.png"
-            _atomic_imwrite(self.root / rel[cam], img)
+            atomic_imwrite(self.root / rel[cam], img)
         row = [frame, repr(float(time_s)), repr(float(host_time_s))]
         row += [repr(float(stamps_s.get(c, math.nan))) for c in self.meta.cameras]
         row += [rel[c] for c in self.meta.cameras]

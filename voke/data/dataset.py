@@ -288,7 +288,7 @@ class DatasetWriter:
                     f"{cam}: expected a {W}x{H} image, got {img.shape[1]}x{img.shape[0]}"
                 )
             rel[cam] = f"images/{cam}/{frame:06d}.png"
-            _atomic_imwrite(self.root / rel[cam], img)
+            atomic_imwrite(self.root / rel[cam], img)
         K = len(self.meta.keypoints)
         kp = np.full((K, 3), np.nan) if keypoints is None else np.asarray(keypoints, dtype=float)
         if kp.shape != (K, 3):
@@ -335,8 +335,10 @@ def _cell(value: float) -> str:
     return "" if not np.isfinite(value) else repr(float(value))
 
 
-def _atomic_imwrite(path: Path, rgb: np.ndarray) -> None:
-    tmp = path.with_name(f".{path.name}.tmp.png")
+def atomic_imwrite(path: Path, rgb: np.ndarray) -> None:
+    """Write an image (H, W, 3) RGB (or (H, W) grey) uint8 to ``path`` through a temporary file
+    and a rename; the format follows the suffix of ``path``."""
+    tmp = path.with_name(f".tmp.{path.name}")
     bgr = cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR) if rgb.ndim == 3 else rgb
     if not cv2.imwrite(str(tmp), bgr):
         raise DatasetError(f"{path}: could not write image")
