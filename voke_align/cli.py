@@ -712,6 +712,37 @@ def _add_check(sub: argparse._SubParsersAction) -> None:
 
 
 # --------------------------------------------------------------------------------------------
+# voke-align serve (the web app, voke_align/app)
+# --------------------------------------------------------------------------------------------
+
+
+def _cmd_serve(args: argparse.Namespace) -> int:
+    from voke_align.app.serve import cmd_serve
+
+    return cmd_serve(args)
+
+
+def _add_serve(sub: argparse._SubParsersAction) -> None:
+    from voke_align.app.serve import add_serve_arguments
+
+    p = sub.add_parser(
+        "serve",
+        help="the web app: guided realignment in the browser, then the live 3D view",
+        description=(
+            "Serve the VOKE web app (viser) on http://127.0.0.1:8080: the realign view shows "
+            "each camera's saved and current pose in 3D, its image with the saved and detected "
+            "tag corners, guidance sentences and an aligned status, with buttons to save or "
+            "reload the reference; 'Start live estimation' (once every camera is aligned) "
+            "switches to the live view with the estimated key points, the camera images and "
+            "masks, the rates and a tip plot. --demo serves the simulated rig with a reference "
+            "and a model prepared (and cached) on first start."
+        ),
+    )
+    add_serve_arguments(p)
+    p.set_defaults(handler=_cmd_serve)
+
+
+# --------------------------------------------------------------------------------------------
 
 
 #: Functions that each add one top-level subcommand, in the order `voke-align --help` lists them.
@@ -721,6 +752,7 @@ SUBCOMMANDS: list[Callable[[argparse._SubParsersAction], None]] = [
     _add_calibrate,
     _add_save,
     _add_check,
+    _add_serve,
 ]
 
 

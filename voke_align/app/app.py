@@ -1,0 +1,597 @@
+"""The VOKE web app: guided realignment of the cameras, then the live 3D view.
+
+:class:`VokeApp` puts the parts together:
+
+- a frame source (the simulated rig or the rig's cameras), lent through :class:`SharedSource`
+  to the realignment monitor or to the live pipeline, one at a time;
+- :class:`~voke_align.app.monitor.AlignmentMonitor`: tag detection, board pose and comparison
+  in background threads;
+- a viser server (bound to 127.0.0.1 unless told otherwise) with :class:`RigScene`,
+  :class:`RealignPanel` and :class:`LivePanel`;
+- a UI thread that pushes the monitor's latest statuses to the browser at most at
+  ``ui_rate_hz`` (camera images at ``image_rate_hz``);
+- the hand-over: "Start live estimation" stops the monitor and starts a
+  :class:`voke.live.pipeline.Pipeline` with the run's estimator and a :class:`ViserViewSink`;
+  "Back to realign" stops the pipeline and restarts the monitor. While live, a drift check
+  measures the cameras' poses every ``drift_check_s`` on the latest frame.
+
+The GUI is viser's server-wide GUI, so every browser tab shows (and controls) the same app.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+import threading
+import time
+from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import cv2
+import numpy as np
+import viser
+
+from voke.config import BoardConfig, ConfigError, RigConfig, RobotConfig
+from voke.geometry import Intrinsics, look_at
+from voke.live.sources import FrameSource, SourceBase, StereoFrame
+from voke_align.app.live_view import LivePanel, ViserViewSink
+from voke_align.app.monitor import AlignmentMonitor, CameraStatus, Sample
+from voke_align.app.realign_view import RealignPanel
+from voke_align.app.scene import RigScene, offset_label
+from voke_align.compare import Tolerances
+from voke_align.pose import PoseError, PoseOptions, measure_camera_pose
+from voke_align.reference import (
+    FORMAT,
+    Reference,
+    ReferenceBoard,
+    check_reference_matches,
+    load_reference,
+    make_camera_reference,
+    now_iso,
+    save_reference,
+    write_snapshot,
+)
+
+#: Hosts that only this machine can reach.
+LOCAL_HOSTS = ("127.0.0.1", "localhost", "::1")
+#: Width of the snapshot image drawn on a saved frustum, pixels.
+SNAPSHOT_WIDTH = 320
+
+
+@dataclass(frozen=True)
+class AppOptions:
+    """How the app runs.
+
+    Attributes:
+        host: address to bind (127.0.0.1: this machine only).
+        port: port to serve on (0: any free port; a taken port moves to the next free one).
+        ui_rate_hz: status updates sent to the browser per second at most.
+        image_rate_hz: camera images sent per second at most.
+        save_frames: frames per camera whose median pose a saved reference holds.
+        drift_check_s: seconds between two pose checks of the cameras while live.
+        tolerances: when a camera counts as aligned.
+        pose_options: board pose thresholds.
+        backend: inference back-end of the live pipeline (voke.live.backends).
+        threads: intra-op threads of the back-end (None: its default).
+        start_live: open in the live view (skips the alignment requirement; the drift check
+            still warns).
+    """
+
+    host: str = "127.0.0.1"
+    port: int = 8080
+    ui_rate_hz: float = 30.0
+    image_rate_hz: float = 10.0
+    save_frames: int = 5
+    drift_check_s: float = 1.0
+    tolerances: Tolerances = field(default_factory=Tolerances)
+    pose_options: PoseOptions = field(default_factory=PoseOptions)
+    backend: str = "torch"
+    threads: int | None = None
+    start_live: bool = False
+
+
+def network_warning(host: str) -> str | None:
+    """The warning printed when the app listens beyond this machine, or None."""
+    if host in LOCAL_HOSTS:
+        return None
+    return (
+        f"warning: serving on {host}: the camera images and the controls (save reference, move "
+        "simulated cameras) become visible to anyone on the network who can reach this machine"
+    )
+
+
+class SharedSource(SourceBase):
+    """The app's frame source, lent to the monitor or to the pipeline.
+
+    Every call into the real source runs in one thread of its own: the simulated rig's OpenGL
+    contexts belong to the thread that made them, and moving a simulated camera between two
+    renders (:meth:`call`) can never meet a render half-way. ``close()`` by a borrower (the
+    pipeline closes its source when it stops) does nothing; the app closes the real source with
+    :meth:`close_source`.
+    """
+
+    def __init__(self, source: FrameSource) -> None:
+        super().__init__()
+        self.source = source
+        self.camera_names = tuple(source.camera_names)
+        self._thread = ThreadPoolExecutor(1, thread_name_prefix="voke-capture")
+
+    @property
+    def intrinsics(self) -> dict[str, Intrinsics] | None:
+        return self.source.intrinsics
+
+    def call(self, fn: Callable, *args):
+        """Run ``fn(*args)`` in the source's thread, after the read in progress; its result."""
+        return self._thread.submit(fn, *args).result()
+
+    def read(self) -> StereoFrame | None:
+        return self.call(self.source.read)
+
+    def close(self) -> None:
+        """A borrower is done: the source stays open for the next one."""
+
+    def close_source(self, *also: Callable[[], None]) -> None:
+        """Close the real source (and run ``also``, e.g. closing the simulated rig) in its
+        thread, then end the thread."""
+        self.call(self.source.close)
+        for fn in also:
+            self.call(fn)
+        self._thread.shutdown(wait=True)
+
+
+def reference_from_samples(
+    path: Path,
+    rig: RigConfig,
+    board: BoardConfig,
+    intrinsics: dict[str, Intrinsics],
+    samples: dict[str, list[Sample]],
+    pose_options: PoseOptions,
+) -> Reference:
+    """Measure every camera's pose from its samples and build the reference (writes the
+    snapshot images beside ``path``).
+
+    Raises:
+        PoseError: a camera has no usable pose (the message names it); nothing is written.
+    """
+    when = now_iso()
+    measured = {}
+    for name, frames in samples.items():
+        try:
+            measured[name] = measure_camera_pose(
+                [list(s.detections) for s in frames], board, intrinsics[name], pose_options
+            )
+        except PoseError as err:
+            raise PoseError(f"{name}: {err}") from None
+    cameras = []
+    for name, m in measured.items():
+        frames = samples[name]
+        image = frames[-1].image
+        cameras.append(
+            make_camera_reference(
+                name,
+                m.T_base_cam,
+                m.rms_px,
+                m.tag_corners_px,
+                (image.shape[1], image.shape[0]),
+                m.n_frames,
+                when,
+                write_snapshot(path, name, image, when),
+            )
+        )
+    return Reference(FORMAT, rig.name, ReferenceBoard.of(board), tuple(cameras))
+
+
+def read_snapshot(
+    reference_path: Path, relative: str, width: int = SNAPSHOT_WIDTH
+) -> np.ndarray | None:
+    """A reference's snapshot image as RGB shrunk to ``width``, or None when it is missing."""
+    bgr = cv2.imread(str(reference_path.parent / relative), cv2.IMREAD_COLOR)
+    if bgr is None:
+        return None
+    scale = min(1.0, width / bgr.shape[1])
+    if scale < 1:
+        size = (round(bgr.shape[1] * scale), round(bgr.shape[0] * scale))
+        bgr = cv2.resize(bgr, size, interpolation=cv2.INTER_AREA)
+    return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
+
+
+class VokeApp:
+    """The web app on one rig.
+
+    Args:
+        rig: the cameras (intrinsics; names).
+        board: the tag board.
+        robot: the robot (rest shape; the run's robot when live).
+        source: frame source of the rig's cameras (closed by :meth:`stop`).
+        reference_path: the reference file (read when it exists, written by "Save reference").
+        run_dir: a trained run for the live view, or None (no live view).
+        sim: the simulated rig behind ``source``, for the practice controls, or None.
+        options: how the app runs.
+        rig_dir: folder of the rig file (relative calibration files).
+    """
+
+    def __init__(
+        self,
+        rig: RigConfig,
+        board: BoardConfig,
+        robot: RobotConfig,
+        source: FrameSource,
+        reference_path: str | Path,
+        run_dir: str | Path | None = None,
+        sim=None,
+        options: AppOptions | None = None,
+        rig_dir: str | Path = ".",
+    ) -> None:
+        self.rig, self.board, self.robot = rig, board, robot
+        self.options = options or AppOptions()
+        self.reference_path = Path(reference_path)
+        self.run_dir = None if run_dir is None else Path(run_dir)
+        self.sim = sim
+        self.intrinsics = source.intrinsics or {
+            c.name: Intrinsics.from_config(c, rig_dir) for c in rig.cameras
+        }
+        self.source = SharedSource(source)
+        self.camera_names = self.source.camera_names
+        self.reference: Reference | None = None
+        self.mode = "realign"
+        self.pipeline = None
+        self.sink: ViserViewSink | None = None
+        self._estimator = None
+        self._estimator_error: BaseException | None = None
+        self._estimator_ready = threading.Event()
+        self._mode_lock = threading.RLock()
+        self._stop = threading.Event()
+        self._threads: list[threading.Thread] = []
+        self.drift_statuses: dict[str, CameraStatus] = {}
+
+        self.monitor = AlignmentMonitor(
+            self.source,
+            board,
+            self.intrinsics,
+            tolerances=self.options.tolerances,
+            pose_options=self.options.pose_options,
+        )
+        self.server = viser.ViserServer(
+            host=self.options.host, port=self.options.port, label="VOKE", verbose=False
+        )
+        self.server.gui.configure_theme(control_width="large", show_share_button=False)
+        self.server.gui.main_panel.dock_right()
+        self.server.gui.main_panel.set_width(460)
+        self._set_initial_camera()
+        self.scene = RigScene(self.server.scene, robot, board, self.intrinsics)
+        self.server.gui.add_markdown(
+            "## VOKE\nRealign the cameras to their saved poses, then estimate the robot's shape."
+        )
+        self.realign = RealignPanel(
+            self.server.gui,
+            self.camera_names,
+            {c.name: tuple(c.image_size) for c in rig.cameras},
+            on_save=self._ui_action(self.save_reference),
+            on_reload=self._ui_action(self.reload_reference),
+            on_start_live=self._ui_action(lambda: self.start_live(self.realign.override.value)),
+            on_nudge=self.nudge if sim is not None else None,
+            on_reset_camera=self.reset_camera if sim is not None else None,
+        )
+        self.live = LivePanel(
+            self.server.gui, self.camera_names, self._ui_action(self.back_to_realign)
+        )
+        if self.reference_path.exists():
+            self.reload_reference()
+        else:
+            self.realign.set_reference_text(
+                f"**Reference**: none yet at `{self.reference_path}`: press **Save reference**."
+            )
+
+    # -- set-up ---------------------------------------------------------------------------
+
+    def _set_initial_camera(self) -> None:
+        centres = np.array(
+            [
+                c.sim_pose.position_m if c.sim_pose is not None else (0.6, 0.0, 0.4)
+                for c in self.rig.cameras
+            ]
+        )
+        look = np.array([0.0, 0.0, 0.5 * sum(self.robot.sections_m)])
+        eye = look + 2.4 * (centres.mean(axis=0) - look) + np.array([0.0, 0.0, 0.25])
+        self.server.initial_camera.position = tuple(eye)
+        self.server.initial_camera.look_at = tuple(look)
+        self.server.initial_camera.up = (0.0, 0.0, 1.0)
+
+    def _ui_action(
+        self, action: Callable[[], object]
+    ) -> Callable[[viser.ClientHandle | None], None]:
+        """A button callback: run ``action`` and show its outcome (or error) to the client."""
+
+        def callback(client: viser.ClientHandle | None) -> None:
+            try:
+                message = action()
+            except (ConfigError, PoseError, TimeoutError, ValueError, FileNotFoundError) as err:
+                self._notify(client, "Not done", str(err), color="red")
+                return
+            if isinstance(message, str) and message:
+                self._notify(client, "Done", message, color="green")
+
+        return callback
+
+    def _notify(self, client, title: str, body: str, color: str) -> None:
+        targets = [client] if client is not None else list(self.server.get_clients().values())
+        for target in targets:
+            target.add_notification(title, body, color=color, auto_close_seconds=8.0)
+
+    @property
+    def url(self) -> str:
+        host = self.server.get_host()
+        host = "127.0.0.1" if host in ("0.0.0.0", "") else host
+        return f"http://{host}:{self.server.get_port()}"
+
+    def start(self) -> VokeApp:
+        """Start measuring and the UI thread (returns at once)."""
+        if self.run_dir is not None:
+            self._start_thread("voke-app-load-run", self._load_estimator)
+        self.monitor.start()
+        self._start_thread("voke-app-ui", self._ui_loop)
+        if self.options.start_live:
+            self.start_live(override=True)
+        return self
+
+    def _start_thread(self, name: str, target: Callable[[], None]) -> None:
+        thread = threading.Thread(target=target, name=name, daemon=True)
+        thread.start()
+        self._threads.append(thread)
+
+    def stop(self) -> None:
+        """Stop everything and close the source and the server."""
+        self._stop.set()
+        with self._mode_lock:
+            if self.pipeline is not None:
+                self.pipeline.stop()
+                self.pipeline = None
+        self.monitor.close()
+        for thread in self._threads:
+            thread.join(timeout=10.0)
+        self.source.close_source(*([self.sim.close] if self.sim is not None else []))
+        self.server.stop()
+
+    def serve_forever(self) -> None:
+        """Block until Ctrl-C, then stop."""
+        try:
+            while not self._stop.wait(1.0):
+                pass
+        except KeyboardInterrupt:
+            pass
+        finally:
+            self.stop()
+
+    # -- reference ------------------------------------------------------------------------
+
+    def reload_reference(self) -> str:
+        """Read the reference file and compare with it from now on.
+
+        Raises:
+            ConfigError: unreadable, edited, or saved with another board or rig.
+        """
+        reference = load_reference(self.reference_path)
+        check_reference_matches(reference, self.reference_path, self.rig, self.board)
+        self._use_reference(reference)
+        return f"Reloaded {self.reference_path} ({', '.join(reference.camera_names)})."
+
+    def _use_reference(self, reference: Reference) -> None:
+        self.reference = reference
+        self.monitor.set_reference(reference)
+        for name in self.camera_names:
+            if name in reference.camera_names:
+                cam = reference.camera(name)
+                snapshot = read_snapshot(self.reference_path, cam.snapshot)
+                self.scene.set_saved(name, cam.pose, snapshot)
+            else:
+                self.scene.set_saved(name, None, None)
+        times = sorted({c.time for c in reference.cameras})
+        self.realign.set_reference_text(
+            f"**Reference**: `{self.reference_path}`, saved {', '.join(times)}."
+        )
+
+    def save_reference(self) -> str:
+        """Measure every camera over ``save_frames`` frames and save the poses as the reference;
+        an existing file is kept as a timestamped backup.
+
+        Raises:
+            PoseError: a camera sees no board tag (nothing is written).
+            TimeoutError: the cameras delivered too few frames.
+        """
+        if self.mode != "realign":
+            raise ValueError("go back to the realign view to save a reference")
+        n = self.options.save_frames
+        samples = self.monitor.collect(n, timeout_s=10.0 + 2.0 * n)
+        self.reference_path.parent.mkdir(parents=True, exist_ok=True)
+        reference = reference_from_samples(
+            self.reference_path,
+            self.rig,
+            self.board,
+            self.intrinsics,
+            samples,
+            self.options.pose_options,
+        )
+        backup = save_reference(self.reference_path, reference)
+        self._use_reference(reference)
+        kept = f"; the previous one is kept as {backup}" if backup else ""
+        return f"Saved the reference to {self.reference_path}{kept}."
+
+    # -- simulated cameras ----------------------------------------------------------------
+
+    def nudge(self, name: str, translation_cam_m: np.ndarray, rotvec_cam_rad: np.ndarray) -> None:
+        """Move simulated camera ``name`` by a motion in its own frame (metres, radians)."""
+        if self.sim is None:
+            raise ValueError("only simulated cameras can be nudged")
+        self.source.call(self.sim.nudge_camera, name, translation_cam_m, rotvec_cam_rad)
+
+    def reset_camera(self, name: str) -> None:
+        """Put simulated camera ``name`` back at its pose from the rig config."""
+        if self.sim is None:
+            raise ValueError("only simulated cameras can be put back")
+        p = self.rig.camera(name).sim_pose
+        self.source.call(self.sim.set_camera_pose, name, look_at(p.position_m, p.look_at_m, p.up))
+
+    # -- hand-over ------------------------------------------------------------------------
+
+    def _load_estimator(self) -> None:
+        try:
+            from voke.live.pipeline import Estimator
+            from voke.training.run import load_run
+
+            run = load_run(self.run_dir)
+            missing = [c for c in run.cameras if c not in self.camera_names]
+            if missing:
+                raise ValueError(
+                    f"run {self.run_dir} expects cameras {list(run.cameras)}, the rig has "
+                    f"{list(self.camera_names)}"
+                )
+            self._estimator = Estimator.from_run(run, self.options.backend, self.options.threads)
+            self._run_robot = run.robot
+            self._run_kind = run.kind
+        except Exception as err:  # shown when the operator asks for the live view
+            self._estimator_error = err
+        finally:
+            self._estimator_ready.set()
+
+    def start_live(self, override: bool = False) -> str:
+        """Hand over to the live view.
+
+        Args:
+            override: start although not every camera is aligned.
+
+        Raises:
+            ValueError: no run, the run cannot be loaded, or cameras not aligned without
+                ``override``.
+        """
+        with self._mode_lock:
+            if self.mode == "live":
+                return ""
+            if self.run_dir is None:
+                raise ValueError("no trained run: start the app with --run runs/NAME")
+            statuses = self.monitor.statuses()
+            not_aligned = [c for c, s in statuses.items() if s.state != "aligned"]
+            if not_aligned and not override:
+                raise ValueError(
+                    f"not aligned: {', '.join(not_aligned)}; align them first or tick the override"
+                )
+            if not self._estimator_ready.wait(120.0):
+                raise ValueError(f"the run {self.run_dir} is still loading; try again")
+            if self._estimator_error is not None:
+                raise ValueError(f"cannot load run {self.run_dir}: {self._estimator_error}")
+            self.monitor.stop()
+            self.sink = ViserViewSink(
+                self.scene,
+                self.live,
+                self._run_robot,
+                self._estimator.cameras,
+                max_rate_hz=self.options.ui_rate_hz,
+                image_rate_hz=self.options.image_rate_hz,
+            )
+            self.pipeline = self._estimator.pipeline(
+                self.source, sinks=[self.sink], keep_images=True
+            )
+            self.pipeline.start()
+            self.mode = "live"
+            self.drift_statuses = {}
+            kind = "PCC curve" if self._run_kind == "pcc" else "curve through the key points"
+            self.live.set_title(
+                f"Run `{self.run_dir}`: estimated key points and {kind} (red); ground truth "
+                "(green) when the source knows it."
+            )
+            self.realign.visible = False
+            self.scene.show_realign(False)
+            self.live.visible = True
+            self._start_thread("voke-app-drift", self._drift_loop)
+        warning = f" (cameras not aligned: {', '.join(not_aligned)})" if not_aligned else ""
+        return f"Live estimation started{warning}."
+
+    def back_to_realign(self) -> str:
+        """Stop the live pipeline and measure the cameras again."""
+        with self._mode_lock:
+            if self.mode != "live":
+                return ""
+            self.mode = "realign"
+            self.pipeline.stop()
+            self.pipeline = None
+            self.live.visible = False
+            self.scene.show_live(False)
+            self.scene.show_realign(True)
+            self.realign.visible = True
+            self.monitor.start()
+        return "Back to realignment."
+
+    # -- background loops -----------------------------------------------------------------
+
+    def _ui_loop(self) -> None:
+        period = 1.0 / self.options.ui_rate_hz
+        image_period = 1.0 / self.options.image_rate_hz
+        last_version, last_image, last_rates = -1, -math.inf, -math.inf
+        while not self._stop.is_set():
+            if self.mode == "live":
+                now = time.monotonic()
+                if now - last_rates >= 0.5:
+                    last_rates = now
+                    self._show_rates()
+                self._stop.wait(period)
+                continue
+            version = self.monitor.wait_for_update(last_version, timeout_s=0.5)
+            if version == last_version or self.mode != "realign":
+                continue
+            last_version = version
+            now = time.monotonic()
+            send_images = now - last_image >= image_period
+            if send_images:
+                last_image = now
+            self.show_statuses(self.monitor.statuses(), images=send_images)
+            self._stop.wait(max(0.0, period - (time.monotonic() - now)))
+
+    def show_statuses(self, statuses: dict[str, CameraStatus], images: bool = True) -> None:
+        """Draw the monitor's statuses: the panel and the cameras in the scene."""
+        with self.server.atomic():
+            self.realign.show(statuses, images=images)
+            for name, status in statuses.items():
+                label = None
+                if status.delta is not None:
+                    label = offset_label(
+                        status.delta.translation_m * 1000, math.degrees(status.delta.rotation_rad)
+                    )
+                ref = self.monitor.reference_poses.get(name)
+                self.scene.set_current(name, status.T_base_cam, status.aligned, ref, label)
+
+    def _show_rates(self) -> None:
+        pipeline = self.pipeline
+        if pipeline is None:
+            return
+        stats = pipeline.stats()
+        self.live.show_rates(
+            stats.fps, stats.latency_ms["median"], stats.latency_ms["p90"], stats.dropped_total
+        )
+        if pipeline.errors:
+            stage, err = pipeline.errors[0]
+            self.live.set_title(f"⚠ the {stage} stage failed: {err}")
+
+    def _drift_loop(self) -> None:
+        """While live: measure the cameras' poses on the latest frame every ``drift_check_s``."""
+        last_seq = None
+        while not self._stop.wait(self.options.drift_check_s) and self.mode == "live":
+            estimate = None if self.sink is None else self.sink.latest
+            if estimate is None or estimate.images is None or estimate.seq == last_seq:
+                continue
+            last_seq = estimate.seq
+            frame = StereoFrame(
+                seq=estimate.seq,
+                images=estimate.images,
+                stamps_s=dict.fromkeys(estimate.images, estimate.t_capture_s),
+                t_capture_s=estimate.t_capture_s,
+            )
+            self.drift_statuses = self.monitor.process(frame)
+            self.live.show_drift(self.drift_statuses)
+
+
+def warn_if_public(host: str) -> None:
+    """Print :func:`network_warning` to stderr when it applies."""
+    warning = network_warning(host)
+    if warning:
+        print(warning, file=sys.stderr)

@@ -1,0 +1,246 @@
+"""The live view: estimated key points in 3D, camera images with masks, rates, tip plot, drift.
+
+:class:`LivePanel` holds the live view's GUI elements; :class:`ViserViewSink` is the live
+pipeline's sink (:class:`voke.live.pipeline.Pipeline` calls ``send(estimate)`` from its own sink
+thread) that draws each estimate in the scene and the panel, at most ``max_rate_hz`` times a
+second (viser merges updates into 1/60 s windows anyway) and the images at ``image_rate_hz``.
+
+Texts the browser tests look for: the rates line ``<fps> fps`` and the button ``Back to
+realign``.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+from collections import deque
+from collections.abc import Callable, Mapping, Sequence
+
+import numpy as np
+import viser
+
+from voke.config import RobotConfig
+from voke.shapes.pcc import pcc_points
+from voke_align.app.monitor import CameraStatus
+from voke_align.app.overlay import image_with_mask
+from voke_align.app.scene import RigScene
+
+#: Image width in the panel, pixels (image and mask side by side).
+PANEL_IMAGE_WIDTH = 400
+#: Seconds of tip position the scrolling plot shows.
+TIP_PLOT_S = 10.0
+#: Points per PCC section drawn for the backbone curve.
+CURVE_POINTS_PER_SECTION = 12
+
+
+def backbone_curve(robot: RobotConfig, keypoints: np.ndarray, pcc: np.ndarray | None) -> np.ndarray:
+    """Points (M, 3) of the backbone to draw: the sampled PCC curve when ``pcc`` is given
+    ((n, 2) kappa, phi or (n, 3) with the section lengths), else the base origin followed by the
+    key points (viser draws a smooth spline through them)."""
+    if pcc is not None:
+        pcc = np.asarray(pcc, dtype=float)
+        lengths = pcc[:, 2] if pcc.shape[1] == 3 else np.asarray(robot.sections_m)
+        return pcc_points(pcc[:, 0], pcc[:, 1], lengths, CURVE_POINTS_PER_SECTION)
+    return np.vstack([np.zeros((1, 3)), np.asarray(keypoints, dtype=float)])
+
+
+def rates_markdown(fps: float, latency_ms: float, latency_p90_ms: float, dropped: int) -> str:
+    """The live view's rates line: frames per second, capture-to-estimate latency, drops."""
+    latency = "-" if math.isnan(latency_ms) else f"{latency_ms:.0f} ms (p90 {latency_p90_ms:.0f})"
+    return f"**{fps:.1f} fps** · capture-to-estimate latency {latency} · dropped frames {dropped}"
+
+
+def drift_markdown(statuses: Mapping[str, CameraStatus]) -> str:
+    """The live view's camera check: a warning for every camera that left its saved pose."""
+    drifted = [s for s in statuses.values() if s.state in ("not aligned", "no tags", "dropped")]
+    if not statuses or all(s.state == "waiting" for s in statuses.values()):
+        return "Camera check: waiting for the first check."
+    if all(s.state == "measured" for s in statuses.values()):
+        return "Camera check: no reference saved, drift cannot be checked."
+    if not drifted:
+        return "Camera check: every camera is on its saved pose."
+    lines = []
+    for s in drifted:
+        if s.delta is not None:
+            lines.append(
+                f"⚠ **{s.name} has drifted**: {s.delta.translation_m * 1000:.2f} mm, "
+                f"{math.degrees(s.delta.rotation_rad):.3f}° from its saved pose."
+            )
+        else:
+            lines.append(f"⚠ **{s.name}**: {s.state} ({s.message})")
+    lines.append("Estimates are off while a camera is off its pose: go back to realign.")
+    return "\n\n".join(lines)
+
+
+class LivePanel:
+    """The live view's GUI elements.
+
+    Args:
+        gui: the server's GUI API.
+        camera_names: the cameras, in the run's order.
+        on_back: called with the clicking client for "Back to realign".
+    """
+
+    def __init__(
+        self,
+        gui: viser.GuiApi,
+        camera_names: Sequence[str],
+        on_back: Callable[[viser.ClientHandle | None], None],
+    ) -> None:
+        self.folder = gui.add_folder("Live estimation", visible=False)
+        with self.folder:
+            self.title = gui.add_markdown("Estimated key points (red) and ground truth (green).")
+            self.rates = gui.add_markdown(rates_markdown(0.0, math.nan, math.nan, 0))
+            self.error = gui.add_markdown("")
+            self.drift = gui.add_markdown(drift_markdown({}))
+            self.back_button = gui.add_button("Back to realign", icon=viser.Icon.ARROW_BACK_UP)
+            empty = np.zeros(2)
+            self.tip_plot = gui.add_uplot(
+                data=(empty, empty, empty, empty),
+                series=(
+                    {"label": "t (s)"},
+                    {"label": "tip x (mm)", "stroke": "#d62728"},
+                    {"label": "tip y (mm)", "stroke": "#2ca02c"},
+                    {"label": "tip z (mm)", "stroke": "#1f77b4"},
+                ),
+                title="Tip position",
+                scales={"x": {"time": False}},
+                aspect=2.0,
+            )
+            self.images = {
+                name: gui.add_image(
+                    np.zeros((PANEL_IMAGE_WIDTH // 2, PANEL_IMAGE_WIDTH, 3), np.uint8),
+                    label=f"{name}: image and mask",
+                    format="jpeg",
+                    jpeg_quality=75,
+                )
+                for name in camera_names
+            }
+        self.back_button.on_click(lambda event: on_back(event.client))
+
+    @property
+    def visible(self) -> bool:
+        return self.folder.visible
+
+    @visible.setter
+    def visible(self, value: bool) -> None:
+        self.folder.visible = value
+
+    def set_title(self, text: str) -> None:
+        if self.title.content != text:
+            self.title.content = text
+
+    def show_rates(
+        self, fps: float, latency_ms: float, latency_p90_ms: float, dropped: int
+    ) -> None:
+        self.rates.content = rates_markdown(fps, latency_ms, latency_p90_ms, dropped)
+
+    def show_drift(self, statuses: Mapping[str, CameraStatus]) -> None:
+        text = drift_markdown(statuses)
+        if self.drift.content != text:
+            self.drift.content = text
+
+
+class ViserViewSink:
+    """The pipeline sink that draws estimates in the web app (scene and live panel).
+
+    Args:
+        scene: the app's scene (key points and curves).
+        panel: the live panel (images, tip plot, error line).
+        robot: the robot (section lengths for PCC curves, which key point is the tip).
+        camera_names: the cameras whose images are shown, in the run's order.
+        max_rate_hz: scene updates per second at most.
+        image_rate_hz: image updates per second at most.
+    """
+
+    name = "viser"
+
+    def __init__(
+        self,
+        scene: RigScene,
+        panel: LivePanel,
+        robot: RobotConfig,
+        camera_names: Sequence[str],
+        max_rate_hz: float = 30.0,
+        image_rate_hz: float = 10.0,
+    ) -> None:
+        self.scene = scene
+        self.panel = panel
+        self.robot = robot
+        self.camera_names = tuple(camera_names)
+        self.min_period_s = 1.0 / max_rate_hz
+        self.image_period_s = 1.0 / image_rate_hz
+        self._lock = threading.Lock()
+        self._tip = deque()  # (t_capture_s, tip (3,), truth tip (3,) or NaN)
+        self._last_draw = self._last_image = self._last_plot = -math.inf
+        self.latest = None
+        self.received = 0
+        self.drawn = 0
+
+    def send(self, estimate) -> None:
+        """Record one :class:`voke.live.pipeline.Estimate` and draw it when it is time."""
+        truth = None if estimate.truth is None else estimate.truth.keypoints
+        with self._lock:
+            self.latest = estimate
+            self.received += 1
+            tip_truth = np.full(3, np.nan) if truth is None else np.asarray(truth[-1], float)
+            self._tip.append((estimate.t_capture_s, np.asarray(estimate.keypoints[-1]), tip_truth))
+            while self._tip and self._tip[-1][0] - self._tip[0][0] > TIP_PLOT_S:
+                self._tip.popleft()
+        now = time.monotonic()
+        if now - self._last_draw < self.min_period_s:
+            return
+        self._last_draw = now
+        self.draw(estimate)
+        if now - self._last_plot >= 0.2:
+            self._last_plot = now
+            self._draw_plot()
+        if estimate.images is not None and now - self._last_image >= self.image_period_s:
+            self._last_image = now
+            self._draw_images(estimate)
+
+    def draw(self, estimate) -> None:
+        """Put an estimate's key points (and the ground truth, if known) into the scene."""
+        self.scene.set_estimate(
+            estimate.keypoints, backbone_curve(self.robot, estimate.keypoints, estimate.pcc)
+        )
+        truth = estimate.truth
+        if truth is not None and truth.keypoints is not None:
+            self.scene.set_truth(
+                truth.keypoints, backbone_curve(self.robot, truth.keypoints, truth.pcc)
+            )
+        else:
+            self.scene.set_truth(None, None)
+        self.drawn += 1
+
+    def _draw_plot(self) -> None:
+        with self._lock:
+            rows = list(self._tip)
+        if len(rows) < 2:
+            return
+        t = np.array([r[0] for r in rows])
+        tips = np.array([r[1] for r in rows]) * 1000
+        self.panel.tip_plot.data = (t - t[-1], tips[:, 0], tips[:, 1], tips[:, 2])
+        truth = np.array([r[2] for r in rows]) * 1000
+        errors = np.linalg.norm(tips - truth, axis=1)
+        errors = errors[np.isfinite(errors)]
+        text = (
+            f"Tip error against the ground truth: mean {errors.mean():.1f} mm, max "
+            f"{errors.max():.1f} mm over the last {t[-1] - t[0]:.0f} s."
+            if len(errors)
+            else ""
+        )
+        if self.panel.error.content != text:
+            self.panel.error.content = text
+
+    def _draw_images(self, estimate) -> None:
+        for i, name in enumerate(self.camera_names):
+            image = estimate.images.get(name)
+            if image is None:
+                continue
+            mask = None if estimate.masks is None else estimate.masks[i]
+            self.panel.images[name].image = image_with_mask(image, mask, PANEL_IMAGE_WIDTH)
+
+    def close(self) -> None:
+        """Nothing to release (the scene belongs to the app)."""

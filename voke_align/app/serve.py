@@ -1,0 +1,194 @@
+"""``voke-align serve``: build the web app from config files and serve it until Ctrl-C.
+
+:func:`add_serve_arguments` defines the command's options (``voke_align.cli`` adds the
+subcommand), :func:`build_app` turns parsed options into a :class:`VokeApp`, and
+:func:`cmd_serve` is the handler. ``--demo`` fills in the simulated rig, a reference saved on
+first start and a model trained on first start (:mod:`voke_align.app.demo`).
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+from pathlib import Path
+
+from voke.cli import CommandError
+
+DEFAULT_RIG = "configs/rigs/sim.yaml"
+DEFAULT_BOARD = "configs/boards/base.yaml"
+
+
+def add_serve_arguments(p: argparse.ArgumentParser) -> None:
+    """The options of ``voke-align serve``."""
+    p.add_argument("--rig", help=f"rig config (configs/rigs/*.yaml; --demo: {DEFAULT_RIG})")
+    p.add_argument("--board", help=f"board config (configs/boards/*.yaml; --demo: {DEFAULT_BOARD})")
+    p.add_argument(
+        "--reference",
+        help="reference file: read when it exists, written by 'Save reference' (default: "
+        "reference.yaml beside the rig file; --demo: .cache/demo/reference.yaml)",
+    )
+    p.add_argument("--run", help="trained run (runs/NAME) for the live view")
+    p.add_argument(
+        "--robot",
+        help="robot config for the rest shape and a simulated rig (default: the run's robot)",
+    )
+    p.add_argument(
+        "--source",
+        help="frame source instead of the rig's cameras: sim, dataset:DIR, video:A,B, "
+        "images:DIR_A,DIR_B, uvc:0,1, realsense:SERIAL,SERIAL (voke.live.sources)",
+    )
+    p.add_argument(
+        "--rate",
+        type=float,
+        default=30.0,
+        help="camera rate of the simulated rig / replays, Hz (default: %(default)s)",
+    )
+    p.add_argument(
+        "--host",
+        default="127.0.0.1",
+        help="address to listen on (default: %(default)s, this machine only; 0.0.0.0 shows the "
+        "camera images to the whole network and prints a warning)",
+    )
+    p.add_argument("--port", type=int, default=8080, help="port (default: %(default)s)")
+    p.add_argument(
+        "--live", action="store_true", help="open in the live view directly (needs --run)"
+    )
+    p.add_argument(
+        "--tolerance-mm",
+        type=float,
+        default=0.5,
+        help="a camera is aligned within this distance of its saved position, mm "
+        "(default: %(default)s)",
+    )
+    p.add_argument(
+        "--tolerance-deg",
+        type=float,
+        default=0.05,
+        help="and within this angle of its saved orientation, degrees (default: %(default)s)",
+    )
+    p.add_argument(
+        "--backend",
+        default="torch",
+        help="inference back-end of the live view (torch, torchscript, onnx, torch-int8)",
+    )
+    p.add_argument(
+        "--demo",
+        action="store_true",
+        help="the simulated rig with everything prepared on first start: a reference and a "
+        "small model trained on a simulated dataset (cached under .cache/demo)",
+    )
+    p.add_argument(
+        "--cache",
+        default=".cache/demo",
+        help="--demo: folder for the demo's dataset, model and reference (default: %(default)s)",
+    )
+
+
+def _source_spec(rig) -> str:
+    """The source spec of a rig whose cameras all use one kind of source."""
+    kinds = {cam.source.split(":", 1)[0] for cam in rig.cameras}
+    if len(kinds) != 1:
+        raise CommandError(
+            f"rig {rig.name!r} mixes camera sources ({', '.join(c.source for c in rig.cameras)}); "
+            "give --source"
+        )
+    kind = kinds.pop()
+    if kind == "sim":
+        return "sim"
+    targets = [cam.source.split(":", 1)[1] if ":" in cam.source else "" for cam in rig.cameras]
+    return f"{kind}:{','.join(targets)}"
+
+
+def open_app_source(spec: str, rig, rig_dir: Path, robot, board, rate_hz: float):
+    """The frame source and, for the simulated rig, the SimRig behind it (for nudging).
+
+    Returns:
+        (source, sim or None).
+    """
+    from voke.live.sources import SimSource, open_source
+
+    if spec == "sim":
+        if robot is None:
+            raise CommandError(
+                f"rig {rig.name!r} is simulated: give --robot (configs/robots/*.yaml) or --run"
+            )
+        from voke.sim.rig import SimRig
+
+        sim = SimRig(robot, rig, board)
+        return SimSource(sim=sim, rate_hz=rate_hz, realtime=True), sim
+    return open_source(
+        spec, rig=rig, rig_dir=rig_dir, robot=robot, board=board, rate_hz=rate_hz
+    ), None
+
+
+def build_app(args: argparse.Namespace):
+    """A :class:`~voke_align.app.app.VokeApp` from parsed ``serve`` options (not started)."""
+    from voke.config import RobotConfig, load_board, load_config, load_rig, load_robot
+    from voke_align.app.app import AppOptions, VokeApp
+    from voke_align.compare import Tolerances
+
+    if args.demo:
+        from voke_align.app.demo import prepare_demo
+
+        demo = prepare_demo(
+            Path(args.cache),
+            rig_path=Path(args.rig or DEFAULT_RIG),
+            board_path=Path(args.board or DEFAULT_BOARD),
+            robot_path=Path(args.robot) if args.robot else None,
+        )
+        args.rig, args.board = str(demo.rig_path), str(demo.board_path)
+        args.reference = args.reference or str(demo.reference_path)
+        args.run = args.run or str(demo.run_dir)
+        args.robot = args.robot or str(demo.robot_path)
+    if args.rig is None or args.board is None:
+        raise CommandError("give --rig and --board (or --demo for the simulated rig)")
+    if args.live and args.run is None:
+        raise CommandError("--live needs a trained run: give --run runs/NAME")
+    if args.tolerance_mm <= 0 or args.tolerance_deg <= 0:
+        raise CommandError("--tolerance-mm and --tolerance-deg must be > 0")
+    rig_path = Path(args.rig)
+    rig, board = load_rig(rig_path), load_board(args.board)
+    if args.robot is not None:
+        robot = load_robot(args.robot)
+    elif args.run is not None:
+        robot_file = Path(args.run) / "robot.yaml"
+        if not robot_file.is_file():
+            raise FileNotFoundError(f"{robot_file}: not found (is {args.run} a run folder?)")
+        robot = load_config(robot_file, RobotConfig)
+    else:
+        raise CommandError("give --robot (for the rest shape) or --run")
+    spec = args.source or _source_spec(rig)
+    source, sim = open_app_source(spec, rig, rig_path.parent, robot, board, args.rate)
+    reference = Path(args.reference) if args.reference else rig_path.with_name("reference.yaml")
+    options = AppOptions(
+        host=args.host,
+        port=args.port,
+        tolerances=Tolerances(
+            translation_m=args.tolerance_mm / 1000, rotation_rad=math.radians(args.tolerance_deg)
+        ),
+        backend=args.backend,
+        start_live=args.live,
+    )
+    try:
+        return VokeApp(
+            rig, board, robot, source, reference, args.run, sim=sim, options=options,
+            rig_dir=rig_path.parent,
+        )  # fmt: skip
+    except BaseException:
+        source.close()
+        if sim is not None:
+            sim.close()
+        raise
+
+
+def cmd_serve(args: argparse.Namespace) -> int:
+    """Handler of ``voke-align serve``: serve until Ctrl-C."""
+    from voke_align.app.app import warn_if_public
+
+    warn_if_public(args.host)
+    app = build_app(args).start()
+    print(f"VOKE web app on {app.url} (Ctrl-C stops it)", flush=True)
+    app.serve_forever()
+    print("stopped", file=sys.stderr)
+    return 0
