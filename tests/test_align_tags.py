@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import json
 import re
+import subprocess
+import sys
 import threading
 
 import cv2
@@ -216,3 +218,28 @@ def test_refinement_handles_lens_distortion():
     # Without the distortion model a homography cannot fit the bent tag.
     plain = refine_corners(img, dets, None)[0]
     assert np.linalg.norm(plain.corners_opencv_px - truth, axis=1).max() > 3 * error
+
+
+def test_detectors_are_destroyed_in_a_safe_order():
+    """The holder frees the C detector before its family and disarms the binding's __del__
+    (which frees them the other way round, a use-after-free); threads that end drop theirs."""
+    from voke_align.tags import _OwnedDetector
+
+    holder = _OwnedDetector("tag36h11", DetectorSettings())
+    det = holder.detector
+    del holder
+    assert det.tag_detector_ptr is None and det.tag_families == {}
+    script = (
+        "import threading, numpy as np\n"
+        "from voke_align.tags import detect_tags, DetectorSettings\n"
+        "img = np.zeros((120, 120), np.uint8)\n"
+        "def work():\n"
+        "    detect_tags(img, settings=DetectorSettings(quad_decimate=2.0))\n"
+        "for _ in range(50):\n"
+        "    t = threading.Thread(target=work); t.start(); t.join()\n"
+        "print('ok')\n"
+    )
+    run = subprocess.run(
+        [sys.executable, "-c", script], capture_output=True, text=True, timeout=120
+    )
+    assert run.returncode == 0 and run.stdout.strip() == "ok", run.stderr

@@ -209,8 +209,16 @@ def plan_sheet(board: BoardConfig, paper: str = "a4", orientation: str = "auto")
     )
 
 
-def draw_sheet(board: BoardConfig, layout: SheetLayout):
-    """A matplotlib figure of the sheet at exact scale (1 data unit = 1 mm on paper)."""
+def draw_sheet(board: BoardConfig, layout: SheetLayout, dpi: int | None = None):
+    """A matplotlib figure of the sheet at exact scale (1 data unit = 1 mm on paper).
+
+    Args:
+        board: the board.
+        layout: from :func:`plan_sheet`.
+        dpi: for a raster image, round the page to whole pixels at this resolution so that one
+            millimetre is exactly ``dpi / 25.4`` pixels (the page then differs from the paper
+            by less than a pixel).
+    """
     import matplotlib
 
     matplotlib.use("Agg")
@@ -218,6 +226,8 @@ def draw_sheet(board: BoardConfig, layout: SheetLayout):
     from matplotlib.figure import Figure
 
     pw, ph = layout.page_mm
+    if dpi is not None:
+        pw, ph = (round(v / 25.4 * dpi) / dpi * 25.4 for v in (pw, ph))
     fig = Figure(figsize=(pw / 25.4, ph / 25.4))
     ax = fig.add_axes((0, 0, 1, 1))
     ax.set_xlim(-pw / 2, pw / 2)
@@ -230,9 +240,10 @@ def draw_sheet(board: BoardConfig, layout: SheetLayout):
         )
     )
     squares = [sq for tag in board.tags for sq in tag_polygons_mm(board, tag.id)]
-    # Black cells as vector squares; a hairline edge in the face colour closes seams in viewers.
+    # Black cells as vector squares; a hairline edge in the face colour closes seams in viewers,
+    # and no snapping to the pixel grid keeps a raster image at exact scale.
     ax.add_collection(
-        PolyCollection(squares, facecolors="black", edgecolors="black", linewidths=0.05)
+        PolyCollection(squares, facecolors="black", edgecolors="black", linewidths=0.02, snap=False)
     )
     text_pt = 7
     for tag in board.tags:
@@ -325,7 +336,7 @@ def write_board_sheet(
     if out.exists() and not overwrite:
         raise FileExistsError(f"{out} exists; choose another --out or pass --force")
     layout = plan_sheet(board, paper, orientation)
-    fig = draw_sheet(board, layout)
+    fig = draw_sheet(board, layout, dpi if suffix == ".png" else None)
     out.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=out.parent, prefix=f".{out.name}.", suffix=suffix)
     os.close(fd)

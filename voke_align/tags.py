@@ -5,8 +5,10 @@ Defects of pupil-apriltags 1.0.4's Python binding and what this module does abou
 - ``decode_sharpening`` is cast to an int (the C default 0.25 becomes 0): the value is written
   into the C detector struct after construction.
 - Only one of several space-separated families is registered: one detector per family.
-- A detector's destructor can crash: detectors are created once per thread and family and kept
-  for the thread's life (:class:`threading.local`), never created per call.
+- A detector's destructor can crash (it frees the tag family before the C detector, whose
+  destructor then reads the freed family): detectors are created once per thread, family and
+  settings and kept for the thread's life (:class:`threading.local`), and are destroyed in the
+  right order by :class:`_OwnedDetector`.
 
 Corner convention: :attr:`TagDetection.corners_px` is the detector's own convention (the centre of
 the top-left pixel is (0.5, 0.5), as the AprilTag C library prints it), in the detector's corner
@@ -42,6 +44,9 @@ FAMILIES = (
 
 #: Offset from the detector's pixel convention to OpenCV's, pixels.
 APRILTAG_TO_OPENCV_PX = -0.5
+
+#: Finest template used by corner refinement, pixels per tag cell.
+MAX_TEMPLATE_CELL_PX = 32
 
 
 @dataclass(frozen=True)
@@ -94,6 +99,46 @@ class TagDetection:
         return self.corners_px + APRILTAG_TO_OPENCV_PX
 
 
+class _OwnedDetector:
+    """A pupil-apriltags detector that is destroyed in the right order.
+
+    The binding's ``__del__`` destroys the tag family before the C detector, whose destructor
+    then reads the freed family (``apriltag_detector_clear_families``): a use-after-free that
+    crashes now and then. This holder destroys the detector first, then the family, and leaves
+    the binding's ``__del__`` nothing to do.
+    """
+
+    def __init__(self, family: str, settings: DetectorSettings) -> None:
+        from pupil_apriltags import Detector
+
+        self.detector = Detector(
+            families=family,
+            nthreads=settings.nthreads,
+            quad_decimate=settings.quad_decimate,
+            quad_sigma=settings.quad_sigma,
+            refine_edges=int(settings.refine_edges),
+            decode_sharpening=settings.decode_sharpening,
+        )
+        # The binding truncates decode_sharpening to an int; write the real value.
+        self.detector.tag_detector_ptr.contents.decode_sharpening = float(
+            settings.decode_sharpening
+        )
+
+    def __del__(self) -> None:
+        det = getattr(self, "detector", None)
+        if det is None or det.tag_detector_ptr is None:
+            return
+        libc = det.libc
+        libc.apriltag_detector_destroy.restype = None
+        libc.apriltag_detector_destroy(det.tag_detector_ptr)
+        for name, family in det.tag_families.items():
+            destroy = getattr(libc, f"{name}_destroy")
+            destroy.restype = None
+            destroy(family)
+        det.tag_detector_ptr = None
+        det.tag_families = {}
+
+
 _local = threading.local()
 
 
@@ -106,20 +151,8 @@ def _detector(family: str, settings: DetectorSettings):
         cache = _local.detectors = {}
     key = (family, settings)
     if key not in cache:
-        from pupil_apriltags import Detector
-
-        det = Detector(
-            families=family,
-            nthreads=settings.nthreads,
-            quad_decimate=settings.quad_decimate,
-            quad_sigma=settings.quad_sigma,
-            refine_edges=int(settings.refine_edges),
-            decode_sharpening=settings.decode_sharpening,
-        )
-        # The binding truncates decode_sharpening to an int; write the real value.
-        det.tag_detector_ptr.contents.decode_sharpening = float(settings.decode_sharpening)
-        cache[key] = det
-    return cache[key]
+        cache[key] = _OwnedDetector(family, settings)
+    return cache[key].detector
 
 
 def to_gray(image: np.ndarray, order: str = "rgb") -> np.ndarray:
@@ -249,7 +282,11 @@ def _refine_one(
     """ECC-aligned corners (4, 2) of one tag in an undistorted float32 image, or None."""
     cells = tag_black_cells(family)
     edge_px = float(np.mean(np.linalg.norm(corners - np.roll(corners, 1, axis=0), axis=1)))
-    ppc = int(np.clip(round(edge_px / cells), 4, 12))
+    # ECC samples the image at the template's pixels: a template coarser than the image aliases
+    # the tag's hard edges and biases the fit by up to half a pixel, so it is at least as fine
+    # (and the image is smoothed for tags larger than the finest template).
+    cell_px = edge_px / cells
+    ppc = int(np.clip(np.ceil(cell_px), 4, MAX_TEMPLATE_CELL_PX))
     template = tag_image(family, tag_id, ppc).astype(np.float32)
     src = _template_corners(cells, ppc)
     margin = 0.3 * edge_px + 8
@@ -258,6 +295,8 @@ def _refine_one(
     x1 = int(min(np.ceil(corners[:, 0].max() + margin), image.shape[1]))
     y1 = int(min(np.ceil(corners[:, 1].max() + margin), image.shape[0]))
     roi = np.ascontiguousarray(image[y0:y1, x0:x1])
+    if cell_px > ppc:
+        roi = cv2.GaussianBlur(roi, (0, 0), 0.5 * cell_px / ppc)
     start = cv2.getPerspectiveTransform(src, (corners - [x0, y0]).astype(np.float32))
     criteria = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_COUNT, settings.max_iterations, 1e-7)
     try:
