@@ -26,6 +26,7 @@ import numpy as np
 
 from voke.config import atomic_write_text
 from voke.geometry import Intrinsics
+from voke_align.tags import read_image_gray
 
 _SUBPIX_CRITERIA = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_COUNT, 30, 1e-4)
 _CHESSBOARD_FLAGS = (
@@ -159,16 +160,6 @@ def parse_grid(text: str) -> tuple[int, int]:
     return int(parts[0]), int(parts[1])
 
 
-def read_gray(path: str | os.PathLike) -> np.ndarray:
-    """An image file as 8-bit grey; FileNotFoundError naming it when it cannot be read."""
-    if not Path(path).is_file():
-        raise FileNotFoundError(f"{path}: image not found")
-    gray = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
-    if gray is None:
-        raise FileNotFoundError(f"{path}: not an image OpenCV can read")
-    return gray
-
-
 def find_chessboard(gray: np.ndarray, target: ChessboardTarget) -> np.ndarray | None:
     """Sub-pixel inner corners (columns * rows, 2) float32, or None when the board is not found."""
     found, corners = cv2.findChessboardCorners(
@@ -215,7 +206,7 @@ def collect_views(
     views, skipped = [], []
     size = None
     for file in tqdm(files, desc="finding the board", unit="image", disable=not progress):
-        gray = read_gray(file)
+        gray = read_image_gray(file)
         this_size = (gray.shape[1], gray.shape[0])
         if size is None:
             size = this_size

@@ -402,12 +402,17 @@ def _detections(frames: list[dict], board, intrinsics, sources: dict[str, list[s
 
 def _gather(args: argparse.Namespace, rig, board, intrinsics, n_frames: int):
     """(frames, detections) from --image or the live sources."""
+    from voke.live.sources import SourceError
+
     images = _parse_images(args.image or [], rig)
     if images:
         frames = _still_frames(images)
     else:
-        with _open_live(args, rig, board) as source:
-            frames = _live_frames(source, n_frames, progress=True)
+        try:
+            with _open_live(args, rig, board) as source:
+                frames = _live_frames(source, n_frames, progress=True)
+        except SourceError as err:
+            raise CommandError(f"live source of rig {rig.name!r}: {err}") from None
     return frames, _detections(frames, board, intrinsics, images or None)
 
 
@@ -608,61 +613,69 @@ def _cmd_check(args: argparse.Namespace) -> int:
     return EXIT_OK if all_aligned else EXIT_PROBLEMS
 
 
+def _watch_update(frames, reference, board, intrinsics, tolerances, options, states):
+    """One --watch update: (text lines, JSON payload per camera)."""
+    from voke_align.compare import check_camera
+    from voke_align.pose import PoseError
+
+    detections = _detections(frames, board, intrinsics, None)
+    lines, payload = [], {}
+    for cam in reference.camera_names:
+        saved = reference.camera(cam)
+        try:
+            check = check_camera(
+                cam,
+                saved.pose,
+                saved.corners,
+                detections[cam],
+                board,
+                intrinsics[cam],
+                tolerances,
+                options,
+            )
+        except PoseError as err:  # a hand in front of the board: report it and keep watching
+            states[cam].aligned = False
+            lines.append(f"{cam}: no measurement: {err}")
+            payload[cam] = {"aligned": False, "error": str(err)}
+            continue
+        aligned = states[cam].update(check.delta)
+        lines += _format_check(check, aligned)
+        payload[cam] = {**check.to_json(), "aligned": aligned}
+    return lines, payload
+
+
 def _watch(args, rig, board, intrinsics, reference, tolerances) -> int:
     """Measure again and again from the live sources and redraw the result in place."""
-    from voke_align.compare import AlignmentState, check_camera
-    from voke_align.pose import PoseError
+    from voke.live.sources import SourceError
+    from voke_align.compare import AlignmentState
 
     states = {cam: AlignmentState(tolerances) for cam in reference.camera_names}
     redraw = sys.stdout.isatty() and not args.json
-    drawn = 0
-    updates = 0
-    all_aligned = False
+    drawn = updates = 0
     options = _pose_options(args)
-    with _open_live(args, rig, board) as source:
-        try:
+    try:
+        with _open_live(args, rig, board) as source:
             while args.updates == 0 or updates < args.updates:
                 frames = _live_frames(source, args.frames, progress=False)
-                detections = _detections(frames, board, intrinsics, None)
-                lines, payload = [], {}
-                for cam in reference.camera_names:
-                    saved = reference.camera(cam)
-                    try:
-                        check = check_camera(
-                            cam,
-                            saved.pose,
-                            saved.corners,
-                            detections[cam],
-                            board,
-                            intrinsics[cam],
-                            tolerances,
-                            options,
-                        )
-                    except PoseError as err:
-                        states[cam].aligned = False
-                        lines.append(f"{cam}: no measurement: {err}")
-                        payload[cam] = {"aligned": False, "error": str(err)}
-                        continue
-                    aligned = states[cam].update(check.delta)
-                    lines += _format_check(check, aligned)
-                    payload[cam] = {**check.to_json(), "aligned": aligned}
+                lines, payload = _watch_update(
+                    frames, reference, board, intrinsics, tolerances, options, states
+                )
                 all_aligned = all(s.aligned for s in states.values())
                 updates += 1
                 if args.json:
                     print(json.dumps({"aligned": all_aligned, "cameras": payload}), flush=True)
                     continue
-                lines.append(
-                    f"{time.strftime('%H:%M:%S')}  "
-                    + ("all cameras aligned" if all_aligned else "some cameras are not aligned")
-                    + "  (Ctrl-C to stop)"
-                )
+                status = "all cameras aligned" if all_aligned else "some cameras are not aligned"
+                lines.append(f"{time.strftime('%H:%M:%S')}  {status}  (Ctrl-C to stop)")
                 if redraw and drawn:
-                    sys.stdout.write(f"\x1b[{drawn}F\x1b[J")
+                    sys.stdout.write(f"\x1b[{drawn}F\x1b[J")  # back to the first line, clear
                 print("\n".join(lines), flush=True)
                 drawn = len(lines)
-        except KeyboardInterrupt:
-            pass
-    return EXIT_OK if all_aligned else EXIT_PROBLEMS
+    except KeyboardInterrupt:
+        pass
+    except SourceError as err:
+        raise CommandError(f"live source of rig {rig.name!r}: {err}") from None
+    return EXIT_OK if all(s.aligned for s in states.values()) else EXIT_PROBLEMS
 
 
 def _add_check(sub: argparse._SubParsersAction) -> None:
