@@ -3,6 +3,8 @@ calibration, the output format, and bad input."""
 
 from __future__ import annotations
 
+import sys
+
 import cv2
 import numpy as np
 import pytest
@@ -157,3 +159,68 @@ def test_realsense_needs_the_extra(tmp_path, capsys):
     assert main(["calibrate", "--realsense", "--out", str(out)]) == 2
     assert "pip install 'voke[realsense]'" in capsys.readouterr().err
     assert not out.exists()
+
+
+class _FakeRealSense:
+    """A stand-in for pyrealsense2 (hardware that cannot exist here): one D435 colour stream."""
+
+    class stream:  # noqa: N801 - mirrors the module's names
+        color = "color"
+
+    class format:  # noqa: N801
+        rgb8 = "rgb8"
+
+    class camera_info:  # noqa: N801
+        serial_number = "serial"
+
+    class intrinsics:  # noqa: N801
+        width, height, fx, fy, ppx, ppy = 640, 480, 615.2, 615.9, 322.4, 241.7
+        coeffs = [0.01, -0.02, 0.0, 0.0, 0.003]
+
+    def __init__(self) -> None:
+        self.started, self.stopped, self.enabled = [], [], []
+
+    def config(self):
+        fake = self
+
+        class Config:
+            def enable_device(self, serial):
+                fake.enabled.append(serial)
+
+            def enable_stream(self, *args):
+                fake.started.append(args)
+
+        return Config()
+
+    def pipeline(self):
+        fake = self
+
+        class Profile:
+            def get_device(self):
+                return type("Device", (), {"get_info": lambda self, key: "123456"})()
+
+            def get_stream(self, kind):
+                video = type("Video", (), {"get_intrinsics": lambda self: fake.intrinsics})()
+                return type("Stream", (), {"as_video_stream_profile": lambda self: video})()
+
+        class Pipeline:
+            def start(self, config):
+                return Profile()
+
+            def stop(self):
+                fake.stopped.append(True)
+
+        return Pipeline()
+
+
+def test_realsense_factory_intrinsics_are_written(tmp_path, capsys, monkeypatch):
+    fake = _FakeRealSense()
+    monkeypatch.setitem(sys.modules, "pyrealsense2", fake)
+    out = tmp_path / "rs.yaml"
+    assert main(["calibrate", "--realsense", "123456", "--size", "640x480", "--out", str(out)]) == 0
+    assert "realsense:123456" in capsys.readouterr().out
+    assert fake.enabled == ["123456"] and fake.stopped == [True]
+    assert fake.started == [("color", 640, 480, "rgb8", 30)]
+    intr = read_opencv_calibration(out, expected_size=(640, 480))
+    assert (intr.fx, intr.fy, intr.cx, intr.cy) == (615.2, 615.9, 322.4, 241.7)
+    assert intr.dist == pytest.approx((0.01, -0.02, 0.0, 0.0, 0.003))

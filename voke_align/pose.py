@@ -4,10 +4,13 @@ Per frame (:func:`estimate_board_pose`): the detected corners are moved to OpenC
 convention and undistorted to normalised image coordinates; OpenCV's IPPE solves the planar case
 (SQPnP a non-planar one), both IPPE solutions are refined by Levenberg-Marquardt on the original
 pixels with the full distortion model, and the pose is called ambiguous when the second solution
-explains the corners nearly as well as the first. Over several frames (:func:`measure_camera_pose`)
-frames whose reprojection RMS exceeds a threshold are rejected and the median pose of the rest is
-the result.
-"""
+explains the corners nearly as well as the first. With two or more tags a last Levenberg-Marquardt
+fit adds one parameter, the apparent size of the black squares (ink spread and overexposure make
+them look a percent smaller or larger), so that this bias does not pull the pose; a size far
+from the board file's is reported as a wrong ``tag_size_m``. Over several frames
+(:func:`measure_camera_pose`) every frame uses the same tags (those seen in most frames), frames
+whose reprojection RMS exceeds a threshold are rejected, and the median pose of the rest is the
+result."""
 
 from __future__ import annotations
 
@@ -291,7 +294,8 @@ def estimate_board_pose(
     options = options or PoseOptions()
     corr = match_board(detections, board)
     T_cam_base, rms, second = solve_pose(corr, intr)
-    ambiguous = second < options.ambiguity_ratio * rms or second <= options.max_rms_px
+    first = rms
+    ambiguous = second < options.ambiguity_ratio * first or second <= options.max_rms_px
     tag_scale = 1.0
     if len(corr.tag_ids) >= 2:
         T_cam_base, tag_scale, rms = refine_pose_and_tag_scale(corr, intr, T_cam_base)
@@ -307,7 +311,7 @@ def estimate_board_pose(
         )
     if ambiguous:
         warnings.append(
-            f"ambiguous pose: the two planar solutions reproject with {rms:.2f} px and "
+            f"ambiguous pose: the two planar solutions reproject with {first:.2f} px and "
             f"{second:.2f} px, so the pose may be mirrored; make more tags visible"
         )
     return BoardPose(

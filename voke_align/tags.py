@@ -16,6 +16,11 @@ order (for a tag printed upright: bottom-left, bottom-right, top-right, top-left
 (-h, -h), (+h, -h), (+h, +h), (-h, +h) in the tag frame). Pose estimation needs OpenCV's
 convention (top-left pixel centre at (0, 0)): :attr:`TagDetection.corners_opencv_px`, and
 :func:`undistort_corners` removes lens distortion.
+
+Corner refinement (:func:`refine_corners`) aligns each tag's known bit pattern to the image with
+OpenCV's ECC (a homography, in the undistorted image), using every edge inside the tag instead
+of the four outer ones: on the simulated rig with image noise this cuts the pose's scatter about
+tenfold, which is what the 0.05 mm / 0.005 degree repeatability needs.
 """
 
 from __future__ import annotations
