@@ -193,10 +193,13 @@ def test_sim_source_renders_with_truth(sim_rig):
 def test_sim_source_realtime_follows_the_clock(sim_rig):
     with SimSource(sim=sim_rig, rate_hz=20, realtime=True, frames=3) as source:
         frames = list(source)
-    times = [f.time_s for f in frames]
-    host = [f.t_capture_s - frames[0].t_capture_s for f in frames]
-    np.testing.assert_allclose(times, host, atol=1e-6)  # simulated time is wall-clock time
-    assert host[-1] >= 2 / 20 - 1e-3  # paced at (at most) 20 Hz
+    times = np.array([f.time_s for f in frames])
+    host = np.array([f.t_capture_s - frames[0].t_capture_s for f in frames])
+    # Simulated time follows the wall clock: frame i shows the robot when its rendering began,
+    # which lies between the previous frame's capture and its own.
+    assert times[0] == 0.0
+    assert np.all(times[1:] > host[:-1] - 1e-6) and np.all(times[1:] < host[1:] + times[1])
+    assert times[-1] >= 2 / 20 - 1e-3  # paced at (at most) 20 Hz
 
 
 # -- a camera that stops -----------------------------------------------------------------------

@@ -974,6 +974,215 @@ def _add_bench_accuracy(sub: argparse._SubParsersAction) -> None:
 
 
 # --------------------------------------------------------------------------------------------
+# voke live / export / bench (the live engine)
+# --------------------------------------------------------------------------------------------
+
+
+def _cmd_live(args: argparse.Namespace) -> int:
+    import json
+    import sys
+
+    from voke.config import LiveConfig, load_board, load_config, load_rig, load_robot
+    from voke.live.session import format_report, open_session
+
+    live = load_config(args.config, LiveConfig) if args.config else LiveConfig()
+    try:
+        session = open_session(
+            args.run,
+            args.source,
+            args.sink,
+            live=live,
+            backend=args.backend,
+            rig=load_rig(args.rig) if args.rig else None,
+            board=load_board(args.board),
+            robot=load_robot(args.robot) if args.robot else None,
+            rate_hz=args.rate,
+            frames=args.frames,
+            lossless=args.lossless,
+            overwrite=args.overwrite,
+        )
+    except FileExistsError as err:
+        raise CommandError(f"{err} (or pass --overwrite)") from None
+    model = f" ({session.model_file})" if session.model_file else ""
+    print(
+        f"live: {args.source} -> {len(args.sink)} sink(s), back-end {session.backend}{model}",
+        file=sys.stderr,
+    )
+    tty = sys.stderr.isatty()
+
+    def status(stats) -> None:
+        if not args.quiet:
+            print(("\r" if tty else "") + stats.status_line(), end="" if tty else "\n",
+                  file=sys.stderr, flush=True)  # fmt: skip
+
+    report = session.run(status, 0.5 if tty else 2.0)
+    if tty and not args.quiet:
+        print(file=sys.stderr)
+    print(json.dumps(report, indent=2) if args.json else format_report(report))
+    return EXIT_OK
+
+
+def _add_live(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "live",
+        help="run a trained network on live or replayed camera pairs",
+        description=(
+            "Run a trained run on synchronised camera pairs: capture, mask preprocessing and "
+            "inference in separate threads with bounded drop-oldest queues (latency never "
+            "grows), estimates to the sinks. Prints a one-line status (estimates per second, "
+            "capture-to-estimate latency, queue depth, dropped frames) and a summary at the "
+            "end. Sources: sim (the simulated rig in real time, with ground truth), "
+            "realsense:SERIAL,SERIAL, uvc:0,1 (indices or device paths), video:A,B, "
+            "images:DIR_A,DIR_B, dataset:DIR (replay with ground truth). Sinks: "
+            "udp://HOST:PORT and zmq://HOST:PORT (one JSON object per estimate: seq, "
+            "t_capture, t_estimate, keypoints [[x, y, z], ...] in metres in the base frame, "
+            "pcc for PCC runs), csv:PATH (a recording)."
+        ),
+    )
+    p.add_argument("--run", required=True, help="run folder of 'voke train'")
+    p.add_argument("--source", required=True, help="frame source spec (see above)")
+    p.add_argument(
+        "--sink", action="append", default=[], help="sink spec; repeat for several sinks"
+    )
+    p.add_argument("--frames", type=_positive_int, help="stop after this many estimates")
+    p.add_argument(
+        "--backend",
+        choices=("torch", "torch-int8", "torchscript", "onnx", "onnx-int8"),
+        help="inference back-end (default: the live config's)",
+    )
+    p.add_argument("--config", help="live config, configs/live/*.yaml (default: built-in)")
+    p.add_argument("--rig", help="rig config (default: the run's rig; sim: its simulated rig)")
+    p.add_argument(
+        "--board", default="configs/boards/base.yaml", help="board config (sim; %(default)s)"
+    )
+    p.add_argument("--robot", help="simulated robot (sim; default: the run's robot)")
+    p.add_argument(
+        "--rate", type=float, help="source rate in Hz (sim: 30; replays: as fast as processed)"
+    )
+    p.add_argument(
+        "--lossless", action="store_true", help="block instead of dropping frames (replays)"
+    )
+    p.add_argument("--overwrite", action="store_true", help="let csv: sinks replace files")
+    p.add_argument("--quiet", action="store_true", help="no status line")
+    p.add_argument("--json", action="store_true", help="print the summary as JSON")
+    p.set_defaults(handler=_cmd_live)
+
+
+def _cmd_export(args: argparse.Namespace) -> int:
+    from voke.live.export import export_run
+
+    try:
+        result = export_run(args.run, args.format, args.out, int8=args.int8, overwrite=args.force)
+    except FileExistsError as err:
+        raise CommandError(str(err)) from None
+    print(
+        f"wrote {result.path} ({result.size_bytes / 1e6:.1f} MB, {result.format}"
+        f"{', int8 fully connected layers' if result.int8 else ''}); against the eager model "
+        f"on {result.check_inputs} inputs: outputs differ by at most {result.max_output_diff:.2e}, "
+        f"key points by at most {result.max_keypoint_diff_m * 1e3:.4f} mm"
+    )
+    return EXIT_OK
+
+
+def _add_export(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "export",
+        help="export a trained network to ONNX or TorchScript",
+        description=(
+            "Write a run's best network as an ONNX (input 'masks' (B, C, S, S) float32, output "
+            "'outputs' (B, D): standardised targets, see RUN/targets.json) or TorchScript "
+            "file, by default RUN/export/model.onnx or model.ts, where 'voke live' and "
+            "'voke bench' find it, and check it against the eager model."
+        ),
+    )
+    p.add_argument("--run", required=True, help="run folder of 'voke train'")
+    p.add_argument("--format", required=True, choices=("onnx", "torchscript"))
+    p.add_argument("--out", help="file to write (default: RUN/export/model.onnx or model.ts)")
+    p.add_argument(
+        "--int8", action="store_true", help="ONNX: int8 weights in the fully connected layers"
+    )
+    p.add_argument("--force", action="store_true", help="replace an existing file")
+    p.set_defaults(handler=_cmd_export)
+
+
+def _cmd_bench(args: argparse.Namespace) -> int:
+    import json
+
+    from voke.bench import format_bench, make_setup, run_bench
+    from voke.config import load_board, load_rig, load_robot
+    from voke.nets import list_nets
+    from voke.training.bench import preload_triton
+
+    preload_triton()  # before MuJoCo's EGL context (see voke.training.bench)
+    if args.archs == "all":
+        archs = list_nets()
+    else:
+        archs = [a for a in (args.archs or "").split(",") if a]
+    setup = make_setup(
+        run_dir=args.run,
+        dataset=args.dataset,
+        robot=load_robot(args.robot or "configs/robots/waxcast-stripes.yaml")
+        if args.robot or not args.run
+        else None,
+        rig=load_rig(args.rig),
+        board=load_board(args.board),
+    )
+    result = run_bench(
+        setup,
+        backends=args.backends.split(",") if args.backends else None,
+        default_backend=args.backend,
+        threads=args.threads,
+        repeats=args.repeats,
+        archs=archs,
+        accuracy=args.accuracy,
+        progress=not args.json,
+        cache_dir=args.cache_dir,
+    )
+    print(json.dumps(result, indent=2) if args.json else format_bench(result))
+    return EXIT_OK
+
+
+def _add_bench(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "bench",
+        help="time the live path on this machine",
+        description=(
+            "Median and 90th percentile on this machine of: preprocessing one 640x480 frame "
+            "(live and reference implementation), a camera pair, the network's forward pass "
+            "per back-end (batch 1), and the whole path from two 640x480 frames to 3D key "
+            "points with the default back-end; with --archs all the forward rate of every "
+            "network of the paper's Table 2. Prints the machine (CPU, cores, threads). "
+            "Frames are rendered by the simulated rig unless --dataset is given."
+        ),
+    )
+    p.add_argument("--run", help="trained run (default: an untrained VGG-s-bn, same speed)")
+    p.add_argument("--dataset", help="take the frames from this dataset instead of rendering")
+    p.add_argument(
+        "--robot",
+        help="robot to render (default: the run's, or configs/robots/waxcast-stripes.yaml)",
+    )
+    p.add_argument(
+        "--rig", default="configs/rigs/sim.yaml", help="rig to render (default: %(default)s)"
+    )
+    p.add_argument(
+        "--board", default="configs/boards/base.yaml", help="board (default: %(default)s)"
+    )
+    p.add_argument("--backend", help="default back-end to time end to end (default: live's)")
+    p.add_argument("--backends", help="comma-separated back-ends to time (default: all)")
+    p.add_argument("--threads", type=_positive_int, help="threads (default: the live config's)")
+    p.add_argument("--repeats", type=_positive_int, default=300, help="timed calls per figure")
+    p.add_argument("--archs", help="'all' or comma-separated registry names")
+    p.add_argument(
+        "--accuracy",
+        action="store_true",
+        help="with --run: each back-end's key points vs fp32 on the test split",
+    )
+    p.add_argument("--cache-dir", help="mask cache folder for --accuracy (default: DATASET/.cache)")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.set_defaults(handler=_cmd_bench)
+
+
+# --------------------------------------------------------------------------------------------
 
 
 def _positive_int(text: str) -> int:
@@ -995,6 +1204,9 @@ SUBCOMMANDS: list[Callable[[argparse._SubParsersAction], None]] = [
     _add_robustness,
     _add_compare,
     _add_bench_accuracy,
+    _add_live,
+    _add_export,
+    _add_bench,
 ]
 
 

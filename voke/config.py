@@ -407,14 +407,37 @@ class TrainConfig:
 
 @dataclass(frozen=True)
 class LiveConfig:
-    """The online pipeline."""
+    """The online pipeline (``voke live``, ``configs/live/*.yaml``).
+
+    Attributes:
+        queue_size: frame pairs each queue between stages holds; a full queue drops its
+            oldest pair (so latency cannot grow).
+        max_pair_skew_s: largest difference of two cameras' capture stamps in a pair, seconds.
+        camera_timeout_s: a live camera that delivers nothing this long has stopped, seconds.
+        reconnect: reopen a stopped camera instead of ending with an error.
+        backend: inference back-end (``voke.live.backends``): ``torch`` (eager, channels-last),
+            ``torch-int8`` (int8 fully connected layers), ``torchscript``, ``onnx`` (ONNX
+            Runtime) or ``onnx-int8``.
+        threads: intra-op threads of the back-end.
+    """
 
     queue_size: int = 2
     max_pair_skew_s: float = 0.010
     camera_timeout_s: float = 2.0
     reconnect: bool = False
-    backend: Literal["torch", "torchscript", "onnx", "torch-int8"] = "torch"
+    backend: Literal["torch", "torch-int8", "torchscript", "onnx", "onnx-int8"] = "onnx"
     threads: int = 2
+
+    def __post_init__(self) -> None:
+        if self.queue_size < 1 or self.threads < 1:
+            raise ConfigError(
+                f"queue_size and threads must be >= 1, got {self.queue_size} and {self.threads}"
+            )
+        if self.max_pair_skew_s < 0 or self.camera_timeout_s <= 0:
+            raise ConfigError(
+                f"expected max_pair_skew_s >= 0 and camera_timeout_s > 0, got "
+                f"{self.max_pair_skew_s} and {self.camera_timeout_s}"
+            )
 
 
 # --------------------------------------------------------------------------------------------

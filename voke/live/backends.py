@@ -118,7 +118,9 @@ class TorchScriptBackend:
     def from_file(cls, path: str | os.PathLike) -> TorchScriptBackend:
         import torch
 
-        return cls(torch.jit.load(str(path), map_location="cpu"))
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", FutureWarning)  # torch.jit's deprecation notice
+            return cls(torch.jit.load(str(path), map_location="cpu"))
 
     def __call__(self, masks: np.ndarray) -> np.ndarray:
         x = self._torch.from_numpy(np.ascontiguousarray(masks, dtype=np.float32))
@@ -131,9 +133,9 @@ def torchscript_module(net, input_shape: Sequence[int]):
     import torch
 
     model = copy.deepcopy(net).eval()
-    with torch.no_grad():
-        traced = torch.jit.trace(model, (_example_input(input_shape),))
-    return torch.jit.freeze(traced)
+    with torch.no_grad(), warnings.catch_warnings():
+        warnings.simplefilter("ignore", FutureWarning)  # torch.jit's deprecation notice
+        return torch.jit.freeze(torch.jit.trace(model, (_example_input(input_shape),)))
 
 
 def onnx_bytes(net, input_shape: Sequence[int]) -> bytes:

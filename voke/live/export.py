@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import os
 import tempfile
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -119,7 +120,9 @@ def export_run(
         import torch
 
         buffer = io.BytesIO()
-        torch.jit.save(torchscript_module(run.net, shape), buffer)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", FutureWarning)  # torch.jit's deprecation notice
+            torch.jit.save(torchscript_module(run.net, shape), buffer)
         _atomic_write_bytes(path, buffer.getvalue())
         exported = make_backend("torchscript", run.net, shape, model_file=path)
     reference = make_backend("torch", run.net, shape)

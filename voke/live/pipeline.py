@@ -268,8 +268,11 @@ class _Item:
 class Pipeline:
     """Capture, preprocessing and inference in three threads; estimates to sinks.
 
+    The source is read, and closed when the pipeline ends, in the capture thread (so sources
+    bound to a thread, such as the simulator's OpenGL context, work).
+
     Args:
-        source: the frame source (closed by :meth:`stop`).
+        source: the frame source (closed when the pipeline ends).
         preprocess: ``StereoFrame -> (C, S, S)`` masks.
         infer: masks -> ``(keypoints (K, 3), pcc (n, 2) or None)``.
         sinks: receivers of every estimate (each gets its own thread).
@@ -316,6 +319,7 @@ class Pipeline:
         self._workers: list[SinkWorker] = []
         self._errors: list[tuple[str, BaseException]] = []
         self._t_start = 0.0
+        self._source_closed = False
         self._new_estimate = threading.Condition(self._lock)
 
     # -- threads ---------------------------------------------------------------------------
@@ -341,6 +345,19 @@ class Pipeline:
             self._fail("capture", err)
         finally:
             queue.close()
+            self._close_source()
+
+    def _close_source(self) -> None:
+        """Close the source once (from the capture thread: sources such as the simulator's
+        OpenGL context must be closed in the thread that used them)."""
+        with self._lock:
+            if self._source_closed:
+                return
+            self._source_closed = True
+        try:
+            self.source.close()
+        except Exception as err:
+            self._fail("source close", err)
 
     def _preprocess_loop(self) -> None:
         queue_in, queue_out = self.queues["preprocess"], self.queues["inference"]
@@ -476,9 +493,12 @@ class Pipeline:
         for thread in self._threads:
             thread.join(timeout_s)
         self._done.set()
-        self.source.close()
-        for worker in self._workers:
-            worker.close(timeout_s)
+        try:
+            if not any(t.name == "voke-capture" and t.is_alive() for t in self._threads):
+                self._close_source()  # no-op when the capture thread closed it
+        finally:
+            for worker in self._workers:
+                worker.close(timeout_s)
         return self.stats()
 
     def run(

@@ -228,7 +228,12 @@ class SimSource(SourceBase):
     host clock and each shows the robot at the wall-clock time since the first frame (when
     rendering is slower than the rate, frames come as fast as they render and show the robot
     where it is by then). Without ``realtime`` frame ``i`` shows the robot at ``i / rate_hz``
-    and comes as fast as it renders (deterministic, for tests and datasets).
+    and comes as fast as it renders (deterministic, for tests and datasets). The capture stamp
+    is the time the rendering finished (like a camera's arrival time): software rendering takes
+    tens of milliseconds of this machine's CPU, which a real camera does not.
+
+    MuJoCo's OpenGL context belongs to the thread that renders first: read (and close) the
+    source from one thread (the pipeline's capture thread does both).
 
     Args:
         robot, rig, board: the simulated scene (ignored when ``sim`` is given).
@@ -290,6 +295,7 @@ class SimSource(SourceBase):
         else:
             t_sim = self.start_time_s + self._seq / self.rate_hz
         rendered = self.sim.render(t_sim)
+        t_ready = time.time()  # like a camera's arrival time: the image exists from now on
         truth = GroundTruth(
             keypoints=rendered.keypoints,
             pcc=np.column_stack([rendered.kappa, rendered.phi]),
@@ -299,8 +305,8 @@ class SimSource(SourceBase):
         return StereoFrame(
             seq=self._next_seq(),
             images=rendered.images,
-            stamps_s=dict.fromkeys(self.camera_names, t_host),
-            t_capture_s=t_host,
+            stamps_s=dict.fromkeys(self.camera_names, t_ready),
+            t_capture_s=t_ready,
             truth=truth,
             time_s=t_sim,
         )

@@ -1,0 +1,395 @@
+"""``voke bench``: how fast the live path is on this machine.
+
+Times (median and 90th percentile over many repeats, after a warm-up):
+
+* preprocessing of one 640x480 frame: the live implementation
+  (:class:`voke.live.fast_preprocess.FastMasker`) and the reference
+  (:func:`voke.preprocess.preprocess_image`), and of a camera pair (cameras in parallel
+  threads);
+* the network's forward pass at batch 1 for every back-end (:data:`voke.live.backends.BACKENDS`);
+* the whole path from two 640x480 RGB frames to 3D key points with the default back-end
+  (:meth:`voke.live.pipeline.Estimator.estimate`), and the same path done the straightforward
+  way (reference preprocessing, one camera after the other, eager PyTorch) for comparison;
+* with ``archs``: the forward rate of every network of the registry (the paper's Table 2).
+
+Frames are rendered by the simulated rig (real images of the robot), or read from a dataset.
+With a trained run the run's network, crops and decoder are used, and ``accuracy`` compares every
+back-end's key points with the fp32 eager model's on the run's test split.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import platform
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from voke.config import LiveConfig, PreprocessConfig, RobotConfig
+
+TARGET_END_TO_END_MS = 5.0
+
+
+def cpu_model() -> str:
+    """The CPU's model name (``/proc/cpuinfo``), or the platform's processor string."""
+    try:
+        with open("/proc/cpuinfo") as fh:
+            for line in fh:
+                if line.startswith("model name"):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
+
+
+def machine_info(threads: int) -> dict:
+    """What the figures were measured on."""
+    import cv2
+    import onnxruntime
+    import torch
+
+    usable = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    return {
+        "cpu": cpu_model(),
+        "logical_cores": os.cpu_count(),
+        "usable_cores": usable,
+        "threads": threads,
+        "torch_threads": torch.get_num_threads(),
+        "opencv_threads": cv2.getNumThreads(),
+        "load_average_1min": os.getloadavg()[0] if hasattr(os, "getloadavg") else None,
+        "python": platform.python_version(),
+        "torch": torch.__version__,
+        "onnxruntime": onnxruntime.__version__,
+        "opencv": cv2.__version__,
+        "numpy": np.__version__,
+    }
+
+
+def time_ms(fn: Callable[[int], object], repeats: int, warmup: int = 10) -> dict:
+    """Median and 90th percentile of ``fn(i)`` in milliseconds over ``repeats`` calls."""
+    for i in range(warmup):
+        fn(i)
+    times = np.empty(repeats)
+    for i in range(repeats):
+        start = time.perf_counter()
+        fn(i)
+        times[i] = time.perf_counter() - start
+    times *= 1e3
+    return {
+        "median": float(np.median(times)),
+        "p90": float(np.percentile(times, 90)),
+        "min": float(times.min()),
+        "repeats": repeats,
+    }
+
+
+@dataclass
+class BenchSetup:
+    """What the benchmark runs on.
+
+    Attributes:
+        pairs: frame pairs, each a list of (H, W, 3) uint8 RGB images in camera order.
+        net: the network (eval mode).
+        arch: its registry name.
+        crops: one crop box (or None) per camera.
+        preprocess: the preprocessing config.
+        decode: (B, D) outputs -> (B, K, 3) key points.
+        run: the loaded run, or None.
+    """
+
+    pairs: list[list[np.ndarray]]
+    net: object
+    arch: str
+    crops: list
+    preprocess: PreprocessConfig
+    decode: Callable[[np.ndarray], np.ndarray]
+    run: object = None
+
+
+def render_pairs(robot: RobotConfig, rig, board, count: int) -> list[list[np.ndarray]]:
+    """``count`` frame pairs of the simulated robot, spread over its motion."""
+    from voke.sim.rig import SimRig
+
+    with SimRig(robot, rig, board) as sim:
+        return [
+            [sim.render(t).images[c] for c in sim.camera_names]
+            for t in np.linspace(0.5, 6.0, count)
+        ]
+
+
+def dataset_pairs(root, count: int) -> list[list[np.ndarray]]:
+    """``count`` evenly spaced frame pairs of a dataset."""
+    from voke.data.dataset import read_dataset
+
+    ds = read_dataset(root)
+    rows = np.linspace(0, len(ds) - 1, count).astype(int)
+    return [[ds.load_image(c, int(i)) for c in ds.meta.cameras] for i in rows]
+
+
+def make_setup(
+    run_dir=None,
+    dataset=None,
+    robot: RobotConfig | None = None,
+    rig=None,
+    board=None,
+    frames: int = 4,
+) -> BenchSetup:
+    """The network and frames: a trained run's, or an untrained VGG-s-bn with 3 key points."""
+    from voke.nets import build_net
+
+    run = None
+    if run_dir is not None:
+        from voke.training import load_run
+
+        run = load_run(run_dir)
+        net, arch = run.net, run.meta["net"]
+        crops, cfg, robot = list(run.crops), run.preprocess, robot or run.robot
+
+        def decode(outputs: np.ndarray) -> np.ndarray:
+            return run.codec.keypoints(outputs, run.robot)
+
+    else:
+        arch, cfg = "vgg_s_bn", PreprocessConfig(invert=True)
+        net = build_net(arch, 9).eval()
+        crops = [None, None] if rig is None else [c.crop for c in rig.cameras]
+
+        def decode(outputs: np.ndarray) -> np.ndarray:
+            return outputs.reshape(len(outputs), -1, 3).astype(float)
+
+    if dataset is not None:
+        pairs = dataset_pairs(dataset, frames)
+    else:
+        if robot is None or rig is None or board is None:
+            raise ValueError("rendering frames needs a robot, a rig and a board (or a dataset)")
+        pairs = render_pairs(robot, rig, board, frames)
+    return BenchSetup(pairs, net, arch, crops, cfg, decode, run)
+
+
+def _reference_path(setup: BenchSetup, forward) -> Callable[[int], object]:
+    from voke.preprocess import preprocess_pair
+
+    def estimate(i: int):
+        images = setup.pairs[i % len(setup.pairs)]
+        masks = preprocess_pair(images, setup.crops, setup.preprocess)
+        return setup.decode(forward(masks[None].astype(np.float32)))
+
+    return estimate
+
+
+def bench_archs(names: Sequence[str], repeats: int, threads: int, progress: bool) -> dict:
+    """Forward time at batch 1 (eager PyTorch, channels-last) of each registry network."""
+    from tqdm import tqdm
+
+    from voke.live.backends import TorchBackend, set_threads
+    from voke.nets import build_net, count_parameters, net_info
+
+    set_threads(threads)
+    x = (np.random.default_rng(0).random((1, 2, 256, 256)) < 0.2).astype(np.float32)
+    out = {}
+    for name in tqdm(names, desc="archs", unit="net", disable=not progress):
+        net = build_net(name, 6).eval()
+        backend = TorchBackend(net)
+        start = time.perf_counter()
+        backend(x)
+        first_s = time.perf_counter() - start
+        n = int(np.clip(2.0 / max(first_s, 1e-4), 5, repeats))  # about 2 s per network
+        timing = time_ms(lambda i, f=backend: f(x), n, warmup=2)
+        out[name] = {
+            "label": net_info(name).label,
+            "params_m": count_parameters(net) / 1e6,
+            "forward_ms": {"median": timing["median"], "p90": timing["p90"]},
+            "forward_per_s": 1e3 / timing["median"],
+            "repeats": n,
+        }
+    return out
+
+
+def accuracy_vs_fp32(
+    run, backends: Sequence[str], threads: int, limit: int = 400, cache_dir=None
+) -> dict:
+    """Key-point distance of each back-end to the fp32 eager model on the run's test split.
+
+    Args:
+        run: the loaded run.
+        backends: back-end names.
+        threads: intra-op threads.
+        limit: most test frames (evenly spaced).
+        cache_dir: the mask cache folder (default: the dataset's ``.cache``).
+
+    Returns:
+        ``{backend: {"max_mm", "mean_mm", "frames"}}``.
+    """
+    from voke.data.dataset import read_dataset
+    from voke.live.backends import compare_backends, make_backend
+    from voke.training.masks import load_or_compute_masks, unpack_masks
+
+    ds = read_dataset(run.meta["dataset"])
+    test_frames = json.loads((run.path / "splits.json").read_text()).get("test", [])
+    rows = np.flatnonzero(np.isin(ds.frame, test_frames))
+    if len(rows) == 0:
+        raise ValueError(f"{run.path}: splits.json names no test frame of {ds.root}")
+    rows = rows[np.linspace(0, len(rows) - 1, min(limit, len(rows))).astype(int)]
+    packed = load_or_compute_masks(ds, run.preprocess, run.crops, cache_dir, progress=False)
+    masks = unpack_masks(packed[rows], run.preprocess.output_size).astype(np.float32)
+    size = run.preprocess.output_size
+    shape = (1, len(run.cameras), size, size)
+    reference = make_backend("torch", run.net, shape, threads)
+
+    def to_keypoints(outputs: np.ndarray) -> np.ndarray:
+        return run.codec.keypoints(outputs, run.robot)
+
+    out = {}
+    for name in backends:
+        distance = compare_backends(
+            reference, make_backend(name, run.net, shape, threads), masks, to_keypoints
+        )
+        out[name] = {
+            "max_mm": float(distance.max() * 1e3),
+            "mean_mm": float(distance.mean() * 1e3),
+            "frames": int(len(masks)),
+        }
+    return out
+
+
+def run_bench(
+    setup: BenchSetup,
+    backends: Sequence[str] | None = None,
+    default_backend: str | None = None,
+    threads: int | None = None,
+    repeats: int = 300,
+    archs: Sequence[str] = (),
+    accuracy: bool = False,
+    progress: bool = True,
+    cache_dir=None,
+) -> dict:
+    """Run the benchmark; returns the figures (see the module docstring and ``voke bench``)."""
+    from tqdm import tqdm
+
+    from voke.live.backends import BACKENDS, TorchBackend, make_backend, set_threads
+    from voke.live.fast_preprocess import FastMasker, PairMasker
+    from voke.live.pipeline import Estimator
+    from voke.preprocess import preprocess_image
+
+    live = LiveConfig()
+    threads = threads or live.threads
+    default_backend = default_backend or live.backend
+    backends = list(backends or BACKENDS)
+    if default_backend not in backends:
+        backends.append(default_backend)
+    set_threads(threads)
+    cfg, crops, pairs = setup.preprocess, setup.crops, setup.pairs
+    frames = [img for pair in pairs for img in pair]
+    size = cfg.output_size
+    shape = (1, len(crops), size, size)
+    result: dict = {"machine": machine_info(threads), "arch": setup.arch}
+    result["backend"] = default_backend
+    result["frame_size"] = list(frames[0].shape[1::-1])
+    steps = tqdm(total=4 + len(backends), desc="bench", unit="step", disable=not progress)
+
+    masker = FastMasker(crops[0], cfg)
+    result["preprocess_ms"] = time_ms(lambda i: masker(frames[i % len(frames)]), repeats)
+    result["preprocess_reference_ms"] = time_ms(
+        lambda i: preprocess_image(frames[i % len(frames)], crops[0], cfg), repeats
+    )
+    steps.update()
+    pair_masker = PairMasker(crops, cfg, parallel=True)
+    result["preprocess_pair_ms"] = time_ms(lambda i: pair_masker(pairs[i % len(pairs)]), repeats)
+    steps.update()
+
+    masks = [pair_masker(pair)[None].astype(np.float32) for pair in pairs]
+    forward_ms, forwards = {}, {}
+    for name in backends:
+        forwards[name] = make_backend(name, setup.net, shape, threads)
+        forward_ms[name] = time_ms(lambda i, f=forwards[name]: f(masks[i % len(masks)]), repeats)
+        steps.update()
+    result["forward_ms"] = forward_ms
+
+    def decode(outputs: np.ndarray):
+        return setup.decode(outputs), None
+
+    estimator = Estimator(pair_masker, forwards[default_backend], decode, range(len(crops)))
+    result["end_to_end_ms"] = time_ms(lambda i: estimator.estimate(pairs[i % len(pairs)]), repeats)
+    steps.update()
+    reference = TorchBackend(setup.net, channels_last=False)
+    result["end_to_end_reference_ms"] = time_ms(
+        _reference_path(setup, reference), max(30, repeats // 5)
+    )
+    steps.update()
+    steps.close()
+    pair_masker.close()
+    result["decode_ms"] = time_ms(lambda i: setup.decode(forwards[default_backend](masks[0])), 30)
+    result["target_ms"] = TARGET_END_TO_END_MS
+    result["meets_target"] = result["end_to_end_ms"]["median"] <= TARGET_END_TO_END_MS
+    if archs:
+        result["archs"] = bench_archs(archs, max(30, repeats // 5), threads, progress)
+    if accuracy:
+        if setup.run is None:
+            raise ValueError("--accuracy needs --run (a trained run with a test split)")
+        result["accuracy_vs_fp32"] = accuracy_vs_fp32(
+            setup.run, backends, threads, cache_dir=cache_dir
+        )
+    return result
+
+
+def format_bench(result: dict) -> str:
+    """The human-readable report."""
+    m = result["machine"]
+
+    def q(t: dict) -> str:
+        return f"median {t['median']:6.2f} ms   p90 {t['p90']:6.2f} ms"
+
+    w, h = result["frame_size"]
+    lines = [
+        f"machine: {m['cpu']}, {m['usable_cores']} of {m['logical_cores']} cores usable, "
+        f"{m['threads']} threads (torch {m['torch']}, onnxruntime {m['onnxruntime']}, "
+        f"opencv {m['opencv']}; 1-min load average {m['load_average_1min']:.2f})",
+        f"network: {result['arch']}, batch 1; default back-end: {result['backend']}",
+        "",
+        f"preprocess one {w}x{h} frame (live)       {q(result['preprocess_ms'])}",
+        f"preprocess one {w}x{h} frame (reference)  {q(result['preprocess_reference_ms'])}",
+        f"preprocess a pair (cameras in parallel)   {q(result['preprocess_pair_ms'])}",
+    ]
+    for name, t in result["forward_ms"].items():
+        lines.append(f"forward {name:<12}                      {q(t)}")
+    lines.append(f"decode to key points                      {q(result['decode_ms'])}")
+    lines += [
+        "",
+        f"end to end, two {w}x{h} frames -> key points ({result['backend']}): "
+        f"{q(result['end_to_end_ms'])}",
+        f"end to end, straightforward (reference preprocessing, eager NCHW): "
+        f"{q(result['end_to_end_reference_ms'])}",
+        f"target: median <= {result['target_ms']:.1f} ms: "
+        + ("met" if result["meets_target"] else "NOT met"),
+    ]
+    if "archs" in result:
+        lines += ["", "forward rate per network (eager PyTorch, channels-last, batch 1):"]
+        for a in result["archs"].values():
+            lines.append(
+                f"  {a['label']:<12} {a['params_m']:7.2f} M params  "
+                f"{a['forward_ms']['median']:8.2f} ms  {a['forward_per_s']:7.1f} per s"
+            )
+    if "accuracy_vs_fp32" in result:
+        lines += ["", "key points vs the fp32 eager model on the test split:"]
+        for name, a in result["accuracy_vs_fp32"].items():
+            lines.append(
+                f"  {name:<12} max {a['max_mm']:.4f} mm, mean {a['mean_mm']:.4f} mm "
+                f"({a['frames']} frames)"
+            )
+    return "\n".join(lines)
+
+
+__all__ = [
+    "TARGET_END_TO_END_MS",
+    "BenchSetup",
+    "accuracy_vs_fp32",
+    "bench_archs",
+    "cpu_model",
+    "format_bench",
+    "machine_info",
+    "make_setup",
+    "run_bench",
+    "time_ms",
+]

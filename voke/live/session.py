@@ -1,0 +1,244 @@
+"""A live session: a trained run, a source spec and sink specs wired into a running pipeline.
+
+``voke live`` is :func:`open_session` + :meth:`LiveSession.run`; the web app can use
+:func:`open_session` with ``keep_images=True`` and drive ``session.pipeline`` itself
+(``start()``, ``latest()``, ``stats()``, ``stop()``).
+"""
+
+from __future__ import annotations
+
+import os
+import threading
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from voke.config import BoardConfig, LiveConfig, RigConfig, RobotConfig
+from voke.live.pipeline import Estimate, Estimator, Pipeline, PipelineStats
+
+
+def _export_file(run_dir: Path, backend: str) -> Path | None:
+    """The run's exported model for ``backend`` (``voke export``), if there is one."""
+    from voke.live.export import default_export_path
+
+    fmt = {"onnx": "onnx", "onnx-int8": "onnx", "torchscript": "torchscript"}.get(backend)
+    if fmt is None:
+        return None
+    path = default_export_path(run_dir, fmt)
+    return path if path.is_file() else None
+
+
+def _sim_rig(run_rig: RigConfig | None, fallback: RigConfig | None) -> RigConfig | None:
+    """The run's rig when every camera has a simulated pose (a simulated dataset), else
+    ``fallback``."""
+    if run_rig is not None and all(c.sim_pose is not None for c in run_rig.cameras):
+        return run_rig
+    return fallback
+
+
+class SummarySink:
+    """Keeps per-estimate latency and (with ground truth) tip error for the end summary."""
+
+    name = "summary"
+
+    def __init__(self, tip_index: int) -> None:
+        self.tip_index = tip_index
+        self.latency_ms: list[float] = []
+        self.tip_error_mm: list[float] = []
+        self._lock = threading.Lock()
+
+    def send(self, estimate: Estimate) -> None:
+        with self._lock:
+            self.latency_ms.append(estimate.latency_s * 1e3)
+            if estimate.truth is not None:
+                truth = np.asarray(estimate.truth.keypoints, dtype=float)[self.tip_index]
+                if np.all(np.isfinite(truth)):
+                    error = np.linalg.norm(estimate.keypoints[self.tip_index] - truth)
+                    self.tip_error_mm.append(float(error * 1e3))
+
+    def close(self) -> None:
+        """Nothing to release."""
+
+
+@dataclass
+class LiveSession:
+    """A wired-up live pipeline.
+
+    Attributes:
+        pipeline: the pipeline (not started).
+        estimator: the run's estimator (preprocessing, back-end, decoding).
+        backend: the back-end name.
+        model_file: the exported model the back-end loaded, or None.
+        sinks: the sinks from the specs.
+        summary: the summary sink (latency and tip error of every estimate).
+    """
+
+    pipeline: Pipeline
+    estimator: Estimator
+    backend: str
+    model_file: Path | None
+    sinks: list = field(default_factory=list)
+    summary: SummarySink | None = None
+
+    def run(
+        self,
+        on_status: Callable[[PipelineStats], None] | None = None,
+        status_every_s: float = 0.5,
+    ) -> dict:
+        """Run to the end (frames reached, source exhausted, Ctrl-C); returns :meth:`report`."""
+        try:
+            stats = self.pipeline.run(on_status, status_every_s)
+        finally:
+            close = getattr(self.estimator.mask_fn, "close", None)
+            if close is not None:
+                close()
+        return self.report(stats)
+
+    def report(self, stats: PipelineStats) -> dict:
+        """The end-of-run figures: counts, rates, latency (whole run, first and last tenth),
+        drops, stage medians, sink counts, tip error when the source has ground truth."""
+        latency = np.asarray(self.summary.latency_ms if self.summary else [], dtype=float)
+        tenth = max(1, len(latency) // 10)
+        report = {
+            "estimates": stats.estimates,
+            "captured": stats.captured,
+            "elapsed_s": stats.elapsed_s,
+            "fps": stats.estimates / stats.elapsed_s if stats.elapsed_s > 0 else 0.0,
+            "backend": self.backend,
+            "latency_ms": {
+                "median": float(np.median(latency)) if len(latency) else float("nan"),
+                "p90": float(np.percentile(latency, 90)) if len(latency) else float("nan"),
+                "max": float(latency.max()) if len(latency) else float("nan"),
+                "first_tenth_median": float(np.median(latency[:tenth]))
+                if len(latency)
+                else float("nan"),
+                "last_tenth_median": float(np.median(latency[-tenth:]))
+                if len(latency)
+                else float("nan"),
+            },
+            "dropped": dict(stats.dropped),
+            "source_dropped": stats.source_dropped,
+            "stage_ms": stats.stage_ms,
+            "sinks": {
+                getattr(s, "name", type(s).__name__): {
+                    "sent": getattr(s, "sent", getattr(s, "rows", None)),
+                    "dropped": getattr(s, "dropped", 0) + stats.sink_dropped.get(s.name, 0),
+                }
+                for s in self.sinks
+            },
+        }
+        if self.summary and self.summary.tip_error_mm:
+            errors = np.asarray(self.summary.tip_error_mm)
+            report["tip_error_mm"] = {"mean": float(errors.mean()), "max": float(errors.max())}
+        return report
+
+
+def open_session(
+    run_dir: str | os.PathLike,
+    source: str,
+    sinks: Sequence[str] = (),
+    *,
+    live: LiveConfig | None = None,
+    backend: str | None = None,
+    rig: RigConfig | None = None,
+    board: BoardConfig | None = None,
+    robot: RobotConfig | None = None,
+    rate_hz: float | None = None,
+    frames: int | None = None,
+    lossless: bool = False,
+    keep_images: bool = False,
+    overwrite: bool = False,
+    extra_sinks: Sequence = (),
+) -> LiveSession:
+    """Load a run, open the source and the sinks, and build the pipeline.
+
+    Args:
+        run_dir: the trained run.
+        source: a source spec (:func:`voke.live.sources.open_source`).
+        sinks: sink specs (:func:`voke.live.sinks.open_sink`).
+        live: queue size, pairing skew, camera timeout, reconnect, back-end, threads.
+        backend: overrides ``live.backend``.
+        rig: the cameras (sim: default the run's rig when it is simulated).
+        board: the tag board (sim only).
+        robot: the simulated robot (default: the run's).
+        rate_hz: source rate (see :func:`voke.live.sources.open_source`).
+        frames: stop after this many estimates.
+        lossless: never drop frames (offline replay).
+        keep_images: keep the latest images and masks (for views).
+        overwrite: let CSV sinks replace existing files.
+        extra_sinks: sink objects to add (e.g. a :class:`voke.live.sinks.ViserSink`).
+    """
+    from voke.live.sinks import open_sink
+    from voke.live.sources import open_source
+    from voke.training import load_run
+    from voke.training.bench import preload_triton
+    from voke.training.targets import tip_index
+
+    preload_triton()  # before MuJoCo's EGL context (see voke.training.bench)
+    live = live or LiveConfig()
+    backend = backend or live.backend
+    run_dir = Path(run_dir)
+    run = load_run(run_dir)
+    model_file = _export_file(run_dir, backend)
+    estimator = Estimator.from_run(run, backend, live.threads, model_file=model_file)
+    source_rig = _sim_rig(run.rig, rig) if source.split(":", 1)[0] == "sim" else rig or run.rig
+    pcc_sections = run.robot.n_sections if run.kind == "pcc" else 0
+    opened = []
+    try:
+        for spec in sinks:
+            opened.append(
+                open_sink(spec, run.robot.keypoint_names, pcc_sections, overwrite=overwrite)
+            )
+        frame_source = open_source(
+            source,
+            camera_names=run.cameras,
+            rig=source_rig,
+            robot=robot or run.robot,
+            board=board,
+            live=live,
+            rate_hz=rate_hz,
+        )
+    except BaseException:
+        for sink in opened:
+            sink.close()
+        raise
+    summary = SummarySink(tip_index(run.robot))
+    pipeline = estimator.pipeline(
+        frame_source,
+        sinks=[*opened, *extra_sinks, summary],
+        queue_size=live.queue_size,
+        lossless=lossless,
+        keep_images=keep_images,
+        max_estimates=frames,
+    )
+    return LiveSession(pipeline, estimator, backend, model_file, opened, summary)
+
+
+def format_report(report: dict) -> str:
+    """The summary ``voke live`` prints at the end."""
+    lat = report["latency_ms"]
+    lines = [
+        f"{report['estimates']} estimates in {report['elapsed_s']:.1f} s "
+        f"({report['fps']:.1f} per second, back-end {report['backend']})",
+        f"latency capture->estimate: median {lat['median']:.1f} ms, p90 {lat['p90']:.1f} ms, "
+        f"max {lat['max']:.1f} ms; first tenth {lat['first_tenth_median']:.1f} ms, last tenth "
+        f"{lat['last_tenth_median']:.1f} ms",
+        f"frames: {report['captured']} captured, dropped {report['dropped']['preprocess']} "
+        f"before preprocessing, {report['dropped']['inference']} before inference, "
+        f"{report['source_dropped']} by the source's pairing",
+        "stage medians: "
+        + ", ".join(f"{k} {v:.2f} ms" for k, v in report["stage_ms"].items() if v == v),
+    ]
+    for name, counts in report["sinks"].items():
+        lines.append(f"sink {name}: {counts['sent']} sent, {counts['dropped']} dropped")
+    if "tip_error_mm" in report:
+        err = report["tip_error_mm"]
+        lines.append(
+            f"tip error vs ground truth: mean {err['mean']:.2f} mm, max {err['max']:.2f} mm"
+        )
+    return "\n".join(lines)
+
+
+__all__ = ["LiveSession", "SummarySink", "format_report", "open_session"]
