@@ -5,7 +5,6 @@ from __future__ import annotations
 import csv
 import json
 import socket
-import time
 
 import numpy as np
 import pytest
@@ -14,7 +13,6 @@ from voke.live.pipeline import Estimate
 from voke.live.sinks import (
     CsvSink,
     UdpSink,
-    ViserSink,
     ZmqSink,
     csv_header,
     estimate_message,
@@ -139,29 +137,3 @@ def test_bad_sink_specs():
         open_sink("tcp://x:1")
     with pytest.raises(ValueError, match="expected HOST:PORT"):
         open_sink("udp://localhost")
-
-
-def test_viser_sink_draws_points_and_truth():
-    import viser
-
-    probe = socket.socket()
-    probe.bind(("127.0.0.1", 0))
-    port = probe.getsockname()[1]
-    probe.close()
-    server = viser.ViserServer(host="127.0.0.1", port=port, verbose=False)
-    try:
-        sink = ViserSink.for_scene(server.scene, max_rate_hz=1000)
-        estimate = _estimate(3)
-        sink.send(estimate)
-        points, line = sink.view.handles["estimate"]
-        np.testing.assert_allclose(points.points, estimate.keypoints, atol=1e-7)
-        assert points.visible and line.points.shape == (2, 2, 3)  # base -> p1 -> p2
-        truth_points, _ = sink.view.handles["truth"]
-        np.testing.assert_allclose(truth_points.points, estimate.truth.keypoints, atol=1e-7)
-        slow = ViserSink.for_scene(server.scene, prefix="/slow", max_rate_hz=1.0)
-        for seq in range(5):
-            slow.send(_estimate(seq))
-        assert slow.updates == 1 and slow.skipped == 4
-        time.sleep(0.01)
-    finally:
-        server.stop()

@@ -320,7 +320,8 @@ def run_bench(
     steps.update()
     steps.close()
     pair_masker.close()
-    result["decode_ms"] = time_ms(lambda i: setup.decode(forwards[default_backend](masks[0])), 30)
+    outputs = forwards[default_backend](masks[0])
+    result["decode_ms"] = time_ms(lambda i: setup.decode(outputs), max(30, repeats // 5))
     result["target_ms"] = TARGET_END_TO_END_MS
     result["meets_target"] = result["end_to_end_ms"]["median"] <= TARGET_END_TO_END_MS
     if archs:

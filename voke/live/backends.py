@@ -10,8 +10,9 @@ turns into key points. Back-ends (:data:`BACKENDS`):
   parameters, so this cuts the weights read per forward pass from 33 MB to 8 MB.
 * ``torchscript``: ``torch.jit.trace`` + ``torch.jit.freeze`` (a file written by
   ``voke export --format torchscript``, or traced in memory).
-* ``onnx``: ONNX Runtime's CPU provider with all graph optimisations (a file written by
-  ``voke export --format onnx``, or exported in memory).
+* ``onnx``: ONNX Runtime's CPU provider with all graph optimisations and idle threads that
+  sleep rather than spin (a file written by ``voke export --format onnx``, or exported in
+  memory).
 * ``onnx-int8``: ONNX Runtime on the model with its fully connected layers dynamically quantised
   to int8 (``onnxruntime.quantization.quantize_dynamic``).
 
@@ -192,6 +193,9 @@ class OnnxBackend:
         options = ort.SessionOptions()
         options.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
         options.inter_op_num_threads = 1
+        # Idle pool threads sleep instead of spinning: the live pipeline's other stages (and
+        # other back-ends in the same process) need those cores between forward passes.
+        options.add_session_config_entry("session.intra_op.allow_spinning", "0")
         if threads is not None:
             options.intra_op_num_threads = threads
         source = model if isinstance(model, bytes) else str(model)

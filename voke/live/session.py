@@ -168,7 +168,7 @@ def open_session(
         lossless: never drop frames (offline replay).
         keep_images: keep the latest images and masks (for views).
         overwrite: let CSV sinks replace existing files.
-        extra_sinks: sink objects to add (e.g. a :class:`voke.live.sinks.ViserSink`).
+        extra_sinks: sink objects to add (e.g. the web app's ``ViserViewSink``).
     """
     from voke.live.sinks import open_sink
     from voke.live.sources import open_source

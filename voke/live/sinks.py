@@ -19,10 +19,8 @@ messages for subscribers that fall behind. Sinks here:
 * :class:`CsvSink` (``csv:PATH``): a recorder, one row per estimate (:func:`csv_header`),
   written to a temporary file beside PATH and renamed into place when closed; it refuses to
   overwrite an existing file.
-* :class:`ViserSink`: the live 3D view. It draws through a view object with
-  ``set_estimate(keypoints, curve)`` and ``set_truth(keypoints, curve)`` (the web app's scene
-  implements it; :meth:`ViserSink.for_scene` makes a minimal one on a viser scene), at most
-  ``max_rate_hz`` times a second (viser merges updates into 1/60 s windows anyway).
+* the live 3D view of the web app, ``voke_align.app.live_view.ViserViewSink`` (viser is only
+  imported by the web app), implements the same protocol.
 
 To add a sink (e.g. for a controller), implement ``send`` and ``close`` and pass it to
 :class:`voke.live.pipeline.Pipeline`; ``send`` is called with every estimate, in order, from the
@@ -36,8 +34,7 @@ import json
 import math
 import os
 import socket
-import time
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Protocol
 
@@ -275,108 +272,6 @@ class CsvSink:
         os.replace(self.partial, self.path)
 
 
-def polyline_through(keypoints: np.ndarray) -> np.ndarray:
-    """The backbone drawn as a polyline from the base origin through the key points, (K+1, 3)."""
-    return np.vstack([np.zeros((1, 3)), np.asarray(keypoints, dtype=float)])
-
-
-class EstimateView(Protocol):
-    """What :class:`ViserSink` draws on (the web app's live scene implements it)."""
-
-    def set_estimate(self, keypoints: np.ndarray | None, curve: np.ndarray | None) -> None: ...
-
-    def set_truth(self, keypoints: np.ndarray | None, curve: np.ndarray | None) -> None: ...
-
-
-class _SceneView:
-    """A minimal :class:`EstimateView` on a viser scene: points and a polyline per kind."""
-
-    def __init__(self, scene, prefix: str = "/live", point_size_m: float = 0.008) -> None:
-        empty = np.zeros((1, 3), dtype=np.float32)
-        self.handles = {}
-        for kind, rgb in (("estimate", (230, 80, 30)), ("truth", (40, 160, 60))):
-            points = scene.add_point_cloud(
-                f"{prefix}/{kind}", empty, rgb, point_size=point_size_m, precision="float32",
-                visible=False,
-            )  # fmt: skip
-            line = scene.add_line_segments(
-                f"{prefix}/{kind}_curve", np.zeros((1, 2, 3), np.float32), rgb, thickness=0.002,
-                visible=False,
-            )  # fmt: skip
-            self.handles[kind] = (points, line)
-
-    def _show(self, kind: str, keypoints, curve) -> None:
-        points, line = self.handles[kind]
-        if keypoints is None or not np.all(np.isfinite(keypoints)):
-            points.visible = line.visible = False
-            return
-        points.points = np.asarray(keypoints, dtype=np.float32)
-        points.visible = True
-        if curve is not None and len(curve) >= 2:
-            curve = np.asarray(curve, dtype=np.float32)
-            line.points = np.stack([curve[:-1], curve[1:]], axis=1)
-            line.visible = True
-
-    def set_estimate(self, keypoints, curve) -> None:
-        self._show("estimate", keypoints, curve)
-
-    def set_truth(self, keypoints, curve) -> None:
-        self._show("truth", keypoints, curve)
-
-
-class ViserSink:
-    """The live 3D view: the newest estimate (and ground truth) on a viser scene.
-
-    Args:
-        view: an :class:`EstimateView` (the web app's scene).
-        curve: ``keypoints (K, 3) -> curve (M, 3)`` drawn through them (default: a polyline
-            from the base origin, :func:`polyline_through`).
-        max_rate_hz: most updates per second; an estimate that comes sooner than
-            1 / max_rate_hz after the last drawn one is skipped.
-        show_truth: also draw the ground truth when the estimate carries it.
-    """
-
-    def __init__(
-        self,
-        view: EstimateView,
-        curve: Callable[[np.ndarray], np.ndarray] = polyline_through,
-        max_rate_hz: float = 60.0,
-        show_truth: bool = True,
-    ) -> None:
-        if max_rate_hz <= 0:
-            raise ValueError(f"max_rate_hz must be > 0, got {max_rate_hz}")
-        self.view = view
-        self.curve = curve
-        self.min_interval_s = 1.0 / max_rate_hz
-        self.show_truth = show_truth
-        self.name = "viser"
-        self.updates = 0
-        self.skipped = 0
-        self._last_update = -math.inf
-
-    @classmethod
-    def for_scene(cls, scene, prefix: str = "/live", **kwargs) -> ViserSink:
-        """A sink drawing on ``scene`` (``viser.ViserServer().scene``) under ``prefix``."""
-        return cls(_SceneView(scene, prefix), **kwargs)
-
-    def send(self, estimate: Estimate) -> None:
-        now = time.perf_counter()
-        if now - self._last_update < self.min_interval_s:
-            self.skipped += 1
-            return
-        self._last_update = now
-        keypoints = np.asarray(estimate.keypoints, dtype=float)
-        self.view.set_estimate(keypoints, self.curve(keypoints))
-        if self.show_truth and estimate.truth is not None:
-            truth = np.asarray(estimate.truth.keypoints, dtype=float)
-            finite = np.all(np.isfinite(truth))
-            self.view.set_truth(truth if finite else None, self.curve(truth) if finite else None)
-        self.updates += 1
-
-    def close(self) -> None:
-        """Nothing to release: the view belongs to its server."""
-
-
 #: Spec prefixes :func:`open_sink` understands.
 SINK_KINDS = ("udp://HOST:PORT", "zmq://HOST:PORT", "csv:PATH")
 
@@ -412,14 +307,11 @@ def open_sink(
 __all__ = [
     "SINK_KINDS",
     "CsvSink",
-    "EstimateView",
     "Sink",
     "UdpSink",
-    "ViserSink",
     "ZmqSink",
     "csv_header",
     "encode_message",
     "estimate_message",
     "open_sink",
-    "polyline_through",
 ]
