@@ -66,3 +66,17 @@ def test_bad_arguments_are_rejected():
         build_net("vgg_s_bn", 0)
     with pytest.raises(ValueError, match="dropout"):
         build_net("vgg_s_bn", 6, dropout=1.0)
+
+
+def test_cli_nets_json_lists_the_paper_counts(capsys):
+    import json
+
+    from voke.cli import main
+
+    assert main(["nets", "--output-size", "6", "--json"]) == 0
+    rows = {r["name"]: r for r in json.loads(capsys.readouterr().out)}
+    assert rows["vgg_s_bn"]["params_m"] == pytest.approx(8.30, rel=0.02)
+    assert rows["resnet50"]["paper_params_m"] == 23.5
+    assert all(abs(r["diff_pct"]) < 2 for r in rows.values() if r["diff_pct"] is not None)
+    assert main(["nets", "--output-size", "9"]) == 0
+    assert "vgg_s_bn" in capsys.readouterr().out

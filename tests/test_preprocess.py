@@ -141,3 +141,45 @@ def test_rendered_frame_mask_isolates_the_arm(sim_rig):
         near = cv2.dilate(truth.astype(np.uint8), np.ones((9, 9), np.uint8)) > 0
         m, n = mask[:rows], near[:rows]
         assert (m & n).sum() / (m | n).sum() > 0.85, cam
+
+
+def test_cli_auto_crop_holds_every_silhouette(sim_dataset, sim_rig, tmp_path, capsys):
+    """The proposed box holds the simulator's silhouettes of frames across the dataset."""
+    import yaml
+
+    from voke.cli import main
+    from voke.config import load_rig
+
+    out = tmp_path / "rig.yaml"
+    plot = tmp_path / "crops.png"
+    args = ["preprocess", "auto-crop", str(sim_dataset), "--frames", "80", "--out", str(out)]
+    args += ["--plot", str(plot)]
+    assert main([*args, "--json"]) == 0
+    printed = yaml.safe_load(capsys.readouterr().out.split("wrote")[0])
+    rig = load_rig(out)
+    for t in (0.0, 2.5, 5.0, 7.9):  # dataset frames are at i / 30 s
+        frame = sim_rig.render(t, silhouettes=True)
+        for cam in rig.cameras:
+            ys, xs = np.nonzero(frame.silhouettes[cam.name])
+            c = cam.crop
+            assert printed[cam.name] == {"x": c.x, "y": c.y, "size": c.size}
+            assert c.x <= xs.min() and xs.max() < c.x + c.size, (cam.name, t)
+            assert c.y <= ys.min() and ys.max() < c.y + c.size, (cam.name, t)
+    assert plot.stat().st_size > 5000
+    assert main(args) == 2  # refuses to overwrite
+    assert "already exists" in capsys.readouterr().err
+
+
+def test_cli_preview_writes_a_picture(sim_dataset, tmp_path, capsys):
+    from voke.cli import main
+
+    out = tmp_path / "preview.png"
+    assert (
+        main(["preprocess", "preview", str(sim_dataset), "--frame", "10", "--out", str(out)]) == 0
+    )
+    picture = cv2.imread(str(out))
+    assert picture.shape[0] == 2 * 256 and picture.shape[1] > 5 * 256
+    assert (
+        main(["preprocess", "preview", str(sim_dataset), "--frame", "999", "--out", str(out)]) == 2
+    )
+    assert "--frame must be in 0..239" in capsys.readouterr().err

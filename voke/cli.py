@@ -893,7 +893,9 @@ def _add_robustness(sub: argparse._SubParsersAction) -> None:
         choices=("brightness", "noise", "occlusion"),
         help="run only these sweeps",
     )
-    p.add_argument("--brightness", type=_parse_levels, help="levels, e.g. -100,-50,0,50,100")
+    p.add_argument(
+        "--brightness", type=_parse_levels, help="levels, e.g. --brightness=-100,-50,0,50,100"
+    )
     p.add_argument("--noise", type=_parse_levels, help="sigmas, e.g. 0,10,20")
     p.add_argument("--occlusion", type=_parse_levels, help="strip heights in px, e.g. 0,20,40")
     p.add_argument("--out", help="output folder (default: RUN/robustness)")

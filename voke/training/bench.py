@@ -67,7 +67,7 @@ def preload_triton() -> None:
 
 
 def ensure_dataset(
-    path: Path, frames: int, robot_path: str, rig_path: str, board_path: str
+    path: Path, frames: int, robot_path: str, rig_path: str, board_path: str, progress: bool = True
 ) -> Path:
     """The benchmark dataset at ``path``, rendered when missing."""
     if (path / "dataset.yaml").is_file():
@@ -80,9 +80,8 @@ def ensure_dataset(
         return path
     from voke.sim.dataset import write_sim_dataset
 
-    write_sim_dataset(
-        path, load_robot(robot_path), load_rig(rig_path), load_board(board_path), frames
-    )
+    robot, rig, board = load_robot(robot_path), load_rig(rig_path), load_board(board_path)
+    write_sim_dataset(path, robot, rig, board, frames, progress=progress)
     return path
 
 
@@ -119,7 +118,9 @@ def bench_accuracy(
     workdir = Path(workdir)
     workdir.mkdir(parents=True, exist_ok=True)
     robot_cfg = load_robot(robot)
-    dataset_path = ensure_dataset(workdir / f"{robot_cfg.name}-{frames}", frames, robot, rig, board)
+    dataset_path = ensure_dataset(
+        workdir / f"{robot_cfg.name}-{frames}", frames, robot, rig, board, progress
+    )
     rig_path = ensure_autocrop_rig(dataset_path, workdir / "rig-autocrop.yaml", margin_frac)
     cfg = dataclasses.replace(load_config(config, TrainConfig), time_budget_min=budget_min)
     run_dir = workdir / "run"

@@ -278,7 +278,7 @@ def _validate(
         dist.all_reduce(t, op=dist.ReduceOp.MAX)
         tip_max = t.item()
     n_values = len(val_idx) * codec.size
-    return loss_total / n_values, tip_total / max(n, 1), tip_max
+    return float(loss_total / n_values), float(tip_total / max(n, 1)), float(tip_max)
 
 
 def train(
@@ -406,7 +406,7 @@ def train(
         lr = optimizer.param_groups[0]["lr"]
         scheduler.step()
         total, count = _all_reduce([loss_sum, loss_count], d)
-        train_loss = total / max(count, 1)
+        train_loss = float(total / max(count, 1))
         if len(splits["val"]):
             val_loss, tip_mm, tip_max_mm = _validate(
                 net, packed, encoded, dataset.keypoints, splits["val"], codec, dataset, cfg, d

@@ -1,0 +1,128 @@
+"""Evaluation: statistics against a hand computation, the report of a tiny run, PCC runs,
+``voke evaluate`` and ``voke compare``."""
+
+from __future__ import annotations
+
+import contextlib
+
+with contextlib.suppress(ImportError):
+    # see test_train.py: triton must be loaded before any fixture renders
+    import triton  # noqa: F401
+
+import dataclasses
+import json
+
+import numpy as np
+import pytest
+from test_train import TINY, mask_cache_dir, tiny_run
+
+from voke.cli import main
+from voke.data.dataset import read_dataset
+from voke.evaluate import evaluate_run, keypoint_stats
+from voke.nets import count_parameters
+from voke.preprocess import preprocess_pair
+from voke.training import load_run, train
+
+
+@pytest.fixture(scope="module")
+def tiny(tmp_path_factory, sim_dataset):
+    return tiny_run(tmp_path_factory, sim_dataset)
+
+
+def test_keypoint_stats_by_hand():
+    truth = np.zeros((4, 2, 3))
+    predicted = truth.copy()
+    predicted[:, 0] = [[0.003, 0.004, 0], [0, 0, 0.001], [0, 0.002, 0], [0.006, 0, 0.008]]
+    predicted[:, 1, 0] = [0.01, 0.02, 0.03, 0.04]
+    truth[3, 1] = np.nan  # missing ground truth: left out of p2's statistics
+    stats = keypoint_stats(predicted, truth, ["p1", "p2"], length_m=0.5)
+    p1, p2 = stats
+    # p1 errors: 5, 1, 2, 10 mm
+    assert p1.n == 4 and p1.mean_mm == pytest.approx(4.5)
+    assert p1.std_mm == pytest.approx(np.sqrt(((0.5**2) + 3.5**2 + 2.5**2 + 5.5**2) / 4))
+    assert p1.max_mm == pytest.approx(10.0) and p1.max_pct == pytest.approx(2.0)
+    assert p1.mean_pct == pytest.approx(0.9)
+    # p2 errors: 10, 20, 30 mm (frame 4 missing)
+    assert p2.n == 3 and p2.mean_mm == pytest.approx(20.0) and p2.max_mm == pytest.approx(30.0)
+    assert p2.std_mm == pytest.approx(np.sqrt(200 / 3))
+
+
+def test_report_matches_a_hand_computation(tiny, sim_dataset, tmp_path_factory):
+    report = evaluate_run(tiny, cache_dir=mask_cache_dir(tmp_path_factory), progress=False)
+    run = load_run(tiny)
+    dataset = read_dataset(sim_dataset)
+    splits = json.loads((tiny / "splits.json").read_text())
+    assert report.frames.tolist() == splits["test"] and len(report.frames) == 24
+
+    # masks straight from the images (not the cache), predictions, errors by hand
+    def predict(indices):
+        masks = [
+            preprocess_pair(
+                [dataset.load_image(c, i) for c in run.cameras], run.crops, run.preprocess
+            )
+            for i in indices
+        ]
+        return run.predict_keypoints(np.stack(masks))
+
+    def tip_errors_mm(indices):
+        return np.linalg.norm(predict(indices)[:, 2] - dataset.keypoints[indices, 2], axis=1) * 1e3
+
+    tip_err_mm = tip_errors_mm(splits["test"])
+    saved = json.loads((report.out_dir / "report.json").read_text())
+    tip = next(k for k in saved["keypoints"] if k["name"] == "p3")
+    assert saved["tip"] == "p3" and saved["n_frames"] == 24
+    assert tip["mean_mm"] == pytest.approx(tip_err_mm.mean(), rel=1e-4)
+    assert tip["max_mm"] == pytest.approx(tip_err_mm.max(), rel=1e-4)
+    assert tip["std_mm"] == pytest.approx(tip_err_mm.std(), rel=1e-3)
+    assert tip["mean_pct"] == pytest.approx(tip_err_mm.mean() / 335 * 100, rel=1e-4)
+    train_err_mm = tip_errors_mm(splits["train"])
+    train_tip = next(k for k in saved["train_keypoints"] if k["name"] == "p3")
+    assert train_tip["n"] == len(splits["train"])
+    assert train_tip["mean_mm"] == pytest.approx(train_err_mm.mean(), rel=1e-4)
+    assert saved["overfit_ratio"] == pytest.approx(
+        tip_err_mm.mean() / train_err_mm.mean(), rel=1e-4
+    )
+    csv_text = (report.out_dir / "report.csv").read_text().splitlines()
+    assert csv_text[0].startswith("split,keypoint,n,mean_mm") and len(csv_text) == 7
+    assert "| p3 | 24 |" in (report.out_dir / "report.md").read_text()
+    for plot in ("keypoints_3d.png", "errors.png"):
+        assert (report.out_dir / plot).stat().st_size > 5000
+
+
+def test_pcc_run_is_scored_on_forward_kinematics(sim_dataset, tmp_path_factory, robot):
+    cfg = dataclasses.replace(TINY, target="pcc", max_epochs=1)
+    out = tmp_path_factory.mktemp("pcc") / "run"
+    train(sim_dataset, cfg, out, cache_dir=mask_cache_dir(tmp_path_factory), progress=False)
+    run = load_run(out)
+    assert run.kind == "pcc" and run.codec.size == 6
+    report = evaluate_run(out, cache_dir=mask_cache_dir(tmp_path_factory), write=False)
+    p = report.predicted
+    # key points from PCC lie on an arc-length-parametrised backbone: chords never exceed arcs
+    assert np.all(np.linalg.norm(p[:, 0], axis=1) <= robot.keypoint_s_m[0] + 1e-9)
+    assert np.all(np.linalg.norm(p[:, 1] - p[:, 0], axis=1) <= 0.110 + 1e-9)
+    assert np.all(np.isfinite([s.mean_mm for s in report.stats]))
+
+
+def test_cli_evaluate_json_and_errors(tiny, tmp_path, tmp_path_factory, capsys):
+    cache = str(mask_cache_dir(tmp_path_factory))
+    args = ["evaluate", "--run", str(tiny), "--split", "val", "--out", str(tmp_path / "ev")]
+    assert main([*args, "--cache-dir", cache, "--json"]) == 0
+    data = json.loads(capsys.readouterr().out)
+    assert data["split"] == "val" and [k["name"] for k in data["keypoints"]] == ["p1", "p2", "p3"]
+    assert (tmp_path / "ev" / "report.md").is_file()
+    assert main(["evaluate", "--run", str(tmp_path)]) == 2
+    assert "run.yaml: not found" in capsys.readouterr().err
+
+
+def test_cli_compare_gives_one_row_per_run(tiny, tmp_path, tmp_path_factory, capsys):
+    evaluate_run(tiny, cache_dir=mask_cache_dir(tmp_path_factory), progress=False)
+    out = tmp_path / "table.md"
+    assert main(["compare", str(tiny), str(tiny), "--repeats", "3", "--out", str(out)]) == 0
+    table = capsys.readouterr().out
+    assert table == out.read_text() and table.count("| vgg_s_bn |") == 2
+    assert main(["compare", str(tiny), "--repeats", "3", "--json"]) == 0
+    (row,) = json.loads(capsys.readouterr().out)
+    saved = json.loads((tiny / "eval-test" / "report.json").read_text())
+    tip = next(k for k in saved["keypoints"] if k["name"] == "p3")
+    assert row["test_tip_mean_mm"] == tip["mean_mm"] and row["forward_hz"] > 0
+    assert row["params_m"] == pytest.approx(count_parameters(load_run(tiny).net) / 1e6)
