@@ -132,12 +132,9 @@ class SharedSource(SourceBase):
     def close(self) -> None:
         """A borrower is done: the source stays open for the next one."""
 
-    def close_source(self, *also: Callable[[], None]) -> None:
-        """Close the real source (and run ``also``, e.g. closing the simulated rig) in its
-        thread, then end the thread."""
+    def close_source(self) -> None:
+        """Close the real source in its thread, then end the thread."""
         self.call(self.source.close)
-        for fn in also:
-            self.call(fn)
         self._thread.shutdown(wait=True)
 
 
@@ -204,10 +201,13 @@ class VokeApp:
         rig: the cameras (intrinsics; names).
         board: the tag board.
         robot: the robot (rest shape; the run's robot when live).
-        source: frame source of the rig's cameras (closed by :meth:`stop`).
+        source: frame source of the rig's cameras (closed by :meth:`stop`). A simulated rig's
+            renders must all happen in the app's capture thread: give a SimRig that has not
+            rendered yet.
         reference_path: the reference file (read when it exists, written by "Save reference").
         run_dir: a trained run for the live view, or None (no live view).
-        sim: the simulated rig behind ``source``, for the practice controls, or None.
+        sim: the simulated rig behind ``source``, for the practice controls, or None (the
+            source closes it, or its owner does).
         options: how the app runs.
         rig_dir: folder of the rig file (relative calibration files).
     """
@@ -246,6 +246,7 @@ class VokeApp:
         self._threads: list[threading.Thread] = []
         self.drift_statuses: dict[str, CameraStatus] = {}
 
+        saved = self._read_reference() if self.reference_path.exists() else None
         self.monitor = AlignmentMonitor(
             self.source,
             board,
@@ -277,8 +278,8 @@ class VokeApp:
         self.live = LivePanel(
             self.server.gui, self.camera_names, self._ui_action(self.back_to_realign)
         )
-        if self.reference_path.exists():
-            self.reload_reference()
+        if saved is not None:
+            self._use_reference(saved)
         else:
             self.realign.set_reference_text(
                 f"**Reference**: none yet at `{self.reference_path}`: press **Save reference**."
@@ -351,7 +352,7 @@ class VokeApp:
         self.monitor.close()
         for thread in self._threads:
             thread.join(timeout=10.0)
-        self.source.close_source(*([self.sim.close] if self.sim is not None else []))
+        self.source.close_source()
         self.server.stop()
 
     def serve_forever(self) -> None:
@@ -372,10 +373,14 @@ class VokeApp:
         Raises:
             ConfigError: unreadable, edited, or saved with another board or rig.
         """
-        reference = load_reference(self.reference_path)
-        check_reference_matches(reference, self.reference_path, self.rig, self.board)
+        reference = self._read_reference()
         self._use_reference(reference)
         return f"Reloaded {self.reference_path} ({', '.join(reference.camera_names)})."
+
+    def _read_reference(self) -> Reference:
+        reference = load_reference(self.reference_path)
+        check_reference_matches(reference, self.reference_path, self.rig, self.board)
+        return reference
 
     def _use_reference(self, reference: Reference) -> None:
         self.reference = reference

@@ -101,7 +101,8 @@ def _source_spec(rig) -> str:
 
 
 def open_app_source(spec: str, rig, rig_dir: Path, robot, board, rate_hz: float):
-    """The frame source and, for the simulated rig, the SimRig behind it (for nudging).
+    """The frame source and, for the simulated rig, the SimRig it owns (for nudging; closed
+    with the source).
 
     Returns:
         (source, sim or None).
@@ -113,10 +114,8 @@ def open_app_source(spec: str, rig, rig_dir: Path, robot, board, rate_hz: float)
             raise CommandError(
                 f"rig {rig.name!r} is simulated: give --robot (configs/robots/*.yaml) or --run"
             )
-        from voke.sim.rig import SimRig
-
-        sim = SimRig(robot, rig, board)
-        return SimSource(sim=sim, rate_hz=rate_hz, realtime=True), sim
+        source = SimSource(robot, rig, board, rate_hz=rate_hz, realtime=True)
+        return source, source.sim
     return open_source(
         spec, rig=rig, rig_dir=rig_dir, robot=robot, board=board, rate_hz=rate_hz
     ), None
@@ -177,8 +176,6 @@ def build_app(args: argparse.Namespace):
         )  # fmt: skip
     except BaseException:
         source.close()
-        if sim is not None:
-            sim.close()
         raise
 
 
