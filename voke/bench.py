@@ -254,6 +254,79 @@ def accuracy_vs_fp32(
     return out
 
 
+def time_interleaved(
+    fns: dict[str, Callable[[int], object]],
+    repeats: dict[str, int],
+    rounds: int = 5,
+    warmup: int = 5,
+    progress: bool = False,
+) -> dict[str, dict]:
+    """Time several functions in interleaved rounds, so that every figure sees the same
+    background load; returns :func:`time_ms`-style figures over all samples of each."""
+    from tqdm import tqdm
+
+    for fn in fns.values():
+        for i in range(warmup):
+            fn(i)
+    samples: dict[str, list[float]] = {name: [] for name in fns}
+    for _ in tqdm(range(rounds), desc="bench rounds", unit="round", disable=not progress):
+        for name, fn in fns.items():
+            time.sleep(0.02)  # let the previous figure's worker threads go idle
+            for i in range(max(1, repeats[name] // rounds)):
+                start = time.perf_counter()
+                fn(i)
+                samples[name].append((time.perf_counter() - start) * 1e3)
+    out = {}
+    for name, values in samples.items():
+        arr = np.asarray(values)
+        out[name] = {
+            "median": float(np.median(arr)),
+            "p90": float(np.percentile(arr, 90)),
+            "min": float(arr.min()),
+            "repeats": len(arr),
+        }
+    return out
+
+
+def _step_functions(frames: Sequence[np.ndarray], crop, cfg: PreprocessConfig) -> dict:
+    """The preprocessing steps of the live implementation, one by one (and OpenCV's median)."""
+    import cv2
+
+    from voke.live.fast_preprocess import Median7
+    from voke.preprocess import resolve_crop
+
+    box = resolve_crop(crop, frames[0].shape[1], frames[0].shape[0])
+    size = cfg.output_size
+    squares = [f[box.y : box.y + box.size, box.x : box.x + box.size] for f in frames]
+    grays = [cv2.cvtColor(q, cv2.COLOR_RGB2GRAY) for q in squares]
+    small = [cv2.resize(g, (size, size), interpolation=cv2.INTER_AREA) for g in grays]
+    median = Median7(size, size)
+    medians = [median(s) for s in small]
+    kernel = np.ones((cfg.morph_ksize, cfg.morph_ksize), np.uint8)
+    method = cv2.ADAPTIVE_THRESH_MEAN_C if cfg.threshold_method == "mean" else (
+        cv2.ADAPTIVE_THRESH_GAUSSIAN_C
+    )  # fmt: skip
+    n = len(frames)
+
+    def threshold_morphology(i: int):
+        thr = cv2.adaptiveThreshold(
+            medians[i % n], 255, method, cv2.THRESH_BINARY, cfg.threshold_block_size,
+            cfg.threshold_c,
+        )  # fmt: skip
+        eroded = cv2.erode(thr, kernel, iterations=cfg.erode_iterations)
+        return cv2.dilate(eroded, kernel, iterations=cfg.dilate_iterations) == 0
+
+    return {
+        "gray_of_crop": lambda i: cv2.cvtColor(squares[i % n], cv2.COLOR_RGB2GRAY),
+        "resize_area": lambda i: cv2.resize(
+            grays[i % n], (size, size), interpolation=cv2.INTER_AREA
+        ),
+        "median7_sorting_network": lambda i: median(small[i % n]),
+        "median7_opencv": lambda i: cv2.medianBlur(small[i % n], 7),
+        "threshold_and_morphology": threshold_morphology,
+    }
+
+
 def run_bench(
     setup: BenchSetup,
     backends: Sequence[str] | None = None,
@@ -264,10 +337,13 @@ def run_bench(
     accuracy: bool = False,
     progress: bool = True,
     cache_dir=None,
+    rounds: int = 5,
 ) -> dict:
-    """Run the benchmark; returns the figures (see the module docstring and ``voke bench``)."""
-    from tqdm import tqdm
+    """Run the benchmark; returns the figures (see the module docstring and ``voke bench``).
 
+    Every figure is timed in ``rounds`` interleaved rounds (each of ``repeats / rounds`` calls;
+    the slow reference path gets a fifth of that), so that background load affects them alike.
+    """
     from voke.live.backends import BACKENDS, TorchBackend, make_backend, set_threads
     from voke.live.fast_preprocess import FastMasker, PairMasker
     from voke.live.pipeline import Estimator
@@ -282,46 +358,48 @@ def run_bench(
     set_threads(threads)
     cfg, crops, pairs = setup.preprocess, setup.crops, setup.pairs
     frames = [img for pair in pairs for img in pair]
+    nf, npairs = len(frames), len(pairs)
     size = cfg.output_size
     shape = (1, len(crops), size, size)
     result: dict = {"machine": machine_info(threads), "arch": setup.arch}
     result["backend"] = default_backend
     result["frame_size"] = list(frames[0].shape[1::-1])
-    steps = tqdm(total=4 + len(backends), desc="bench", unit="step", disable=not progress)
 
     masker = FastMasker(crops[0], cfg)
-    result["preprocess_ms"] = time_ms(lambda i: masker(frames[i % len(frames)]), repeats)
-    result["preprocess_reference_ms"] = time_ms(
-        lambda i: preprocess_image(frames[i % len(frames)], crops[0], cfg), repeats
-    )
-    steps.update()
     pair_masker = PairMasker(crops, cfg, parallel=True)
-    result["preprocess_pair_ms"] = time_ms(lambda i: pair_masker(pairs[i % len(pairs)]), repeats)
-    steps.update()
-
     masks = [pair_masker(pair)[None].astype(np.float32) for pair in pairs]
-    forward_ms, forwards = {}, {}
-    for name in backends:
-        forwards[name] = make_backend(name, setup.net, shape, threads)
-        forward_ms[name] = time_ms(lambda i, f=forwards[name]: f(masks[i % len(masks)]), repeats)
-        steps.update()
-    result["forward_ms"] = forward_ms
+    forwards = {name: make_backend(name, setup.net, shape, threads) for name in backends}
 
     def decode(outputs: np.ndarray):
         return setup.decode(outputs), None
 
     estimator = Estimator(pair_masker, forwards[default_backend], decode, range(len(crops)))
-    result["end_to_end_ms"] = time_ms(lambda i: estimator.estimate(pairs[i % len(pairs)]), repeats)
-    steps.update()
-    reference = TorchBackend(setup.net, channels_last=False)
-    result["end_to_end_reference_ms"] = time_ms(
-        _reference_path(setup, reference), max(30, repeats // 5)
-    )
-    steps.update()
-    steps.close()
-    pair_masker.close()
+    reference_net = TorchBackend(setup.net, channels_last=False)
     outputs = forwards[default_backend](masks[0])
-    result["decode_ms"] = time_ms(lambda i: setup.decode(outputs), max(30, repeats // 5))
+    fns: dict[str, Callable[[int], object]] = {
+        "preprocess_ms": lambda i: masker(frames[i % nf]),
+        "preprocess_reference_ms": lambda i: preprocess_image(frames[i % nf], crops[0], cfg),
+        "preprocess_pair_ms": lambda i: pair_masker(pairs[i % npairs]),
+        "decode_ms": lambda i: setup.decode(outputs),
+        "end_to_end_ms": lambda i: estimator.estimate(pairs[i % npairs]),
+        "end_to_end_reference_ms": _reference_path(setup, reference_net),
+    }
+    for name, forward in forwards.items():
+        fns[f"forward:{name}"] = lambda i, f=forward: f(masks[i % len(masks)])
+    if cfg.median_ksize == 7:
+        steps = _step_functions(frames, crops[0], cfg)
+        fns.update({f"step:{k}": v for k, v in steps.items()})
+    counts = {name: repeats for name in fns}
+    counts["end_to_end_reference_ms"] = max(rounds, repeats // 5)
+    timed = time_interleaved(fns, counts, rounds, progress=progress)
+    pair_masker.close()
+    result["forward_ms"] = {
+        n[len("forward:") :]: t for n, t in timed.items() if n.startswith("forward:")
+    }
+    result["preprocess_steps_ms"] = {
+        n[len("step:") :]: t for n, t in timed.items() if n.startswith("step:")
+    }
+    result.update({n: t for n, t in timed.items() if ":" not in n})
     result["target_ms"] = TARGET_END_TO_END_MS
     result["meets_target"] = result["end_to_end_ms"]["median"] <= TARGET_END_TO_END_MS
     if archs:
@@ -353,6 +431,8 @@ def format_bench(result: dict) -> str:
         f"preprocess one {w}x{h} frame (reference)  {q(result['preprocess_reference_ms'])}",
         f"preprocess a pair (cameras in parallel)   {q(result['preprocess_pair_ms'])}",
     ]
+    for name, t in result.get("preprocess_steps_ms", {}).items():
+        lines.append(f"  step {name:<34} {q(t)}")
     for name, t in result["forward_ms"].items():
         lines.append(f"forward {name:<12}                      {q(t)}")
     lines.append(f"decode to key points                      {q(result['decode_ms'])}")
