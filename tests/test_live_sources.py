@@ -252,6 +252,20 @@ def test_camera_that_stops_is_reopened_with_reconnect(short_videos):
     assert all(isinstance(f, StereoFrame) for f in frames)
 
 
+def test_live_source_hands_out_the_newest_pair(short_videos):
+    cam0 = _Paced(OpenCVCameraReader("cam0", str(short_videos["cam0"])), 100)
+    cam1 = _Paced(OpenCVCameraReader("cam1", str(short_videos["cam1"])), 100)
+    source = SyncedSource([cam0, cam1], max_skew_s=0.02, timeout_s=1.0, buffer_size=12)
+    with source:
+        first = source.read()
+        time.sleep(0.08)  # a slow consumer: several pairs complete meanwhile
+        second = source.read()
+        stale = source.matcher.stats.stale
+    assert second.seq == first.seq + 1  # sequence numbers count handed-out pairs
+    assert second.t_capture_s - first.t_capture_s > 0.04  # not the pair right after the first
+    assert stale["cam0"] == stale["cam1"] >= 2
+
+
 def test_camera_thread_error_reaches_the_caller():
     class Broken:
         name, description, intrinsics = "cam0", "broken test camera", None

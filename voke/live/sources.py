@@ -468,19 +468,21 @@ class MatchStats:
             the skew}``.
         no_stamp: ``{camera: frames discarded because they had no time stamp}``.
         overflow: ``{camera: frames discarded because the camera's buffer was full}``.
+        stale: ``{camera: frames of complete pairs skipped because a newer pair was ready}``
+            (live sources hand out the newest pair).
     """
 
     pairs: int = 0
     unmatched: dict[str, int] = field(default_factory=dict)
     no_stamp: dict[str, int] = field(default_factory=dict)
     overflow: dict[str, int] = field(default_factory=dict)
+    stale: dict[str, int] = field(default_factory=dict)
 
     @property
     def dropped(self) -> int:
         """Every frame discarded, all cameras together."""
-        return (
-            sum(self.unmatched.values()) + sum(self.no_stamp.values()) + sum(self.overflow.values())
-        )
+        counts = (self.unmatched, self.no_stamp, self.overflow, self.stale)
+        return sum(sum(c.values()) for c in counts)
 
 
 class PairMatcher:
@@ -514,6 +516,7 @@ class PairMatcher:
             unmatched=dict.fromkeys(self.cameras, 0),
             no_stamp=dict.fromkeys(self.cameras, 0),
             overflow=dict.fromkeys(self.cameras, 0),
+            stale=dict.fromkeys(self.cameras, 0),
         )
 
     def waiting(self, camera: str) -> int:
@@ -553,7 +556,8 @@ class SyncedSource(SourceBase):
     """Pairs of frames from per-camera readers, matched by time stamp.
 
     Live mode (``live=True``, cameras): each reader runs in its own thread and pushes frames into a
-    :class:`PairMatcher`; ``read()`` waits for the next pair. A camera that delivers no frame
+    :class:`PairMatcher`; ``read()`` waits for a pair and returns the newest complete one (older
+    complete pairs are skipped and counted in ``matcher.stats.stale``). A camera that delivers no frame
     for ``timeout_s`` makes ``read()`` raise :class:`CameraTimeoutError`, or, with
     ``reconnect``, is closed and reopened by its thread (repeatedly, until it delivers again).
     Recording mode (``live=False``, files): readers are read in turn as pairs need them, and the
@@ -678,6 +682,11 @@ class SyncedSource(SourceBase):
                     raise SourceError(f"camera {name!r} failed: {err!r}") from err
                 pair = self.matcher.pop_pair()
                 if pair is not None:
+                    # Hand out the newest complete pair: older ones would only add latency.
+                    while (newer := self.matcher.pop_pair()) is not None:
+                        for camera in self.camera_names:
+                            self.matcher.stats.stale[camera] += 1
+                        pair = newer
                     return self._make_frame(pair)
                 now = time.perf_counter()
                 if not self.reconnect:
