@@ -218,23 +218,23 @@ def _state(path: Path) -> dict:
 def test_resume_after_interruption_gives_the_same_weights(
     sim_dataset, tmp_path_factory, monkeypatch
 ):
-    cfg = dataclasses.replace(TINY, max_epochs=3)
+    cfg = dataclasses.replace(TINY, max_epochs=2, lr_halve_every_epochs=1)
     cache = mask_cache_dir(tmp_path_factory)
     base = tmp_path_factory.mktemp("resume")
     train(sim_dataset, cfg, base / "straight", cache_dir=cache, progress=False)
 
     real_write = loop_module._write_checkpoint
 
-    def interrupt_after_epoch_2(out, net, optimizer, scheduler, state, history, elapsed_s):
+    def interrupt_after_epoch_1(out, net, optimizer, scheduler, state, history, elapsed_s):
         real_write(out, net, optimizer, scheduler, state, history, elapsed_s)
-        if state["epoch"] == 2:
+        if state["epoch"] == 1:
             raise KeyboardInterrupt
 
-    monkeypatch.setattr(loop_module, "_write_checkpoint", interrupt_after_epoch_2)
+    monkeypatch.setattr(loop_module, "_write_checkpoint", interrupt_after_epoch_1)
     with pytest.raises(KeyboardInterrupt):
         train(sim_dataset, cfg, base / "interrupted", cache_dir=cache, progress=False)
     monkeypatch.undo()
-    assert _state(base / "interrupted" / "last.pt")["state"]["epoch"] == 2
+    assert _state(base / "interrupted" / "last.pt")["state"]["epoch"] == 1
     with pytest.raises(ValueError, match="already exists"):
         train(sim_dataset, cfg, base / "interrupted", cache_dir=cache, progress=False)
     with pytest.raises(ValueError, match=r"differs .* \['lr'\]"):
@@ -243,13 +243,14 @@ def test_resume_after_interruption_gives_the_same_weights(
     result = train(
         sim_dataset, cfg, base / "interrupted", resume=True, cache_dir=cache, progress=False
     )
-    assert result.epochs == 3
+    assert result.epochs == 2
     a, b = _state(base / "straight" / "last.pt"), _state(base / "interrupted" / "last.pt")
     assert a["model"].keys() == b["model"].keys()
     for key in a["model"]:
         assert torch.equal(a["model"][key], b["model"][key]), key
     assert [r["train_loss"] for r in a["history"]] == [r["train_loss"] for r in b["history"]]
-    assert (base / "straight" / "metrics.csv").read_text().count("\n") == 4
+    assert [r["lr"] for r in b["history"]] == [1e-3, 5e-4]  # the scheduler state came back
+    assert (base / "straight" / "metrics.csv").read_text().count("\n") == 3
 
 
 def test_ddp_with_two_gloo_processes(sim_dataset, tmp_path_factory, tmp_path):

@@ -160,8 +160,8 @@ def sweep(
     truth = dataset.keypoints[indices]
     out = []
     bar = tqdm(levels, desc=perturbation, unit="level", disable=not progress)
-    for level in bar:
-        rng = np.random.default_rng([seed, int(round(float(level) * 1000))])
+    for step, level in enumerate(bar):
+        rng = np.random.default_rng([seed, step])
         masks = []
         for j, i in enumerate(indices):
             images = [dataset.load_image(c, i) for c in run.cameras]
