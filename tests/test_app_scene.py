@@ -8,6 +8,11 @@ scene is read back from the server's handles.
 from __future__ import annotations
 
 import contextlib
+
+with contextlib.suppress(ImportError):
+    # see test_train.py: triton must be loaded before any fixture renders (`serve` loads it)
+    import triton  # noqa: F401
+
 import math
 import threading
 import time
@@ -20,7 +25,7 @@ from voke.board import board_corners_base
 from voke.geometry import Intrinsics, look_at, make_T
 from voke.live.pipeline import Estimate
 from voke.live.sources import CameraFrame, GroundTruth, SimSource, SyncedSource
-from voke_align.app.app import AppOptions, VokeApp, network_warning
+from voke_align.app.app import AppOptions, VokeApp, network_warning, warn_if_public
 from voke_align.app.live_view import ViserViewSink, backbone_curve, drift_markdown
 from voke_align.app.monitor import AlignmentMonitor
 from voke_align.app.overlay import CURRENT_RGB, SAVED_RGB, draw_tag_overlay
@@ -100,11 +105,15 @@ def test_backbone_curve_is_the_pcc_arc_or_the_polyline_through_the_key_points(ro
     assert np.allclose(line, np.vstack([np.zeros(3), keypoints]))
 
 
-def test_network_warning_only_beyond_this_machine():
+def test_network_warning_only_beyond_this_machine(capsys):
     assert network_warning("127.0.0.1") is None
     assert network_warning("localhost") is None
     warning = network_warning("0.0.0.0")
     assert warning is not None and "camera images" in warning and "network" in warning
+    warn_if_public("127.0.0.1")
+    assert capsys.readouterr().err == ""
+    warn_if_public("0.0.0.0")
+    assert capsys.readouterr().err.strip() == warning
 
 
 # -- the app on the simulated rig -------------------------------------------------------------

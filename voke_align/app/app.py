@@ -33,7 +33,7 @@ import cv2
 import numpy as np
 import viser
 
-from voke.config import BoardConfig, ConfigError, RigConfig, RobotConfig
+from voke.config import BoardConfig, ConfigError, LiveConfig, RigConfig, RobotConfig
 from voke.geometry import Intrinsics, look_at
 from voke.live.sources import FrameSource, SourceBase, StereoFrame
 from voke_align.app.live_view import LivePanel, ViserViewSink
@@ -73,8 +73,7 @@ class AppOptions:
         drift_check_s: seconds between two pose checks of the cameras while live.
         tolerances: when a camera counts as aligned.
         pose_options: board pose thresholds.
-        backend: inference back-end of the live pipeline (voke.live.backends).
-        threads: intra-op threads of the back-end (None: its default).
+        live: the live pipeline's settings (back-end, threads, queue size).
         start_live: open in the live view (skips the alignment requirement; the drift check
             still warns).
     """
@@ -87,8 +86,7 @@ class AppOptions:
     drift_check_s: float = 1.0
     tolerances: Tolerances = field(default_factory=Tolerances)
     pose_options: PoseOptions = field(default_factory=PoseOptions)
-    backend: str = "torch"
-    threads: int | None = None
+    live: LiveConfig = field(default_factory=LiveConfig)
     start_live: bool = False
 
 
@@ -180,6 +178,18 @@ def reference_from_samples(
     return Reference(FORMAT, rig.name, ReferenceBoard.of(board), tuple(cameras))
 
 
+def exported_model(run_dir: Path, backend: str) -> Path | None:
+    """The run's model exported for ``backend`` by ``voke export``, or None (the back-end then
+    exports in memory)."""
+    from voke.live.export import default_export_path
+
+    fmt = {"onnx": "onnx", "onnx-int8": "onnx", "torchscript": "torchscript"}.get(backend)
+    if fmt is None:
+        return None
+    path = default_export_path(run_dir, fmt)
+    return path if path.is_file() else None
+
+
 def read_snapshot(
     reference_path: Path, relative: str, width: int = SNAPSHOT_WIDTH
 ) -> np.ndarray | None:
@@ -203,7 +213,8 @@ class VokeApp:
         robot: the robot (rest shape; the run's robot when live).
         source: frame source of the rig's cameras (closed by :meth:`stop`). A simulated rig's
             renders must all happen in the app's capture thread: give a SimRig that has not
-            rendered yet.
+            rendered yet. With a run, a process that renders must have loaded triton before its
+            first render (``voke.training.bench.preload_triton``).
         reference_path: the reference file (read when it exists, written by "Save reference").
         run_dir: a trained run for the live view, or None (no live view).
         sim: the simulated rig behind ``source``, for the practice controls, or None (the
@@ -452,7 +463,13 @@ class VokeApp:
                     f"run {self.run_dir} expects cameras {list(run.cameras)}, the rig has "
                     f"{list(self.camera_names)}"
                 )
-            self._estimator = Estimator.from_run(run, self.options.backend, self.options.threads)
+            live = self.options.live
+            self._estimator = Estimator.from_run(
+                run,
+                live.backend,
+                live.threads,
+                model_file=exported_model(self.run_dir, live.backend),
+            )
             self._run_robot = run.robot
             self._run_kind = run.kind
         except Exception as err:  # shown when the operator asks for the live view
@@ -470,21 +487,21 @@ class VokeApp:
             ValueError: no run, the run cannot be loaded, or cameras not aligned without
                 ``override``.
         """
+        if self.run_dir is None:
+            raise ValueError("no trained run: start the app with --run runs/NAME")
+        statuses = self.monitor.statuses()
+        not_aligned = [c for c, s in statuses.items() if s.state != "aligned"]
+        if not_aligned and not override:
+            raise ValueError(
+                f"not aligned: {', '.join(not_aligned)}; align them first or tick the override"
+            )
+        if not self._estimator_ready.wait(120.0):
+            raise ValueError(f"the run {self.run_dir} is still loading; try again")
+        if self._estimator_error is not None:
+            raise ValueError(f"cannot load run {self.run_dir}: {self._estimator_error}")
         with self._mode_lock:
             if self.mode == "live":
                 return ""
-            if self.run_dir is None:
-                raise ValueError("no trained run: start the app with --run runs/NAME")
-            statuses = self.monitor.statuses()
-            not_aligned = [c for c, s in statuses.items() if s.state != "aligned"]
-            if not_aligned and not override:
-                raise ValueError(
-                    f"not aligned: {', '.join(not_aligned)}; align them first or tick the override"
-                )
-            if not self._estimator_ready.wait(120.0):
-                raise ValueError(f"the run {self.run_dir} is still loading; try again")
-            if self._estimator_error is not None:
-                raise ValueError(f"cannot load run {self.run_dir}: {self._estimator_error}")
             self.monitor.stop()
             self.sink = ViserViewSink(
                 self.scene,
@@ -495,7 +512,10 @@ class VokeApp:
                 image_rate_hz=self.options.image_rate_hz,
             )
             self.pipeline = self._estimator.pipeline(
-                self.source, sinks=[self.sink], keep_images=True
+                self.source,
+                sinks=[self.sink],
+                keep_images=True,
+                queue_size=self.options.live.queue_size,
             )
             self.pipeline.start()
             self.mode = "live"
@@ -549,7 +569,9 @@ class VokeApp:
             send_images = now - last_image >= image_period
             if send_images:
                 last_image = now
-            self.show_statuses(self.monitor.statuses(), images=send_images)
+            with self._mode_lock:  # a hand-over waits, and is never drawn over
+                if self.mode == "realign":
+                    self.show_statuses(self.monitor.statuses(), images=send_images)
             self._stop.wait(max(0.0, period - (time.monotonic() - now)))
 
     def show_statuses(self, statuses: dict[str, CameraStatus], images: bool = True) -> None:

@@ -9,6 +9,7 @@ first start and a model trained on first start (:mod:`voke_align.app.demo`).
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import math
 import sys
 from pathlib import Path
@@ -69,8 +70,8 @@ def add_serve_arguments(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument(
         "--backend",
-        default="torch",
-        help="inference back-end of the live view (torch, torchscript, onnx, torch-int8)",
+        help="inference back-end of the live view (torch, torch-int8, torchscript, onnx, "
+        "onnx-int8; default: the live config's, voke.config.LiveConfig)",
     )
     p.add_argument(
         "--demo",
@@ -123,7 +124,17 @@ def open_app_source(spec: str, rig, rig_dir: Path, robot, board, rate_hz: float)
 
 def build_app(args: argparse.Namespace):
     """A :class:`~voke_align.app.app.VokeApp` from parsed ``serve`` options (not started)."""
-    from voke.config import RobotConfig, load_board, load_config, load_rig, load_robot
+    from voke.training.bench import preload_triton
+
+    preload_triton()  # before anything renders: see voke.training.bench.preload_triton
+    from voke.config import (
+        LiveConfig,
+        RobotConfig,
+        load_board,
+        load_config,
+        load_rig,
+        load_robot,
+    )
     from voke_align.app.app import AppOptions, VokeApp
     from voke_align.compare import Tolerances
 
@@ -166,7 +177,9 @@ def build_app(args: argparse.Namespace):
         tolerances=Tolerances(
             translation_m=args.tolerance_mm / 1000, rotation_rad=math.radians(args.tolerance_deg)
         ),
-        backend=args.backend,
+        live=dataclasses.replace(LiveConfig(), backend=args.backend)
+        if args.backend
+        else LiveConfig(),
         start_live=args.live,
     )
     try:
