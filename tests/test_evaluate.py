@@ -126,3 +126,22 @@ def test_cli_compare_gives_one_row_per_run(tiny, tmp_path, tmp_path_factory, cap
     tip = next(k for k in saved["keypoints"] if k["name"] == "p3")
     assert row["test_tip_mean_mm"] == tip["mean_mm"] and row["forward_hz"] > 0
     assert row["params_m"] == pytest.approx(count_parameters(load_run(tiny).net) / 1e6)
+
+
+def test_cli_bench_accuracy_end_to_end(tmp_path, capsys):
+    """The benchmark's whole path at toy size: render, auto-crop, train, evaluate, summarise
+    (30 frames in 4 blocks: 1 test frame per block, rounded)."""
+    from voke.config import dump_config
+
+    config = tmp_path / "toy.yaml"
+    dump_config(dataclasses.replace(TINY, max_epochs=1), config)
+    work = tmp_path / "bench"
+    args = ["bench-accuracy", "--workdir", str(work), "--frames", "30", "--budget-min", "5"]
+    assert main([*args, "--config", str(config), "--no-progress"]) == 1  # goals not met
+    assert "goals (mean <= 0.5 %, max < 3.0 %): NOT met" in capsys.readouterr().out
+    summary = json.loads((work / "summary.json").read_text())
+    assert summary["frames"] == 30 and summary["epochs"] == 1 and summary["passed"] is False
+    assert summary["test_frames"] == 4 and summary["test_tip_mean_mm"] > 0
+    assert (work / "run" / "learning_curve.png").is_file()
+    assert (work / "rig-autocrop.yaml").is_file()
+    assert (work / "run" / "eval-test" / "report.json").is_file()

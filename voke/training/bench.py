@@ -125,11 +125,13 @@ def bench_accuracy(
     cfg = dataclasses.replace(load_config(config, TrainConfig), time_budget_min=budget_min)
     run_dir = workdir / "run"
     resume = (run_dir / "last.pt").is_file()
-    start = time.perf_counter()
+    start, cpu_start, load_start = time.perf_counter(), time.process_time(), os.getloadavg()[0]
     result = train(
         dataset_path, cfg, run_dir, rig=load_rig(rig_path), resume=resume, progress=progress
     )
     session_s = time.perf_counter() - start
+    session_cpu_s = time.process_time() - cpu_start
+    load_end = os.getloadavg()[0]
     plot_learning_curve(run_dir / "metrics.csv", run_dir / "learning_curve.png")
     report = evaluate_run(run_dir, split="test", progress=progress)
     tip = report.tip_stats()
@@ -144,6 +146,8 @@ def bench_accuracy(
         "stop_reason": result.stop_reason,
         "training_min": result.elapsed_s / 60,
         "this_session_min": session_s / 60,
+        "this_session_cpu_min": session_cpu_s / 60,
+        "load_average_start_end": [load_start, load_end],
         "budget_min": budget_min,
         "test_frames": int(len(report.frames)),
         "test_tip_mean_mm": tip.mean_mm,
@@ -172,6 +176,10 @@ def summary_markdown(s: dict) -> str:
         f"- training: {s['net']} with `{s['config']}`, {s['epochs']} epochs in "
         f"{s['training_min']:.1f} min (budget {s['budget_min']:g} min, stopped by "
         f"{s['stop_reason']}; best epoch {s['best_epoch']}) on {s['machine']}\n"
+        f"- this session: {s['this_session_min']:.1f} min wall, {s['this_session_cpu_min']:.1f} "
+        f"min of CPU time; 1-minute load average {s['load_average_start_end'][0]:.1f} at the "
+        f"start and {s['load_average_start_end'][1]:.1f} at the end (other work on the machine "
+        f"slows training)\n"
         f"- test split ({s['test_frames']} frames): mean tip error {s['test_tip_mean_mm']:.2f} mm "
         f"= {s['test_tip_mean_pct']:.3f} % of the robot length, max {s['test_tip_max_mm']:.2f} mm "
         f"= {s['test_tip_max_pct']:.3f} %; overfit ratio {s['overfit_ratio']:.2f}\n"
