@@ -264,10 +264,9 @@ def test_ddp_with_two_gloo_processes(sim_dataset, tmp_path_factory, tmp_path):
     proc = subprocess.run(
         [
             str(torchrun),
+            "--standalone",  # a free port on this machine: parallel test sessions do not clash
             "--nproc-per-node",
             "2",
-            "--master-port",
-            "29617",
             "-m",
             "voke",
             "train",
