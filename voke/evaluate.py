@@ -416,4 +416,5 @@ def plot_learning_curve(metrics_csv: str | os.PathLike, path: Path) -> None:
     ax_tip.grid(alpha=0.3, which="both")
     minutes = m["elapsed_s"][-1] / 60
     fig.suptitle(f"learning curve: {len(m['epoch'])} epochs, {minutes:.1f} min of training")
+    fig.tight_layout()
     save_figure(fig, path)
