@@ -326,3 +326,7 @@ def test_cli_train_bad_input(tmp_path, capsys):
     assert "--dataset is required" in capsys.readouterr().err
     assert main(["train", "--out", str(tmp_path / "x"), "--resume"]) == 2
     assert "run.yaml: not found" in capsys.readouterr().err
+    assert (
+        main(["train", "--out", str(tmp_path), "--resume", "--rig", "configs/rigs/sim.yaml"]) == 2
+    )
+    assert "--resume keeps the run's" in capsys.readouterr().err

@@ -719,6 +719,8 @@ def _cmd_train(args: argparse.Namespace) -> int:
     preload_triton()
     out = Path(args.out)
     if args.resume:
+        if args.rig:
+            raise CommandError("--rig cannot change a run's crop boxes; --resume keeps the run's")
         meta = read_run_meta(out)
         cfg = load_config(args.config or out / "train.yaml", TrainConfig)
         dataset = args.dataset or meta["dataset"]
