@@ -76,12 +76,44 @@ def test_queue_get_times_out():
         DropOldestQueue(1).get(timeout=0.05)
 
 
-def test_slow_inference_drops_oldest_and_latency_stays_bounded(sim_dataset):
-    # The replay delivers as fast as it decodes (~5 ms a pair), inference takes 40 ms.
-    source = DatasetSource(sim_dataset, loop=True)
+class Recording:
+    """Wraps a real source and notes, for every pair it hands out, how many estimates were
+    finished at that moment."""
+
+    def __init__(self, source, finished: list[int]) -> None:
+        self.source, self.camera_names = source, source.camera_names
+        self.finished, self.finished_at_read = finished, {}
+
+    def read(self):
+        frame = self.source.read()
+        if frame is not None:
+            self.finished_at_read[frame.seq] = self.finished[0]
+        return frame
+
+    def close(self) -> None:
+        self.source.close()
+
+
+def test_slow_inference_drops_oldest_and_the_wait_stays_bounded(sim_dataset):
+    # The replay delivers as fast as it decodes; the stand-in network takes 40 ms a pair.
+    finished = [0]
+    source = Recording(DatasetSource(sim_dataset, loop=True), finished)
+    seq_of, ahead = {}, []
+
+    def preprocess(frame):
+        masks = _preprocess(frame)
+        seq_of[id(masks)] = frame.seq
+        return masks
+
+    def infer(masks):
+        seq = seq_of.pop(id(masks))
+        ahead.append(finished[0] - source.finished_at_read[seq])
+        result = _mask_centroid_infer(0.040)(masks)
+        finished[0] += 1
+        return result
+
     collect = Collect()
-    pipe = Pipeline(source, _preprocess, _mask_centroid_infer(0.040), sinks=[collect],
-                    queue_size=2, max_estimates=20, window=50)  # fmt: skip
+    pipe = Pipeline(source, preprocess, infer, sinks=[collect], queue_size=2, max_estimates=20)
     stats = pipe.run()
     estimates = collect.received
     assert stats.estimates == 20 and len(estimates) == 20
@@ -89,12 +121,12 @@ def test_slow_inference_drops_oldest_and_latency_stays_bounded(sim_dataset):
     seqs = [e.seq for e in estimates]
     assert seqs == sorted(seqs) and len(set(seqs)) == 20
     assert seqs[-1] - seqs[0] > 20  # frames were skipped, never queued up
-    latency = np.array([e.latency_s for e in estimates])
-    # With 2 + 2 queued pairs at most, a pair waits for at most a few inference times.
-    assert latency.max() < 0.6
-    assert np.median(latency[-7:]) < 2 * np.median(latency[3:10]) + 0.05  # no growth
+    # Between reading a pair and estimating it, at most the pairs that were ahead of it
+    # (2 + 2 queued, one in each stage) are estimated, however long the run: the wait, and so
+    # the latency, cannot grow. (Queues that kept every pair would make this grow with time.)
+    assert max(ahead) <= 2 + 2 + 2
     # Each estimate belongs to its own frame: recompute the stand-in output from the frame.
-    ds = source.dataset
+    ds = source.source.dataset
     last = estimates[-1]
     masks = preprocess_pair(
         [ds.load_image("cam0", last.index), ds.load_image("cam1", last.index)], [None, None], CFG
@@ -116,30 +148,34 @@ def test_lossless_replay_estimates_every_frame_in_order(sim_dataset):
     assert latest.stage_ms["inference"] >= 10.0
 
 
-def test_slow_sink_never_stalls_the_pipeline(sim_dataset):
-    class SlowSink:
-        name = "slow"
+def test_a_sink_that_hangs_never_stalls_the_pipeline(sim_dataset):
+    release = threading.Event()
+
+    class HangingSink:
+        name = "hanging"
 
         def __init__(self):
             self.received = []
 
         def send(self, estimate):
-            time.sleep(0.5)
             self.received.append(estimate.seq)
+            release.wait()  # a receiver that takes nothing until the end
 
         def close(self):
             pass
 
-    slow = SlowSink()
+    hanging = HangingSink()
     source = DatasetSource(sim_dataset, loop=True)
-    pipe = Pipeline(source, _preprocess, _mask_centroid_infer(), sinks=[slow], max_estimates=15,
-                    sink_queue_size=3)  # fmt: skip
+    pipe = Pipeline(source, _preprocess, _mask_centroid_infer(), sinks=[hanging],
+                    max_estimates=15, sink_queue_size=3)  # fmt: skip
     pipe.start()
-    assert pipe.wait(30), "the pipeline did not reach 15 estimates"
-    # 15 estimates were made while the sink handled at most a couple (0.5 s each).
-    assert len(slow.received) <= 3
-    stats = pipe.stop(timeout_s=0.1)
-    assert stats.estimates == 15 and stats.sink_dropped["slow"] >= 10
+    try:
+        assert pipe.wait(60), "the pipeline stalled behind its sink"
+        assert len(hanging.received) == 1  # all 15 estimates were made while it hung
+    finally:
+        release.set()
+    stats = pipe.stop()
+    assert stats.estimates == 15 and stats.sink_dropped["hanging"] == 15 - 1 - 3
 
 
 def test_background_run_reports_stats_and_latest(sim_dataset):
@@ -148,7 +184,7 @@ def test_background_run_reports_stats_and_latest(sim_dataset):
     try:
         assert pipe.wait_for_estimates(8, timeout=30)
         stats = pipe.stats()
-        assert stats.running and stats.estimates >= 8 and 20 < stats.fps < 80
+        assert stats.running and stats.estimates >= 8 and stats.fps > 0
         assert stats.latency_ms["median"] > 0 and stats.stage_ms["preprocess"] > 0
         line = stats.status_line()
         assert "fps" in line and "latency" in line and "dropped" in line

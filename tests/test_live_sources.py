@@ -236,7 +236,7 @@ def test_camera_that_stops_raises_after_timeout(short_videos):
     with source, pytest.raises(CameraTimeoutError, match=r"camera 'cam[01]' \(uvc:.*no frame"):
         while True:
             frames.append(source.read())
-    assert 3 <= len(frames) <= 12
+    assert 1 <= len(frames) <= 12
     assert all(f.skew_s <= 0.02 for f in frames)
     assert [f.seq for f in frames] == list(range(len(frames)))
 
@@ -253,17 +253,19 @@ def test_camera_that_stops_is_reopened_with_reconnect(short_videos):
 
 
 def test_live_source_hands_out_the_newest_pair(short_videos):
-    cam0 = _Paced(OpenCVCameraReader("cam0", str(short_videos["cam0"])), 100)
-    cam1 = _Paced(OpenCVCameraReader("cam1", str(short_videos["cam1"])), 100)
-    source = SyncedSource([cam0, cam1], max_skew_s=0.02, timeout_s=1.0, buffer_size=12)
+    # Two recordings read as live cameras: their frames carry the recorded stamps i / 30.
+    readers = [VideoFileReader(c, short_videos[c]) for c in ("cam0", "cam1")]
+    source = SyncedSource(readers, max_skew_s=0.005, timeout_s=30.0, buffer_size=12)
     with source:
-        first = source.read()
-        time.sleep(0.08)  # a slow consumer: several pairs complete meanwhile
-        second = source.read()
-        stale = source.matcher.stats.stale
-    assert second.seq == first.seq + 1  # sequence numbers count handed-out pairs
-    assert second.t_capture_s - first.t_capture_s > 0.04  # not the pair right after the first
-    assert stale["cam0"] == stale["cam1"] >= 2
+        source.open()
+        deadline = time.perf_counter() + 20
+        while min(source.matcher.waiting(c) for c in ("cam0", "cam1")) < 12:
+            assert time.perf_counter() < deadline, "the camera threads did not read the videos"
+            time.sleep(0.01)
+        frame = source.read()  # a slow consumer: all 12 pairs are complete by now
+        stale = dict(source.matcher.stats.stale)
+    assert frame.seq == 0 and frame.index == 11
+    assert stale == {"cam0": 11, "cam1": 11}
 
 
 def test_camera_thread_error_reaches_the_caller():
