@@ -212,14 +212,16 @@ class SinkWorker:
     """Runs one sink in its own thread behind a bounded drop-oldest queue.
 
     Args:
-        sink: the sink (``send(estimate)``, ``close()``, optional ``name``).
-        queue_size: estimates waiting at most; beyond, the oldest is dropped.
+        sink: the sink (``send(estimate)``, ``close()``, optional ``name``, optional
+            ``queue_size``: its own capacity, e.g. large for a recorder).
+        queue_size: estimates waiting at most when the sink names none; beyond, the oldest is
+            dropped.
     """
 
-    def __init__(self, sink, queue_size: int = 1024) -> None:
+    def __init__(self, sink, queue_size: int = 64) -> None:
         self.sink = sink
         self.name = getattr(sink, "name", type(sink).__name__)
-        self.queue = DropOldestQueue(queue_size)
+        self.queue = DropOldestQueue(getattr(sink, "queue_size", queue_size))
         self.error: BaseException | None = None
         self.sent = 0
         self._thread = threading.Thread(target=self._loop, name=f"voke-sink-{self.name}")
@@ -278,11 +280,11 @@ class Pipeline:
         sinks: receivers of every estimate (each gets its own thread).
         queue_size: capacity of each queue between stages (drop-oldest).
         lossless: block instead of dropping (offline replay).
-        keep_images: keep each estimate's images and masks (for views; costs memory only for
-            the latest).
+        keep_images: hand each estimate's images and masks on (for views); the pipeline itself
+            keeps only the latest estimate.
         window: number of recent estimates the rates and latencies are computed over.
         max_estimates: stop after this many estimates (None: until the source ends or stop()).
-        sink_queue_size: capacity of each sink's queue.
+        sink_queue_size: capacity of a sink's queue when the sink names none.
     """
 
     STAGES = ("preprocess", "inference")
@@ -298,7 +300,7 @@ class Pipeline:
         keep_images: bool = False,
         window: int = 120,
         max_estimates: int | None = None,
-        sink_queue_size: int = 4096,
+        sink_queue_size: int = 64,
     ) -> None:
         self.source = source
         self.preprocess = preprocess
@@ -308,7 +310,8 @@ class Pipeline:
         self.keep_images = keep_images
         self.max_estimates = max_estimates
         self.queues = {stage: DropOldestQueue(queue_size, lossless) for stage in self.STAGES}
-        self._recent: deque[Estimate] = deque(maxlen=window)
+        # (t_estimate_s, latency_s, stage_ms) of recent estimates (no images: they are big)
+        self._recent: deque[tuple[float, float, dict]] = deque(maxlen=window)
         self._lock = threading.Lock()
         self._latest: Estimate | None = None
         self._captured = 0
@@ -435,7 +438,7 @@ class Pipeline:
             worker.put(estimate)
         with self._lock:
             self._latest = estimate
-            self._recent.append(estimate)
+            self._recent.append((estimate.t_estimate_s, estimate.latency_s, estimate.stage_ms))
             self._estimates += 1
             self._new_estimate.notify_all()
 
@@ -539,7 +542,7 @@ class Pipeline:
             captured, estimates = self._captured, self._estimates
         fps = 0.0
         if len(recent) >= 2:
-            span = recent[-1].t_estimate_s - recent[0].t_estimate_s
+            span = recent[-1][0] - recent[0][0]
             fps = (len(recent) - 1) / span if span > 0 else 0.0
         stages = ("capture", "preprocess", "inference", "queued")
         matcher = getattr(self.source, "matcher", None)
@@ -549,8 +552,8 @@ class Pipeline:
             dropped={stage: q.dropped for stage, q in self.queues.items()},
             source_dropped=matcher.stats.dropped if matcher is not None else 0,
             fps=fps,
-            latency_ms=_quantiles([e.latency_s * 1e3 for e in recent]),
-            stage_ms={s: _quantiles([e.stage_ms[s] for e in recent])["median"] for s in stages},
+            latency_ms=_quantiles([latency * 1e3 for _, latency, _ in recent]),
+            stage_ms={s: _quantiles([ms[s] for _, _, ms in recent])["median"] for s in stages},
             queue_depth={stage: len(q) for stage, q in self.queues.items()},
             sink_dropped={w.name: w.queue.dropped for w in self._workers},
             elapsed_s=time.perf_counter() - self._t_start if self._t_start else 0.0,

@@ -211,6 +211,7 @@ class CsvSink:
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self.partial = self.path.with_name(f".{self.path.name}.partial")
         self.name = f"csv:{self.path}"
+        self.queue_size = 10_000  # a recorder keeps every row while the disk catches up
         self.keypoint_names = None if keypoint_names is None else list(keypoint_names)
         self.pcc_sections = pcc_sections
         self.with_truth = with_truth
