@@ -1,9 +1,9 @@
 """The web app in a real headless Chromium (Debian's chromium, driven by Playwright).
 
-One app serves the simulated rig (rendered, tags detected, poses measured and compared for real)
-with a reference saved before it starts and a tiny trained run (one epoch on a few simulated
-frames: the live view only has to show key points and a rate, not good ones). The tests click
-through it as an operator would; each saves a screenshot in its temporary folder.
+One app, started as ``make demo`` starts it (``voke-align serve --demo``, with a tiny first
+start), serves the simulated rig: rendered, tags detected, poses measured and compared for real,
+a reference saved on first start and a model trained on first start. The tests click through it
+as an operator would; each saves a screenshot in its temporary folder.
 """
 
 from __future__ import annotations
@@ -38,40 +38,23 @@ WAIT_MS = 60_000
 
 
 @pytest.fixture(scope="module")
-def tiny_run(tmp_path_factory, robot, rig, board) -> Path:
-    """A run trained for one epoch on 20 simulated frames."""
-    from voke.cli import main as voke_main
-    from voke.sim.dataset import write_sim_dataset
+def served(tmp_path_factory):
+    """``voke-align serve --demo`` as ``make demo`` runs it, with a first start made tiny: 20
+    simulated frames and one epoch (the live view only has to show key points and a rate, not
+    good ones), the cameras at 5 Hz, any free port."""
+    import argparse
 
-    folder = tmp_path_factory.mktemp("app-browser-run")
-    dataset = write_sim_dataset(folder / "data", robot, rig, board, n_frames=20, progress=False)
-    run = folder / "run"
-    status = voke_main(
-        ["train", "--dataset", str(dataset), "--out", str(run), "--epochs", "1",
-         "--batch-size", "8", "--no-progress"]
+    from voke_align.app.serve import add_serve_arguments, build_app
+
+    parser = argparse.ArgumentParser()
+    add_serve_arguments(parser)
+    cache = tmp_path_factory.mktemp("app-browser-demo")
+    args = parser.parse_args(
+        ["--demo", "--cache", str(cache), "--demo-frames", "20", "--demo-minutes", "0.001",
+         "--rate", "5", "--image-rate", "2", "--port", "0", "--backend", "torch"]
     )  # fmt: skip
-    assert status == 0 and (run / "best.pt").is_file()
-    return run
-
-
-@pytest.fixture(scope="module")
-def served(tiny_run, robot, rig, board, tmp_path_factory):
-    """The running app: the simulated rig at 5 Hz, a saved reference, the tiny run."""
-    from voke.config import LiveConfig
-    from voke.live.sources import SimSource
-    from voke_align.app.app import AppOptions, VokeApp
-    from voke_align.app.demo import ensure_reference
-
-    reference = ensure_reference(
-        tmp_path_factory.mktemp("app-browser-ref") / "reference.yaml", robot, rig, board, 2
-    )
-    source = SimSource(robot, rig, board, rate_hz=5.0, realtime=True)
-    options = AppOptions(
-        port=0, save_frames=2, image_rate_hz=2.0, live=LiveConfig(backend="torch", threads=1)
-    )
-    app = VokeApp(
-        rig, board, robot, source, reference, tiny_run, sim=source.sim, options=options
-    ).start()
+    app = build_app(args).start()
+    assert (cache / "run" / "best.pt").is_file() and (cache / "reference.yaml").is_file()
     yield app
     app.stop()
 
@@ -91,7 +74,7 @@ def browser():
 
 @pytest.fixture(scope="module")
 def page(browser, served):
-    page = browser.new_page(viewport={"width": 1280, "height": 800})
+    page = browser.new_page(viewport={"width": 1024, "height": 700})
     page.set_default_timeout(WAIT_MS)
     page.goto(served.url)
     yield page
@@ -197,12 +180,12 @@ def test_start_live_estimation_shows_key_points_and_a_frame_rate(page, served, t
 def test_a_second_tab_sees_the_same_app_and_can_go_back(page, browser, served, tmp_path):
     if served.mode != "live":
         served.start_live(override=True)
-    second = browser.new_page(viewport={"width": 1000, "height": 700})
+    second = browser.new_page(viewport={"width": 800, "height": 600})
     try:
         second.set_default_timeout(WAIT_MS)
         second.goto(served.url)
         second.get_by_role("button", name="Back to realign").click()
-        status(second, "cam1", "aligned").wait_for()
+        second.get_by_role("button", name="Save reference").wait_for()
         assert served.mode == "realign"
         shot(second, tmp_path, "second-tab")
         page.bring_to_front()  # a tab in the background renders rarely

@@ -4,8 +4,11 @@ In the cache folder (default ``.cache/demo``):
 
 - ``sim-dataset/``: a simulated WaxCast-with-stripes dataset (``DEMO_FRAMES`` frame pairs
   rendered at ``DEMO_DATASET_RATE_HZ`` over several minutes of the robot's motion);
-- ``run/``: VGG-s-bn (the paper's network) trained on it with the paper's recipe for at most
-  ``DEMO_TRAIN_MINUTES`` minutes of training (a progress bar per epoch);
+- ``rig-autocrop.yaml``: the simulated rig with crop boxes around the robot proposed from the
+  dataset (as the accuracy benchmark does);
+- ``run/``: VGG-s-bn (the paper's network) trained on it with the CPU recipe of the accuracy
+  benchmark (``configs/train/vgg-s-bn-cpu.yaml``) for at most ``DEMO_TRAIN_MINUTES`` minutes
+  (a progress bar per epoch);
 - ``reference.yaml`` and ``reference.snapshots/``: the simulated cameras' poses measured from the
   tag board at their rig poses, saved like ``voke-align save`` does.
 
@@ -22,12 +25,14 @@ from dataclasses import dataclass
 from pathlib import Path
 
 DEMO_ROBOT = Path("configs/robots/waxcast-stripes.yaml")
-DEMO_TRAIN_CONFIG = Path("configs/train/vgg-s-bn.yaml")
-#: Frame pairs of the demo dataset.
+DEMO_TRAIN_CONFIG = Path("configs/train/vgg-s-bn-cpu.yaml")
+#: Margin around the robot's silhouettes of the proposed crop boxes (fraction of the box).
+DEMO_CROP_MARGIN = 0.1
+#: Frame pairs of the demo dataset (``voke-align serve --demo-frames``).
 DEMO_FRAMES = 1200
 #: The dataset samples the motion at this rate, so that it spans DEMO_FRAMES / rate seconds.
 DEMO_DATASET_RATE_HZ = 6.0
-#: Training stops before an epoch that would end after this many minutes.
+#: Training stops before an epoch that would end after this many minutes (``--demo-minutes``).
 DEMO_TRAIN_MINUTES = 6.0
 #: Frames whose median pose the demo reference holds.
 DEMO_REFERENCE_FRAMES = 5
@@ -70,23 +75,30 @@ def ensure_dataset(folder: Path, robot, rig, board, frames: int, progress: bool 
 
 def ensure_run(run_dir: Path, dataset: Path, train_minutes: float, progress: bool = True) -> Path:
     """The demo model in ``run_dir``, trained when it is missing."""
-    from voke.config import TrainConfig, load_config
+    from voke.config import TrainConfig, load_config, load_rig
+    from voke.training.bench import ensure_autocrop_rig
     from voke.training.loop import train
 
     if (run_dir / "best.pt").is_file():
         return run_dir
+    rig_path = ensure_autocrop_rig(dataset, run_dir.parent / "rig-autocrop.yaml", DEMO_CROP_MARGIN)
     cfg = dataclasses.replace(
         load_config(DEMO_TRAIN_CONFIG, TrainConfig), time_budget_min=train_minutes
     )
     partial = _fresh(run_dir.with_name(run_dir.name + ".partial"))
     print(
-        f"training the demo model ({cfg.net}, the paper's recipe) for at most {train_minutes:g} "
-        "minutes; this happens once, the model is cached in " + str(run_dir),
+        f"training the demo model ({cfg.net}, {DEMO_TRAIN_CONFIG}) for at most "
+        f"{train_minutes:g} minutes; this happens once, the model is cached in {run_dir}",
         flush=True,
     )
     start = time.perf_counter()
     result = train(
-        dataset, cfg, partial, cache_dir=dataset.parent / "mask-cache", progress=progress
+        dataset,
+        cfg,
+        partial,
+        rig=load_rig(rig_path),
+        cache_dir=dataset.parent / "mask-cache",
+        progress=progress,
     )
     partial.rename(run_dir)
     best = result.history[result.best_epoch - 1] if result.best_epoch else {}
@@ -94,7 +106,7 @@ def ensure_run(run_dir: Path, dataset: Path, train_minutes: float, progress: boo
     tip_text = f", validation tip error {tip:.1f} mm" if tip is not None else ""
     print(
         f"trained {result.epochs} epochs in {time.perf_counter() - start:.0f} s "
-        f"({result.stop_reason}{tip_text})",
+        f"(stopped by {result.stop_reason}{tip_text})",
         flush=True,
     )
     return run_dir

@@ -15,6 +15,7 @@ import sys
 from pathlib import Path
 
 from voke.cli import CommandError
+from voke_align.app.demo import DEMO_FRAMES, DEMO_TRAIN_MINUTES
 
 DEFAULT_RIG = "configs/rigs/sim.yaml"
 DEFAULT_BOARD = "configs/boards/base.yaml"
@@ -84,6 +85,25 @@ def add_serve_arguments(p: argparse.ArgumentParser) -> None:
         default=".cache/demo",
         help="--demo: folder for the demo's dataset, model and reference (default: %(default)s)",
     )
+    p.add_argument(
+        "--demo-frames",
+        type=int,
+        default=DEMO_FRAMES,
+        help="--demo, first start: frame pairs of the simulated dataset (default: %(default)s)",
+    )
+    p.add_argument(
+        "--demo-minutes",
+        type=float,
+        default=DEMO_TRAIN_MINUTES,
+        help="--demo, first start: training time of the demo model at most, minutes (default: "
+        "%(default)s; more gives a better model)",
+    )
+    p.add_argument(
+        "--image-rate",
+        type=float,
+        default=10.0,
+        help="camera images sent to the browser per second at most (default: %(default)s)",
+    )
 
 
 def _source_spec(rig) -> str:
@@ -141,11 +161,15 @@ def build_app(args: argparse.Namespace):
     if args.demo:
         from voke_align.app.demo import prepare_demo
 
+        if args.demo_frames < 10 or args.demo_minutes <= 0:
+            raise CommandError("--demo-frames must be >= 10 and --demo-minutes > 0")
         demo = prepare_demo(
             Path(args.cache),
             rig_path=Path(args.rig or DEFAULT_RIG),
             board_path=Path(args.board or DEFAULT_BOARD),
             robot_path=Path(args.robot) if args.robot else None,
+            frames=args.demo_frames,
+            train_minutes=args.demo_minutes,
         )
         args.rig, args.board = str(demo.rig_path), str(demo.board_path)
         args.reference = args.reference or str(demo.reference_path)
@@ -157,6 +181,8 @@ def build_app(args: argparse.Namespace):
         raise CommandError("--live needs a trained run: give --run runs/NAME")
     if args.tolerance_mm <= 0 or args.tolerance_deg <= 0:
         raise CommandError("--tolerance-mm and --tolerance-deg must be > 0")
+    if args.rate <= 0 or args.image_rate <= 0:
+        raise CommandError("--rate and --image-rate must be > 0")
     rig_path = Path(args.rig)
     rig, board = load_rig(rig_path), load_board(args.board)
     if args.robot is not None:
@@ -174,6 +200,7 @@ def build_app(args: argparse.Namespace):
     options = AppOptions(
         host=args.host,
         port=args.port,
+        image_rate_hz=args.image_rate,
         tolerances=Tolerances(
             translation_m=args.tolerance_mm / 1000, rotation_rad=math.radians(args.tolerance_deg)
         ),
