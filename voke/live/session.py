@@ -183,7 +183,13 @@ def open_session(
     run = load_run(run_dir)
     model_file = _export_file(run_dir, backend)
     estimator = Estimator.from_run(run, backend, live.threads, model_file=model_file)
-    source_rig = _sim_rig(run.rig, rig) if source.split(":", 1)[0] == "sim" else rig or run.rig
+    is_sim = source.split(":", 1)[0] == "sim"
+    source_rig = _sim_rig(run.rig, rig) if is_sim else rig or run.rig
+    if is_sim and source_rig is None:
+        raise ValueError(
+            f"{run_dir}: the run's rig has no simulated camera poses; pass a simulated rig "
+            f"(--rig configs/rigs/sim.yaml)"
+        )
     pcc_sections = run.robot.n_sections if run.kind == "pcc" else 0
     opened = []
     try:
