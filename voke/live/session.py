@@ -30,12 +30,11 @@ def _export_file(run_dir: Path, backend: str) -> Path | None:
     return path if path.is_file() else None
 
 
-def _sim_rig(run_rig: RigConfig | None, fallback: RigConfig | None) -> RigConfig | None:
-    """The run's rig when every camera has a simulated pose (a simulated dataset), else
-    ``fallback``."""
-    if run_rig is not None and all(c.sim_pose is not None for c in run_rig.cameras):
-        return run_rig
-    return fallback
+def _simulated(rig: RigConfig | None) -> RigConfig | None:
+    """``rig`` when every camera has a simulated pose (a simulated dataset's rig), else None."""
+    if rig is not None and all(c.sim_pose is not None for c in rig.cameras):
+        return rig
+    return None
 
 
 class SummarySink:
@@ -160,7 +159,7 @@ def open_session(
         sinks: sink specs (:func:`voke.live.sinks.open_sink`).
         live: queue size, pairing skew, camera timeout, reconnect, back-end, threads.
         backend: overrides ``live.backend``.
-        rig: the cameras (sim: default the run's rig when it is simulated).
+        rig: the cameras (default: the run's rig; sim: the run's rig when it is simulated).
         board: the tag board (sim only).
         robot: the simulated robot (default: the run's).
         rate_hz: source rate (see :func:`voke.live.sources.open_source`).
@@ -184,7 +183,7 @@ def open_session(
     model_file = _export_file(run_dir, backend)
     estimator = Estimator.from_run(run, backend, live.threads, model_file=model_file)
     is_sim = source.split(":", 1)[0] == "sim"
-    source_rig = _sim_rig(run.rig, rig) if is_sim else rig or run.rig
+    source_rig = rig or (_simulated(run.rig) if is_sim else run.rig)
     if is_sim and source_rig is None:
         raise ValueError(
             f"{run_dir}: the run's rig has no simulated camera poses; pass a simulated rig "
