@@ -20,6 +20,7 @@ from voke.live.sources import (
     FrameSource,
     ImageFolderReader,
     OpenCVCameraReader,
+    PairingError,
     PairMatcher,
     RealSenseReader,
     SimSource,
@@ -266,6 +267,39 @@ def test_live_source_hands_out_the_newest_pair(short_videos):
         stale = dict(source.matcher.stats.stale)
     assert frame.seq == 0 and frame.index == 11
     assert stale == {"cam0": 11, "cam1": 11}
+
+
+class _Shifted:
+    """A real reader whose capture stamps run ``offset_s`` late (an unsynchronised camera)."""
+
+    def __init__(self, reader, offset_s: float) -> None:
+        self.reader, self.offset_s = reader, offset_s
+        self.name, self.description, self.intrinsics = reader.name, reader.description, None
+
+    def open(self) -> None:
+        self.reader.open()
+
+    def read(self):
+        frame = self.reader.read()
+        if frame is not None:
+            frame.stamp_s += self.offset_s
+        return frame
+
+    def close(self) -> None:
+        self.reader.close()
+
+
+def test_cameras_too_far_apart_raise_a_pairing_error(short_videos):
+    # Recorded stamps i / 30 on both, the second camera 15 ms late: never within 10 ms. The
+    # recordings end after 12 frames, but the end of the run is not reached within the timeout.
+    readers = [
+        _Paced(VideoFileReader("cam0", short_videos["cam0"]), 30),
+        _Shifted(_Paced(VideoFileReader("cam1", short_videos["cam1"]), 30), 0.015),
+    ]
+    source = SyncedSource(readers, max_skew_s=0.010, timeout_s=0.25)
+    with source, pytest.raises(PairingError, match=r"no frames lay within 10 ms.*half a frame"):
+        source.read()
+    assert source.matcher.stats.pairs == 0 and source.matcher.stats.unmatched["cam0"] > 0
 
 
 def test_camera_thread_error_reaches_the_caller():

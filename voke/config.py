@@ -412,7 +412,9 @@ class LiveConfig:
     Attributes:
         queue_size: frame pairs each queue between stages holds; a full queue drops its
             oldest pair (so latency cannot grow).
-        max_pair_skew_s: largest difference of two cameras' capture stamps in a pair, seconds.
+        max_pair_skew_s: largest difference of two cameras' capture stamps in a pair, seconds
+            (hardware-synchronised cameras: a few ms; free-running ones: at least half a frame
+            period, e.g. 0.017 at 30 Hz).
         camera_timeout_s: a live camera that delivers nothing this long has stopped, seconds.
         reconnect: reopen a stopped camera instead of ending with an error.
         backend: inference back-end (``voke.live.backends``): ``torch`` (eager, channels-last),

@@ -63,6 +63,10 @@ class CameraTimeoutError(SourceError):
     """A camera delivered no frame within the timeout."""
 
 
+class PairingError(SourceError):
+    """Every camera delivers, but no frames lie within the pairing skew of each other."""
+
+
 # --------------------------------------------------------------------------------------------
 # Frames
 # --------------------------------------------------------------------------------------------
@@ -557,7 +561,9 @@ class SyncedSource(SourceBase):
 
     Live mode (``live=True``, cameras): each reader runs in its own thread and pushes frames into a
     :class:`PairMatcher`; ``read()`` waits for a pair and returns the newest complete one (older
-    complete pairs are skipped and counted in ``matcher.stats.stale``). A camera that delivers no frame
+    complete pairs are skipped and counted in ``matcher.stats.stale``). When every camera
+    delivers but no pair forms within ``timeout_s`` (unsynchronised cameras further apart than
+    the skew), ``read()`` raises :class:`PairingError`. A camera that delivers no frame
     for ``timeout_s`` makes ``read()`` raise :class:`CameraTimeoutError`, or, with
     ``reconnect``, is closed and reopened by its thread (repeatedly, until it delivers again).
     Recording mode (``live=False``, files): readers are read in turn as pairs need them, and the
@@ -599,6 +605,8 @@ class SyncedSource(SourceBase):
         self._threads: list[threading.Thread] = []
         self._errors: dict[str, BaseException] = {}
         self._last_frame: dict[str, float] = {}
+        self._last_stamp: dict[str, float | None] = {}
+        self._last_pair = 0.0
         self._started = False
         self._closed = False
 
@@ -623,6 +631,7 @@ class SyncedSource(SourceBase):
         self._started = True
         now = time.perf_counter()
         self._last_frame = dict.fromkeys(self.camera_names, now)
+        self._last_pair = now
         if self.live:
             for reader in self.readers:
                 thread = threading.Thread(
@@ -643,6 +652,7 @@ class SyncedSource(SourceBase):
                 if frame is not None:
                     with self._cond:
                         self._last_frame[reader.name] = now
+                        self._last_stamp[reader.name] = frame.stamp_s
                         self.matcher.push(reader.name, frame)
                         self._cond.notify_all()
                     continue
@@ -687,17 +697,30 @@ class SyncedSource(SourceBase):
                         for camera in self.camera_names:
                             self.matcher.stats.stale[camera] += 1
                         pair = newer
+                    self._last_pair = time.perf_counter()
                     return self._make_frame(pair)
                 now = time.perf_counter()
+                silent = {n: now - t for n, t in self._last_frame.items()}
                 if not self.reconnect:
                     for reader in self.readers:
-                        silent_s = now - self._last_frame[reader.name]
-                        if silent_s > self.timeout_s:
+                        if silent[reader.name] > self.timeout_s:
                             raise CameraTimeoutError(
                                 f"camera {reader.name!r} ({reader.description}) delivered no "
-                                f"frame for {silent_s:.1f} s (timeout {self.timeout_s:g} s); "
-                                f"check its cable, or set reconnect to reopen it"
+                                f"frame for {silent[reader.name]:.1f} s (timeout "
+                                f"{self.timeout_s:g} s); check its cable, or set reconnect to "
+                                f"reopen it"
                             )
+                unpaired_s = now - self._last_pair
+                if unpaired_s > self.timeout_s and max(silent.values()) < self.timeout_s:
+                    stamps = ", ".join(f"{n} {t:.4f} s" for n, t in self._last_stamp.items())
+                    raise PairingError(
+                        f"every camera delivers, but no frames lay within "
+                        f"{self.matcher.max_skew_s * 1e3:g} ms of each other for "
+                        f"{unpaired_s:.1f} s (latest stamps: {stamps}; frames without a "
+                        f"partner: {self.matcher.stats.unmatched}); synchronise the cameras or "
+                        f"raise max_pair_skew_s (free-running cameras need at least half a "
+                        f"frame period)"
+                    )
                 self._cond.wait(min(0.05, self.timeout_s / 4))
 
     def _read_recording(self) -> StereoFrame | None:
@@ -1141,6 +1164,7 @@ __all__ = [
     "MatchStats",
     "OpenCVCameraReader",
     "PairMatcher",
+    "PairingError",
     "RealSenseReader",
     "SimSource",
     "SourceBase",
