@@ -104,7 +104,7 @@ def test_live_dataset_replay_equals_the_runs_own_predictions(tiny, sim_dataset, 
     np.testing.assert_array_equal(truth, ds.keypoints[:8])
 
 
-def test_live_bad_input_exits_2(tiny, tmp_path, capsys):
+def test_live_bad_input_exits_2_and_a_failing_camera_1(tiny, tmp_path, capsys):
     assert main(["live", "--source", "webcam:0", "--run", str(tiny)]) == 2
     assert "unknown source 'webcam:0'" in capsys.readouterr().err
     existing = tmp_path / "taken.csv"
@@ -112,6 +112,10 @@ def test_live_bad_input_exits_2(tiny, tmp_path, capsys):
     argv = ["live", "--source", "sim", "--run", str(tiny), "--sink", f"csv:{existing}"]
     assert main(argv) == 2
     assert "exists" in capsys.readouterr().err and existing.read_text() == "keep me\n"
+    missing = tmp_path / "no-such-camera"
+    argv = ["live", "--source", f"uvc:{missing},{missing}", "--run", str(tiny), "--quiet"]
+    assert main(argv) == 1  # the source failed while running
+    assert "capture stage failed" in capsys.readouterr().err
 
 
 def test_export_onnx_and_torchscript(tiny, tmp_path, capsys, sim_dataset):

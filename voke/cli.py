@@ -1019,7 +1019,11 @@ def _cmd_live(args: argparse.Namespace) -> int:
             print(("\r" if tty else "") + stats.status_line(), end="" if tty else "\n",
                   file=sys.stderr, flush=True)  # fmt: skip
 
-    report = session.run(status, 0.5 if tty else 2.0)
+    try:
+        report = session.run(status, 0.5 if tty else 2.0)
+    except RuntimeError as err:  # a stage failed: a camera stopped, a sink broke, ...
+        print(f"\nvoke: error: {err}", file=sys.stderr)
+        return EXIT_PROBLEMS
     if tty and not args.quiet:
         print(file=sys.stderr)
     print(json.dumps(report, indent=2) if args.json else format_report(report))
