@@ -177,6 +177,21 @@ def test_start_live_estimation_shows_key_points_and_a_frame_rate(page, served, t
     shot(page, tmp_path, "live")
 
 
+def test_the_live_view_warns_when_a_camera_drifts(page, served, tmp_path):
+    import numpy as np
+
+    if served.mode != "live":
+        served.start_live(override=True)
+    page.get_by_text(re.compile("every camera is on its saved pose")).wait_for()
+    served.nudge("cam1", np.array([0.004, 0.0, 0.0]), np.zeros(3))  # 4 mm right
+    try:
+        page.get_by_text(re.compile(r"cam1 has drifted")).wait_for()
+        shot(page, tmp_path, "drifted")
+    finally:
+        served.nudge("cam1", np.array([-0.004, 0.0, 0.0]), np.zeros(3))
+    page.get_by_text(re.compile("every camera is on its saved pose")).wait_for()
+
+
 def test_a_second_tab_sees_the_same_app_and_can_go_back(page, browser, served, tmp_path):
     if served.mode != "live":
         served.start_live(override=True)

@@ -241,11 +241,13 @@ def test_saving_again_keeps_the_old_reference_as_a_backup(app):
     assert snapshots_before < snapshots and len(snapshots - snapshots_before) == 2  # none lost
 
 
-def test_several_clients_see_the_same_gui(app):
-    """The GUI is server-wide: a second tab gets the same elements (checked in the browser
-    test); here, the panels exist once, not per client."""
-    assert app.realign.cameras.keys() == {"cam0", "cam1"}
-    assert app.live.images.keys() == {"cam0", "cam1"}
+def test_help_text_is_a_packaged_asset():
+    import web_assets
+
+    text = web_assets.read_text("help.md")
+    assert "Save reference" in text and "Start live estimation" in text
+    with pytest.raises(FileNotFoundError, match="nothing.md"):
+        web_assets.read_text("nothing.md")
 
 
 def test_start_live_without_a_run_is_refused_with_a_reason(app):

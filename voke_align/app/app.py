@@ -33,6 +33,7 @@ import cv2
 import numpy as np
 import viser
 
+import web_assets
 from voke.config import BoardConfig, ConfigError, LiveConfig, RigConfig, RobotConfig
 from voke.geometry import Intrinsics, look_at
 from voke.live.sources import FrameSource, SourceBase, StereoFrame
@@ -208,7 +209,7 @@ class VokeApp:
     """The web app on one rig.
 
     Args:
-        rig: the cameras (intrinsics; names).
+        rig: the cameras (their intrinsics are the rig file's, as for ``voke-align save``).
         board: the tag board.
         robot: the robot (rest shape; the run's robot when live).
         source: frame source of the rig's cameras (closed by :meth:`stop`). A simulated rig's
@@ -240,9 +241,8 @@ class VokeApp:
         self.reference_path = Path(reference_path)
         self.run_dir = None if run_dir is None else Path(run_dir)
         self.sim = sim
-        self.intrinsics = source.intrinsics or {
-            c.name: Intrinsics.from_config(c, rig_dir) for c in rig.cameras
-        }
+        # The rig file's intrinsics, as `voke-align save` and `check` use them.
+        self.intrinsics = {c.name: Intrinsics.from_config(c, rig_dir) for c in rig.cameras}
         self.source = SharedSource(source)
         self.camera_names = self.source.camera_names
         self.reference: Reference | None = None
@@ -276,6 +276,8 @@ class VokeApp:
         self.server.gui.add_markdown(
             "## VOKE\nRealign the cameras to their saved poses, then estimate the robot's shape."
         )
+        with self.server.gui.add_folder("Help", expand_by_default=False):
+            self.server.gui.add_markdown(web_assets.read_text("help.md"))
         self.realign = RealignPanel(
             self.server.gui,
             self.camera_names,
@@ -306,7 +308,7 @@ class VokeApp:
             ]
         )
         look = np.array([0.0, 0.0, 0.5 * sum(self.robot.sections_m)])
-        eye = look + 2.4 * (centres.mean(axis=0) - look) + np.array([0.0, 0.0, 0.25])
+        eye = look + 1.9 * (centres.mean(axis=0) - look) + np.array([0.0, 0.0, 0.2])
         self.server.initial_camera.position = tuple(eye)
         self.server.initial_camera.look_at = tuple(look)
         self.server.initial_camera.up = (0.0, 0.0, 1.0)
@@ -328,8 +330,12 @@ class VokeApp:
         return callback
 
     def _notify(self, client, title: str, body: str, color: str) -> None:
-        targets = [client] if client is not None else list(self.server.get_clients().values())
+        """Show a notification in the tab that asked (if still open), or in every tab."""
+        clients = self.server.get_clients()
+        targets = [client] if client is not None else list(clients.values())
         for target in targets:
+            if target.client_id not in clients:  # the tab closed meanwhile
+                continue
             target.add_notification(title, body, color=color, auto_close_seconds=8.0)
 
     @property
@@ -366,8 +372,12 @@ class VokeApp:
         self.source.close_source()
         self.server.stop()
 
+    def request_stop(self) -> None:
+        """Make :meth:`serve_forever` return (and stop the app); safe from a signal handler."""
+        self._stop.set()
+
     def serve_forever(self) -> None:
-        """Block until Ctrl-C, then stop."""
+        """Block until Ctrl-C (or :meth:`request_stop`), then stop."""
         try:
             while not self._stop.wait(1.0):
                 pass
@@ -563,6 +573,7 @@ class VokeApp:
                 continue
             version = self.monitor.wait_for_update(last_version, timeout_s=0.5)
             if version == last_version or self.mode != "realign":
+                self._stop.wait(period)  # the monitor may be stopped: never spin
                 continue
             last_version = version
             now = time.monotonic()

@@ -4,8 +4,8 @@
 from the monitor's :class:`~voke_align.app.monitor.CameraStatus` es. The elements are shared by
 every browser tab (viser's server-wide GUI), so all tabs show the same state.
 
-Texts the browser tests look for: each camera's status line is ``"<camera>: <state>"`` (for
-example ``cam0: not aligned``); the buttons are ``Save reference``, ``Reload reference`` and
+Texts the browser tests look for: each camera's status line is ``"<camera>: <state>"`` in bold
+after an icon (for example ``cam0: not aligned``); the buttons are ``Save reference``, ``Reload reference`` and
 ``Start live estimation``; the simulated cameras' practice controls are button groups labelled
 ``Move <camera>`` and ``Turn <camera>``.
 """
@@ -74,6 +74,17 @@ _STATE_TEXT = {
     "measured": "measured (no reference to compare with)",
     "aligned": "aligned",
     "not aligned": "not aligned",
+}
+
+
+#: Marks before the status line (characters that DejaVu Sans, Debian's default font, has).
+_STATE_ICON = {
+    "waiting": "…",
+    "dropped": "⚠",
+    "no tags": "⚠",
+    "measured": "•",
+    "aligned": "✓",
+    "not aligned": "✗",
 }
 
 
@@ -190,14 +201,14 @@ class RealignPanel:
                 width, height = PANEL_IMAGE_WIDTH, round(PANEL_IMAGE_WIDTH * h / w)
                 folder = gui.add_folder(f"Camera {name}")
                 with folder:
-                    status = gui.add_markdown(f"{name}: {_STATE_TEXT['waiting']}")
+                    status = gui.add_markdown(f"**{name}: {_STATE_TEXT['waiting']}**")
+                    guidance = gui.add_markdown("")
                     image = gui.add_image(
                         np.zeros((height, width, 3), np.uint8),
                         label=f"{name}: saved (blue) and current (orange) tag corners",
                         format="jpeg",
                         jpeg_quality=75,
                     )
-                    guidance = gui.add_markdown("")
                     details = gui.add_markdown("")
                     if on_nudge is not None:
                         self._add_nudges(name, on_nudge, on_reset_camera)
@@ -280,7 +291,7 @@ class RealignPanel:
         """
         for name, status in statuses.items():
             widgets = self.cameras[name]
-            _set(widgets.status, status_line(status))
+            _set(widgets.status, f"{_STATE_ICON[status.state]} **{status_line(status)}**")
             _set(widgets.guidance, guidance_markdown(status))
             _set(widgets.details, details_markdown(status))
             if images and status.image is not None:

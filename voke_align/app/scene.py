@@ -74,7 +74,7 @@ class RigScene:
         robot: RobotConfig,
         board: BoardConfig,
         intrinsics: Mapping[str, Intrinsics],
-        frustum_scale_m: float = 0.08,
+        frustum_scale_m: float = 0.1,
     ) -> None:
         self.scene = scene
         self.robot = robot

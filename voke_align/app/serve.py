@@ -11,6 +11,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import math
+import signal
 import sys
 from pathlib import Path
 
@@ -225,6 +226,7 @@ def cmd_serve(args: argparse.Namespace) -> int:
 
     warn_if_public(args.host)
     app = build_app(args).start()
+    signal.signal(signal.SIGTERM, lambda signum, frame: app.request_stop())
     print(f"VOKE web app on {app.url} (Ctrl-C stops it)", flush=True)
     app.serve_forever()
     print("stopped", file=sys.stderr)
