@@ -207,3 +207,25 @@ def test_a_second_tab_sees_the_same_app_and_can_go_back(page, browser, served, t
         status(page, "cam0", "aligned").wait_for()  # the first tab follows
     finally:
         second.close()
+
+
+def test_serve_live_opens_in_the_live_view(served):
+    """``voke-align serve --demo --live`` (the demo's files are prepared by now): no browser."""
+    import argparse
+
+    from voke_align.app.serve import add_serve_arguments, build_app
+
+    parser = argparse.ArgumentParser()
+    add_serve_arguments(parser)
+    cache = served.reference_path.parent
+    args = parser.parse_args(
+        ["--demo", "--cache", str(cache), "--live", "--rate", "5", "--port", "0", "--backend",
+         "torch"]
+    )  # fmt: skip
+    app = build_app(args).start()
+    try:
+        assert app.mode == "live" and app.url != served.url
+        assert app.pipeline.wait_for_estimates(2, timeout=WAIT_MS / 1000)
+        assert app.pipeline.stats().estimates >= 2 and not app.pipeline.errors
+    finally:
+        app.stop()

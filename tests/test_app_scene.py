@@ -250,6 +250,25 @@ def test_help_text_is_a_packaged_asset():
         web_assets.read_text("nothing.md")
 
 
+def test_reload_reference_reads_the_file_and_refuses_an_edited_one(app):
+    from voke.config import ConfigError
+
+    _aligned(app)
+    good = app.reference_path.read_text()
+    assert "Reloaded" in app.reload_reference()
+    saved = load_reference(app.reference_path)
+    for cam in saved.cameras:
+        assert np.allclose(app.monitor.reference_poses[cam.name], cam.pose)
+    edited = good.replace("format: voke-reference/1", "format: voke-reference/9")
+    app.reference_path.write_text(edited)
+    try:
+        with pytest.raises(ConfigError, match="format"):
+            app.reload_reference()
+        assert app.reference == saved  # still comparing with the last good reference
+    finally:
+        app.reference_path.write_text(good)
+
+
 def test_start_live_without_a_run_is_refused_with_a_reason(app):
     with pytest.raises(ValueError, match="--run"):
         app.start_live(override=True)
