@@ -1,0 +1,15 @@
+"""The VOKE web app (``voke-align serve``): guided realignment in the browser, then the live view.
+
+The only code in VOKE that imports viser. Modules:
+
+- :mod:`~voke_align.app.serve`: the command's options and handler (light to import);
+- :mod:`~voke_align.app.app`: :class:`~voke_align.app.app.VokeApp`, which wires a frame source,
+  the realignment monitor, the viser server, both views and the hand-over together;
+- :mod:`~voke_align.app.monitor`: tag detection, board pose and comparison off the UI thread;
+- :mod:`~voke_align.app.scene`: the 3D scene in the base frame (board, robot, frustums, key
+  points);
+- :mod:`~voke_align.app.realign_view`, :mod:`~voke_align.app.live_view`: the two control panels,
+  and the live pipeline's viser sink;
+- :mod:`~voke_align.app.overlay`: the images the panels show (pure numpy/OpenCV);
+- :mod:`~voke_align.app.demo`: what ``--demo`` prepares on first start.
+"""
