@@ -152,7 +152,6 @@ class AlignmentMonitor:
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self._pool = ThreadPoolExecutor(len(self.camera_names), thread_name_prefix="voke-tags")
-        self.source_ended = False
         self.set_reference(reference)
 
     # -- reference ------------------------------------------------------------------------
@@ -261,7 +260,6 @@ class AlignmentMonitor:
                 self._stop.wait(0.2)
                 continue
             if frame is None:
-                self.source_ended = True
                 self._mark_dropped("the source has no more frames")
                 return
             self.process(frame)
