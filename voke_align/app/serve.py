@@ -29,7 +29,7 @@ def add_serve_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--reference",
         help="reference file: read when it exists, written by 'Save reference' (default: "
-        "reference.yaml beside the rig file; --demo: .cache/demo/reference.yaml)",
+        "RIG-reference.yaml beside the rig file RIG.yaml; --demo: .cache/demo/reference.yaml)",
     )
     p.add_argument("--run", help="trained run (runs/NAME) for the live view")
     p.add_argument(
@@ -197,7 +197,11 @@ def build_app(args: argparse.Namespace):
         raise CommandError("give --robot (for the rest shape) or --run")
     spec = args.source or _source_spec(rig)
     source, sim = open_app_source(spec, rig, rig_path.parent, robot, board, args.rate)
-    reference = Path(args.reference) if args.reference else rig_path.with_name("reference.yaml")
+    reference = (
+        Path(args.reference)
+        if args.reference
+        else rig_path.with_name(f"{rig_path.stem}-reference.yaml")
+    )
     options = AppOptions(
         host=args.host,
         port=args.port,
