@@ -150,3 +150,23 @@ def test_unreadable_and_invalid_yaml(tmp_path):
     bad.write_text("name: [unclosed\n")
     with pytest.raises(ConfigError, match="invalid YAML"):
         load_config(bad, BoardConfig)
+
+
+def test_atomic_write_keeps_permissions(tmp_path):
+    import os
+    import stat
+
+    from voke.config import atomic_write_text
+
+    old_mask = os.umask(0o022)
+    try:
+        path = tmp_path / "new.yaml"
+        atomic_write_text(path, "a: 1\n")
+        assert stat.S_IMODE(path.stat().st_mode) == 0o644, "readable by others, like open() makes it"
+        path.chmod(0o600)
+        atomic_write_text(path, "a: 2\n")
+        assert stat.S_IMODE(path.stat().st_mode) == 0o600, "a replaced file keeps its mode"
+        assert path.read_text() == "a: 2\n"
+        assert [p.name for p in tmp_path.iterdir()] == ["new.yaml"], "no temporary file left"
+    finally:
+        os.umask(old_mask)

@@ -576,13 +576,23 @@ def config_to_dict(cfg: Any) -> Any:
     return cfg
 
 
+def _current_umask() -> int:
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
+
+
 def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> None:
     """Write ``data`` to a temporary file beside ``path`` and rename it into place, so that a
     reader never sees a half-written file and a failed write leaves the old file intact."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
+    # mkstemp creates owner-only files: keep the mode of the file being replaced, or give a new
+    # file the usual 0644 less the umask
+    mode = path.stat().st_mode & 0o777 if path.exists() else 0o666 & ~_current_umask()
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
+        os.fchmod(fd, mode)
         with os.fdopen(fd, "wb") as fh:
             fh.write(data)
             fh.flush()
