@@ -162,7 +162,9 @@ def test_atomic_write_keeps_permissions(tmp_path):
     try:
         path = tmp_path / "new.yaml"
         atomic_write_text(path, "a: 1\n")
-        assert stat.S_IMODE(path.stat().st_mode) == 0o644, "readable by others, like open() makes it"
+        assert stat.S_IMODE(path.stat().st_mode) == 0o644, (
+            "readable by others, like open() makes it"
+        )
         path.chmod(0o600)
         atomic_write_text(path, "a: 2\n")
         assert stat.S_IMODE(path.stat().st_mode) == 0o600, "a replaced file keeps its mode"
