@@ -665,6 +665,9 @@ class SyncedSource(SourceBase):
                     with self._cond:
                         self.reconnects[reader.name] += 1
                         self._last_frame[reader.name] = time.perf_counter()
+                        # no pair can form until the reopened camera delivers again: restart
+                        # the clock of the unsynchronised-cameras check
+                        self._last_pair = max(self._last_pair, self._last_frame[reader.name])
                 else:
                     self._stop.wait(min(0.005, self.timeout_s / 10))
         except BaseException as err:  # handed to read(), which raises it in the caller
