@@ -12,13 +12,13 @@ standardised targets, which ``RUN/targets.json`` (mean, std) turns into metres (
 from __future__ import annotations
 
 import os
-import tempfile
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
+from voke.config import atomic_write_bytes
 from voke.live.backends import make_backend, onnx_bytes, quantize_onnx_bytes, torchscript_module
 
 FORMATS = {"onnx": "model.onnx", "torchscript": "model.ts"}
@@ -53,20 +53,6 @@ class ExportResult:
     max_output_diff: float
     max_keypoint_diff_m: float
     check_inputs: int
-
-
-def _atomic_write_bytes(path: Path, data: bytes) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(data)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
 
 
 def check_masks(run, count: int = 8, seed: int = 0) -> np.ndarray:
@@ -112,7 +98,7 @@ def export_run(
         data = onnx_bytes(run.net, shape)
         if int8:
             data = quantize_onnx_bytes(data)
-        _atomic_write_bytes(path, data)
+        atomic_write_bytes(path, data)
         exported = make_backend("onnx", run.net, shape, model_file=path)
     else:
         import io
@@ -123,7 +109,7 @@ def export_run(
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", FutureWarning)  # torch.jit's deprecation notice
             torch.jit.save(torchscript_module(run.net, shape), buffer)
-        _atomic_write_bytes(path, buffer.getvalue())
+        atomic_write_bytes(path, buffer.getvalue())
         exported = make_backend("torchscript", run.net, shape, model_file=path)
     reference = make_backend("torch", run.net, shape)
     masks = check_masks(run)

@@ -12,14 +12,13 @@ from __future__ import annotations
 import hashlib
 import json
 import os
-import tempfile
 from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
 from tqdm import tqdm
 
-from voke.config import CropConfig, PreprocessConfig, config_to_dict
+from voke.config import CropConfig, PreprocessConfig, atomic_open, config_to_dict
 from voke.data.dataset import Dataset
 from voke.preprocess import preprocess_pair
 
@@ -90,24 +89,11 @@ def load_or_compute_masks(
             if np.array_equal(data["frame"], dataset.frame):
                 return packed
     packed = compute_masks(dataset, cfg, crops, progress=progress)
-    _atomic_savez(path, packed=packed, frame=dataset.frame)
+    with atomic_open(path) as fh:
+        np.savez_compressed(fh, packed=packed, frame=dataset.frame)
     return packed
 
 
 def unpack_masks(packed: np.ndarray, size: int) -> np.ndarray:
     """(..., S, ceil(S/8)) packed -> (..., S, S) uint8 0/1."""
     return np.unpackbits(packed, axis=-1, count=size)
-
-
-def _atomic_savez(path: Path, **arrays: np.ndarray) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.stem}.", suffix=".tmp.npz")
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            np.savez_compressed(fh, **arrays)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
