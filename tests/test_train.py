@@ -330,3 +330,13 @@ def test_cli_train_bad_input(tmp_path, capsys):
         main(["train", "--out", str(tmp_path), "--resume", "--rig", "configs/rigs/sim.yaml"]) == 2
     )
     assert "--resume keeps the run's" in capsys.readouterr().err
+
+
+def test_time_budget_stops_before_an_epoch_that_would_overrun(sim_dataset, tmp_path_factory):
+    cfg = dataclasses.replace(TINY, max_epochs=5, time_budget_min=1e-4)  # 6 ms
+    out = tmp_path_factory.mktemp("budget") / "run"
+    result = train(
+        sim_dataset, cfg, out, cache_dir=mask_cache_dir(tmp_path_factory), progress=False
+    )
+    assert result.stop_reason == "time_budget" and result.epochs == 1
+    assert len(list(csv_rows(out / "metrics.csv"))) == 1

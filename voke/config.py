@@ -361,8 +361,8 @@ class TrainConfig:
         val_fraction: share of the training part kept for validation.
         split_blocks: number of contiguous time blocks the split cuts (1: test is the end).
         seed: seed of the weights, the batch order and dropout.
-        time_budget_min: stop before an epoch that would end after this many minutes of
-            training (None: no limit).
+        time_budget_min: training time limit in minutes (None: none): no epoch starts that
+            would end after it, judging by the slowest of the last three epochs.
         preprocess: the mask pipeline.
     """
 

@@ -375,11 +375,13 @@ def train(
     size = cfg.preprocess.output_size
     start_time = time.perf_counter()
     stop_reason = "max_epochs"
-    last_epoch_s = 0.0
     for epoch in range(state["epoch"] + 1, cfg.max_epochs + 1):
         elapsed = elapsed_before + time.perf_counter() - start_time
         budget = cfg.time_budget_min
-        over_budget = budget is not None and elapsed + last_epoch_s > budget * 60
+        # the next epoch is expected to take as long as the slowest of the last three (the
+        # machine's load changes); stop when it would end after the budget
+        recent_s = max([r["epoch_time_s"] for r in history[-3:]], default=0.0)
+        over_budget = budget is not None and elapsed + recent_s > budget * 60
         if _broadcast_flag(over_budget, d):
             stop_reason = "time_budget"
             break
@@ -419,7 +421,7 @@ def train(
             val_loss, tip_mm, tip_max_mm = train_loss, math.nan, math.nan
         bar.set_postfix(loss=f"{train_loss:.4f}", val_tip_mm=f"{tip_mm:.2f}")
         bar.close()
-        last_epoch_s = time.perf_counter() - epoch_start
+        epoch_s = time.perf_counter() - epoch_start
         row = {
             "epoch": epoch,
             "lr": float(lr),
@@ -427,7 +429,7 @@ def train(
             "val_loss": float(val_loss),
             "val_tip_error_mm": float(tip_mm),
             "val_tip_error_max_mm": float(tip_max_mm),
-            "epoch_time_s": round(last_epoch_s, 3),
+            "epoch_time_s": round(epoch_s, 3),
             "elapsed_s": round(elapsed_before + time.perf_counter() - start_time, 3),
         }
         history.append(row)
