@@ -201,3 +201,21 @@ def test_failing_stage_is_reported(sim_dataset):
     pipe = Pipeline(DatasetSource(sim_dataset, frames=3), _preprocess, broken)
     with pytest.raises(RuntimeError, match="inference stage failed: network exploded"):
         pipe.run()
+
+
+def test_pcc_outputs_decode_to_the_forward_kinematics(robot):
+    from voke.live.pipeline import output_decoder
+    from voke.shapes.pcc import pcc_to_kxy
+    from voke.shapes.points import keypoints_from_pcc
+    from voke.training.targets import TargetCodec
+
+    n = robot.n_sections
+    kappa, phi = np.linspace(4.0, 2.0, n), np.linspace(0.3, -2.0, n)
+    kxy = pcc_to_kxy(kappa, phi).reshape(1, -1)
+    codec = TargetCodec("pcc", mean=np.full(2 * n, 0.5), std=np.full(2 * n, 2.0))
+    keypoints, pcc = output_decoder(codec, robot)(codec.encode(kxy))
+    np.testing.assert_allclose(pcc[0], np.column_stack([kappa, phi]), atol=1e-6)
+    np.testing.assert_allclose(keypoints[0], keypoints_from_pcc(robot, kappa, phi), atol=1e-7)
+    points_codec = TargetCodec("keypoints", mean=np.zeros(3 * 3), std=np.ones(3 * 3))
+    keypoints, pcc = output_decoder(points_codec, robot)(np.arange(9.0).reshape(1, 9))
+    assert pcc is None and keypoints.shape == (1, 3, 3) and keypoints[0, 2, 1] == 7.0

@@ -566,6 +566,29 @@ class Pipeline:
 # --------------------------------------------------------------------------------------------
 
 
+def output_decoder(codec, robot) -> Callable[[np.ndarray], tuple[np.ndarray, np.ndarray | None]]:
+    """The decoding of a run's network outputs.
+
+    Args:
+        codec: the run's ``voke.training.targets.TargetCodec`` (kind, training mean and std).
+        robot: the run's robot (key point arc lengths, section lengths for PCC runs).
+
+    Returns:
+        ``(B, D) outputs -> ((B, K, 3) key points, metres, base frame; (B, n, 2) kappa (1/m),
+        phi (rad) per section for PCC runs, else None)``.
+    """
+    from voke.shapes.pcc import pcc_from_kxy
+
+    def decode(outputs: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
+        keypoints = codec.keypoints(outputs, robot)
+        if codec.kind != "pcc":
+            return keypoints, None
+        kappa, phi = pcc_from_kxy(codec.decode(outputs).reshape(len(outputs), -1, 2))
+        return keypoints, np.stack([kappa, phi], axis=-1)
+
+    return decode
+
+
 class Estimator:
     """Two frames to key points with a trained run: masks, forward pass, decoding.
 
@@ -608,22 +631,12 @@ class Estimator:
         """
         from voke.live.backends import make_backend
         from voke.live.fast_preprocess import PairMasker
-        from voke.shapes.pcc import pcc_from_kxy
 
         size = run.preprocess.output_size
         shape = (1, len(run.cameras), size, size)
         forward = make_backend(backend, run.net, shape, threads, model_file)
         masker = PairMasker(run.crops, run.preprocess, parallel=parallel)
-        codec, robot = run.codec, run.robot
-
-        def decode(outputs: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
-            keypoints = codec.keypoints(outputs, robot)
-            if codec.kind != "pcc":
-                return keypoints, None
-            kappa, phi = pcc_from_kxy(codec.decode(outputs).reshape(len(outputs), -1, 2))
-            return keypoints, np.stack([kappa, phi], axis=-1)
-
-        return cls(masker, forward, decode, run.cameras)
+        return cls(masker, forward, output_decoder(run.codec, run.robot), run.cameras)
 
     def masks(self, images: dict[str, np.ndarray] | Sequence[np.ndarray]) -> np.ndarray:
         """(C, S, S) bool masks from ``{camera: image}`` or images in camera order."""
@@ -671,4 +684,5 @@ __all__ = [
     "Pipeline",
     "PipelineStats",
     "SinkWorker",
+    "output_decoder",
 ]
