@@ -166,23 +166,15 @@ class SessionWriter:
             host_time_s: host wall-clock time of the capture, seconds.
             stamps_s: ``{camera: the camera's own capture stamp}``, seconds.
         """
-        from voke.data.dataset import atomic_imwrite
+        from voke.data.dataset import DatasetError, write_frame_images
 
-        if set(images) != set(self.meta.cameras):
-            raise SessionError(
-                f"expected images for {list(self.meta.cameras)}, got {sorted(images)}"
-            )
-        W, H = self.meta.image_size
         frame = self.count
-        rel = {}
-        for cam in self.meta.cameras:
-            img = images[cam]
-            if img.shape[:2] != (H, W):
-                raise SessionError(
-                    f"{cam}: expected a {W}x{H} image, got {img.shape[1]}x{img.shape[0]}"
-                )
-            rel[cam] = f"images/{cam}/{frame:06d}.png"
-            atomic_imwrite(self.root / rel[cam], img)
+        try:
+            rel = write_frame_images(
+                self.root, self.meta.cameras, self.meta.image_size, frame, images
+            )
+        except DatasetError as err:
+            raise SessionError(str(err)) from None
         row = [frame, repr(float(time_s)), repr(float(host_time_s))]
         row += [repr(float(stamps_s.get(c, math.nan))) for c in self.meta.cameras]
         row += [rel[c] for c in self.meta.cameras]

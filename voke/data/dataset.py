@@ -274,21 +274,8 @@ class DatasetWriter:
             split: ``train``, ``val``, ``test`` or empty (only with ``with_split``).
             extra: values of the extra columns.
         """
-        if set(images) != set(self.meta.cameras):
-            raise DatasetError(
-                f"expected images for {list(self.meta.cameras)}, got {sorted(images)}"
-            )
-        W, H = self.meta.image_size
         frame = self.count
-        rel = {}
-        for cam in self.meta.cameras:
-            img = images[cam]
-            if img.shape[:2] != (H, W):
-                raise DatasetError(
-                    f"{cam}: expected a {W}x{H} image, got {img.shape[1]}x{img.shape[0]}"
-                )
-            rel[cam] = f"images/{cam}/{frame:06d}.png"
-            atomic_imwrite(self.root / rel[cam], img)
+        rel = write_frame_images(self.root, self.meta.cameras, self.meta.image_size, frame, images)
         K = len(self.meta.keypoints)
         kp = np.full((K, 3), np.nan) if keypoints is None else np.asarray(keypoints, dtype=float)
         if kp.shape != (K, 3):
@@ -333,6 +320,43 @@ class DatasetWriter:
 
 def _cell(value: float) -> str:
     return "" if not np.isfinite(value) else repr(float(value))
+
+
+def write_frame_images(
+    root: Path,
+    cameras: Sequence[str],
+    image_size: tuple[int, int],
+    frame: int,
+    images: Mapping[str, np.ndarray],
+) -> dict[str, str]:
+    """Check and write one frame pair's images as ``images/<camera>/<frame:06d>.png``.
+
+    Args:
+        root: the dataset (or recording session) folder.
+        cameras: the camera names; ``images`` must hold exactly these.
+        image_size: (width, height) every image must have, pixels.
+        frame: the frame number.
+        images: ``{camera: (H, W, 3) uint8 RGB}``.
+
+    Returns:
+        ``{camera: path relative to root}``.
+
+    Raises:
+        DatasetError: a camera missing or extra, or an image of the wrong size.
+    """
+    if set(images) != set(cameras):
+        raise DatasetError(f"expected images for {list(cameras)}, got {sorted(images)}")
+    W, H = image_size
+    rel = {}
+    for cam in cameras:
+        img = images[cam]
+        if img.shape[:2] != (H, W):
+            raise DatasetError(
+                f"{cam}: expected a {W}x{H} image, got {img.shape[1]}x{img.shape[0]}"
+            )
+        rel[cam] = f"images/{cam}/{frame:06d}.png"
+        atomic_imwrite(root / rel[cam], img)
+    return rel
 
 
 def atomic_imwrite(path: Path, rgb: np.ndarray) -> None:
