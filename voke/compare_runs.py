@@ -31,6 +31,8 @@ class RunRow:
         net: network name.
         params_m: parameters, millions.
         forward_hz: forward passes per second, batch 1, this machine.
+        load_1min: the machine's 1-minute load average when the rate was measured (a busy
+            machine lowers the rate).
         test_tip_mean_mm, test_tip_max_mm: tip error on the test split, millimetres.
         test_tip_mean_pct, test_tip_max_pct: the same in percent of the robot length.
         overfit_ratio: test over train mean tip error.
@@ -45,6 +47,7 @@ class RunRow:
     test_tip_mean_pct: float
     test_tip_max_pct: float
     overfit_ratio: float
+    load_1min: float
 
 
 def forward_rate_hz(net: torch.nn.Module, input_shape: Sequence[int], repeats: int = 30) -> float:
@@ -93,6 +96,7 @@ def compare_runs(
                 test_tip_mean_pct=tip["mean_pct"],
                 test_tip_max_pct=tip["max_pct"],
                 overfit_ratio=report["overfit_ratio"],
+                load_1min=os.getloadavg()[0],
             )
         )
     return rows
@@ -111,6 +115,8 @@ def rows_markdown(rows: Sequence[RunRow]) -> str:
             f"{r.test_tip_mean_mm:.2f} ({r.test_tip_mean_pct:.2f}) | "
             f"{r.test_tip_max_mm:.2f} ({r.test_tip_max_pct:.2f}) | {r.overfit_ratio:.2f} |"
         )
+    loads = ", ".join(f"{r.load_1min:.1f}" for r in rows)
+    lines += ["", f"Forward rates: batch 1, {os.cpu_count()} CPUs, 1-minute load average {loads}."]
     return "\n".join(lines) + "\n"
 
 
