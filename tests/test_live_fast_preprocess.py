@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from voke.config import CropConfig, PreprocessConfig
-from voke.live.fast_preprocess import SORT7, FastMasker, Median7, PairMasker
+from voke.live.fast_preprocess import SORT7, FastMasker, Median7, PairMasker, SplitMedian7
 from voke.preprocess import preprocess_image, preprocess_pair
 
 
@@ -36,6 +36,20 @@ def test_median7_equals_opencv(shape):
     ]
     for image in images:
         np.testing.assert_array_equal(median(image), cv2.medianBlur(image, 7))
+
+
+def test_median7_of_several_images_at_once_and_split_in_two_parts():
+    rng = np.random.default_rng(7)
+    images = [rng.integers(0, 256, (64, 48), dtype=np.uint8) for _ in range(2)]
+    expected = [cv2.medianBlur(image, 7) for image in images]
+    np.testing.assert_array_equal(Median7(64, 48, count=2)(images), np.stack(expected))
+    for top_rows in (1, 20, 60):
+        split = SplitMedian7(64, 48, top_rows)
+        top = split.top(images)
+        for i, image in enumerate(images):
+            np.testing.assert_array_equal(np.vstack([top[i], split.bottom(image)]), expected[i])
+    with pytest.raises(ValueError, match="top_rows must lie in 1..60"):
+        SplitMedian7(64, 48, 61)
 
 
 def test_median7_rejects_other_shapes():
@@ -76,8 +90,8 @@ def test_pair_masker_equals_preprocess_pair(sim_dataset):
     ds = read_dataset(sim_dataset)
     crops = [CropConfig(x=100, y=20, size=440), None]
     cfg = PreprocessConfig()
-    for parallel in (True, False):
-        masker = PairMasker(crops, cfg, parallel=parallel)
+    for parallel, fraction in ((True, 0.75), (True, 0.2), (False, 0.75)):
+        masker = PairMasker(crops, cfg, parallel=parallel, split_fraction=fraction)
         for i in (3, 120):
             images = [ds.load_image(c, i) for c in ds.meta.cameras]
             masks = masker(images)

@@ -1007,9 +1007,8 @@ def _cmd_live(args: argparse.Namespace) -> int:
         )
     except FileExistsError as err:
         raise CommandError(f"{err} (or pass --overwrite)") from None
-    model = f" ({session.model_file})" if session.model_file else ""
     print(
-        f"live: {args.source} -> {len(args.sink)} sink(s), back-end {session.backend}{model}",
+        f"live: {args.source} -> {len(args.sink)} sink(s), back-end {session.backend}",
         file=sys.stderr,
     )
     tty = sys.stderr.isatty()
@@ -1099,8 +1098,8 @@ def _add_export(sub: argparse._SubParsersAction) -> None:
         description=(
             "Write a run's best network as an ONNX (input 'masks' (B, C, S, S) float32, output "
             "'outputs' (B, D): standardised targets, see RUN/targets.json) or TorchScript "
-            "file, by default RUN/export/model.onnx or model.ts, where 'voke live' and "
-            "'voke bench' find it, and check it against the eager model."
+            "file (by default RUN/export/model.onnx or model.ts) for use outside VOKE, and "
+            "check it against the eager model."
         ),
     )
     p.add_argument("--run", required=True, help="run folder of 'voke train'")

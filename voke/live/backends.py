@@ -11,8 +11,8 @@ turns into key points. Back-ends (:data:`BACKENDS`):
 * ``torchscript``: ``torch.jit.trace`` + ``torch.jit.freeze`` (a file written by
   ``voke export --format torchscript``, or traced in memory).
 * ``onnx``: ONNX Runtime's CPU provider with all graph optimisations and idle threads that
-  sleep rather than spin (a file written by ``voke export --format onnx``, or exported in
-  memory).
+  sleep rather than spin (exported in memory; VGG-s-bn in two stages, see :class:`OnnxBackend`;
+  or a file written by ``voke export --format onnx``).
 * ``onnx-int8``: ONNX Runtime on the model with its fully connected layers dynamically quantised
   to int8 (``onnxruntime.quantization.quantize_dynamic``).
 
@@ -176,36 +176,77 @@ def quantize_onnx_bytes(model: bytes) -> bytes:
         return dst.read_bytes()
 
 
+def _onnx_session(model: bytes | str | os.PathLike, threads: int | None, layout_transform: bool):
+    import onnxruntime as ort
+
+    options = ort.SessionOptions()
+    # ORT_ENABLE_ALL adds the NCHWc layout transform (blocks of 16 channels), which pays off
+    # except on layers with few channels.
+    options.graph_optimization_level = (
+        ort.GraphOptimizationLevel.ORT_ENABLE_ALL
+        if layout_transform
+        else ort.GraphOptimizationLevel.ORT_ENABLE_EXTENDED
+    )
+    options.inter_op_num_threads = 1
+    # Idle pool threads sleep instead of spinning: the live pipeline's other stages (and other
+    # back-ends in the same process) need those cores between forward passes.
+    options.add_session_config_entry("session.intra_op.allow_spinning", "0")
+    if threads is not None:
+        options.intra_op_num_threads = threads
+    source = model if isinstance(model, bytes) else str(model)
+    return ort.InferenceSession(source, options, providers=["CPUExecutionProvider"])
+
+
 class OnnxBackend:
-    """ONNX Runtime, CPU provider, all graph optimisations.
+    """ONNX Runtime, CPU provider, all graph optimisations, one model or a chain of stages.
+
+    VGG-s-bn runs as two stages (:func:`onnx_stages`): its first block (2 input channels, 6
+    output channels at 256 x 256) without ONNX Runtime's NCHWc layout transform, which pads
+    those 6 channels to 16 and makes the block twice as slow, and the rest with it.
 
     Args:
-        model: the ONNX model: bytes, or a path to a ``.onnx`` file.
+        model: the ONNX model (bytes or a ``.onnx`` path), or a list of stage models whose
+            outputs feed the next stage.
         threads: intra-op threads (None: ONNX Runtime's default, one per core).
         name: the back-end name to report.
     """
 
     def __init__(
-        self, model: bytes | str | os.PathLike, threads: int | None = None, name: str = "onnx"
+        self,
+        model: bytes | str | os.PathLike | Sequence[bytes],
+        threads: int | None = None,
+        name: str = "onnx",
     ) -> None:
-        import onnxruntime as ort
-
-        options = ort.SessionOptions()
-        options.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
-        options.inter_op_num_threads = 1
-        # Idle pool threads sleep instead of spinning: the live pipeline's other stages (and
-        # other back-ends in the same process) need those cores between forward passes.
-        options.add_session_config_entry("session.intra_op.allow_spinning", "0")
-        if threads is not None:
-            options.intra_op_num_threads = threads
-        source = model if isinstance(model, bytes) else str(model)
-        self.session = ort.InferenceSession(source, options, providers=["CPUExecutionProvider"])
-        self.input_name = self.session.get_inputs()[0].name
+        stages = list(model) if isinstance(model, list | tuple) else [model]
+        self.sessions = [
+            _onnx_session(m, threads, layout_transform=(i > 0 or len(stages) == 1))
+            for i, m in enumerate(stages)
+        ]
+        self.input_names = [s.get_inputs()[0].name for s in self.sessions]
         self.name = name
 
     def __call__(self, masks: np.ndarray) -> np.ndarray:
         x = np.ascontiguousarray(masks, dtype=np.float32)
-        return self.session.run(None, {self.input_name: x})[0]
+        for session, input_name in zip(self.sessions, self.input_names):
+            x = session.run(None, {input_name: x})[0]
+        return x
+
+
+def onnx_stages(net, input_shape: Sequence[int]) -> list[bytes]:
+    """ONNX models of ``net`` in stages: for VGG-s-bn its first block and the rest, else the
+    whole network (see :class:`OnnxBackend`)."""
+    import torch
+
+    from voke.nets.vgg_s_bn import VGGsBN
+
+    if not isinstance(net, VGGsBN):
+        return [onnx_bytes(net, input_shape)]
+    model = copy.deepcopy(net).eval()
+    first = torch.nn.Sequential(*list(model.features)[:4])
+    rest = torch.nn.Sequential(*list(model.features)[4:], model.head)
+    with torch.no_grad():
+        middle_shape = tuple(first(_example_input(input_shape)).shape)
+    return [onnx_bytes(first, input_shape), onnx_bytes(rest, middle_shape)]
 
 
 def make_backend(
@@ -223,7 +264,8 @@ def make_backend(
         input_shape: (B, C, S, S) of the inputs (for tracing and export; batch may vary).
         threads: intra-op threads (PyTorch: process-wide; ONNX Runtime: per session).
         model_file: an exported model to load instead of exporting in memory (``torchscript``:
-            a ``.ts`` file; ``onnx``: an ``.onnx`` file, also quantised for ``onnx-int8``).
+            a ``.ts`` file; ``onnx``: an ``.onnx`` file, also quantised for ``onnx-int8``; one
+            stage).
 
     Raises:
         ValueError: an unknown name.
@@ -237,12 +279,12 @@ def make_backend(
         if model_file is not None:
             return TorchScriptBackend.from_file(model_file)
         return TorchScriptBackend(torchscript_module(net, input_shape))
-    model = (
-        Path(model_file).read_bytes() if model_file is not None else onnx_bytes(net, input_shape)
+    stages = (
+        [Path(model_file).read_bytes()] if model_file is not None else onnx_stages(net, input_shape)
     )
     if name == "onnx-int8":
-        model = quantize_onnx_bytes(model)
-    return OnnxBackend(model, threads, name=name)
+        stages[-1] = quantize_onnx_bytes(stages[-1])  # the fully connected layers are last
+    return OnnxBackend(stages, threads, name=name)
 
 
 def compare_backends(
@@ -281,6 +323,7 @@ __all__ = [
     "compare_backends",
     "make_backend",
     "onnx_bytes",
+    "onnx_stages",
     "quantize_onnx_bytes",
     "set_threads",
     "torchscript_module",

@@ -1,9 +1,11 @@
 """``voke export``: a trained run's network as an ONNX or TorchScript file, checked against the
 eager model.
 
-The file goes to ``RUN/export/model.onnx`` (or ``model.ts``) unless told otherwise; ``voke live``
-and ``voke bench`` load it from there for the ``onnx`` and ``torchscript`` back-ends (ONNX
-Runtime quantises the ONNX file itself for ``onnx-int8``). The input is ``masks`` (B, C, S, S)
+The file (for use outside VOKE: a controller in C++, another runtime) goes to
+``RUN/export/model.onnx`` (or ``model.ts``) unless told otherwise; ``voke live`` exports in
+memory (VGG-s-bn in two ONNX stages, see :class:`voke.live.backends.OnnxBackend`), and
+``voke.live.backends.make_backend(..., model_file=...)`` loads such a file. The input is
+``masks`` (B, C, S, S)
 float32 (0 or 1, cameras in the run's order) and the output ``outputs`` (B, D): the run's
 standardised targets, which ``RUN/targets.json`` (mean, std) turns into metres (key points) or
 1/m (PCC ``kappa cos phi, kappa sin phi`` per section).

@@ -152,23 +152,28 @@ class Median7:
     horizontal shift by s pixels is a flat offset of s and a vertical one of k rows an offset of
     k * (W + 6): every operation is one contiguous ``numpy.minimum``/``maximum``. Values at
     positions no output depends on are left unspecified. Buffers are reused once their last
-    reader ran (30 buffers in all). One instance is not thread-safe (it owns its buffers); use
-    one per thread.
+    reader ran (30 buffers in all). Several images of one size can go through at once (their
+    padded copies lie one after the other; each operation then covers all of them, which costs
+    less than one pass per image). One instance is not thread-safe (it owns its buffers).
 
     Args:
         height, width: the image size, pixels.
+        count: images per call.
     """
 
     RADIUS = 3
 
-    def __init__(self, height: int, width: int) -> None:
+    def __init__(self, height: int, width: int, count: int = 1) -> None:
         r = self.RADIUS
-        self.height, self.width = height, width
+        if count < 1:
+            raise ValueError(f"count must be >= 1, got {count}")
+        self.height, self.width, self.count = height, width, count
         padded_w, padded_h = width + 2 * r, height + 2 * r
         nodes, output = median7_network()
         live = _live_nodes(nodes, output)
         # Positions each node must hold: the output's, plus each reader's shift, backwards.
-        length = {output[0]: (height - 1) * padded_w + width}
+        block = padded_h * padded_w
+        length = {output[0]: (count - 1) * block + (height - 1) * padded_w + width}
         for node in reversed(live):
             _, a, b = nodes[node]
             for src, shift in (a, b):
@@ -180,8 +185,8 @@ class Median7:
             for src, _shift_px in (a, b):
                 if src >= 0:
                     last_reader[src] = node
-        total = padded_h * padded_w
-        self._padded = np.zeros((padded_h, padded_w), np.uint8)
+        total = count * block
+        self._padded = np.zeros((count, padded_h, padded_w), np.uint8)
         flat_input = self._padded.reshape(-1)
         buffers: list[np.ndarray] = []
         free: list[int] = []
@@ -212,26 +217,33 @@ class Median7:
         self.n_operations = len(self._steps)
         self.n_buffers = len(buffers)
         out = buffers[slot_of[output[0]]]
-        self._out = out[: height * padded_w].reshape(height, padded_w)[:, :width]
+        self._out = out.reshape(count, padded_h, padded_w)[:, :height, :width]
 
-    def __call__(self, image: np.ndarray) -> np.ndarray:
-        """(H, W) uint8 -> (H, W) uint8 median-filtered copy."""
-        if image.shape != (self.height, self.width) or image.dtype != np.uint8:
-            raise ValueError(
-                f"expected a ({self.height}, {self.width}) uint8 image, got {image.shape} "
-                f"{image.dtype}"
-            )
+    def __call__(self, images: np.ndarray | Sequence[np.ndarray]) -> np.ndarray:
+        """(H, W) uint8 -> (H, W) uint8 median-filtered copy; with ``count`` > 1, a sequence of
+        ``count`` (H, W) images -> (count, H, W)."""
+        single = isinstance(images, np.ndarray) and images.ndim == 2
+        batch = [images] if single else list(images)
+        if len(batch) != self.count:
+            raise ValueError(f"expected {self.count} image(s), got {len(batch)}")
         r = self.RADIUS
-        cv2.copyMakeBorder(image, r, r, r, r, cv2.BORDER_REPLICATE, dst=self._padded)
+        for i, image in enumerate(batch):
+            if image.shape != (self.height, self.width) or image.dtype != np.uint8:
+                raise ValueError(
+                    f"expected a ({self.height}, {self.width}) uint8 image, got {image.shape} "
+                    f"{image.dtype}"
+                )
+            cv2.copyMakeBorder(image, r, r, r, r, cv2.BORDER_REPLICATE, dst=self._padded[i])
         for ufunc, a, b, out in self._steps:
             ufunc(a, b, out=out)
-        return self._out.copy()
+        return self._out[0].copy() if single else self._out.copy()
 
 
 class FastMasker:
     """:func:`voke.preprocess.preprocess_image` for one camera, bit for bit, faster.
 
-    One instance per thread (it owns the median's buffers).
+    The steps are also available one by one (:meth:`resized`, :meth:`median`, :meth:`finish`)
+    for :class:`PairMasker`'s schedule. One instance per thread (it owns the median's buffers).
 
     Args:
         crop: the camera's square crop box, or None for the centred square.
@@ -249,14 +261,13 @@ class FastMasker:
         self._kernel = np.ones((cfg.morph_ksize, cfg.morph_ksize), np.uint8)
         self._median = Median7(cfg.output_size, cfg.output_size) if cfg.median_ksize == 7 else None
 
-    def __call__(self, image: np.ndarray) -> np.ndarray:
-        """(H, W, 3) uint8 RGB (or (H, W) uint8 gray) -> (S, S) bool mask."""
+    def resized(self, image: np.ndarray) -> np.ndarray:
+        """Steps 1-3: (H, W, 3) uint8 RGB (or (H, W) gray) -> (S, S) uint8 gray crop."""
         image = np.asarray(image)
         if image.dtype != np.uint8 or image.ndim not in (2, 3):
             raise ValueError(
                 f"expected an (H, W, 3) or (H, W) uint8 image, got {image.shape} {image.dtype}"
             )
-        cfg = self.cfg
         box = resolve_crop(self.crop, image.shape[1], image.shape[0])
         square = image[box.y : box.y + box.size, box.x : box.x + box.size]
         if square.ndim == 3:
@@ -265,15 +276,22 @@ class FastMasker:
             gray = cv2.cvtColor(square, cv2.COLOR_RGB2GRAY)
         else:
             gray = np.ascontiguousarray(square)
-        size = cfg.output_size
+        size = self.cfg.output_size
         if box.size != size:
             gray = cv2.resize(gray, (size, size), interpolation=cv2.INTER_AREA)
+        return gray
+
+    def median(self, resized: np.ndarray) -> np.ndarray:
+        """Step 4: the median filter of the (S, S) uint8 image."""
         if self._median is not None:
-            median = self._median(gray)
-        elif cfg.median_ksize > 1:
-            median = cv2.medianBlur(gray, cfg.median_ksize)
-        else:
-            median = gray
+            return self._median(resized)
+        if self.cfg.median_ksize > 1:
+            return cv2.medianBlur(resized, self.cfg.median_ksize)
+        return resized
+
+    def finish(self, median: np.ndarray) -> np.ndarray:
+        """Steps 5-6: adaptive threshold, erosion, dilation -> (S, S) bool mask."""
+        cfg = self.cfg
         thr = cv2.adaptiveThreshold(
             median,
             255,
@@ -286,60 +304,126 @@ class FastMasker:
         dilated = cv2.dilate(eroded, self._kernel, iterations=cfg.dilate_iterations)
         return dilated == 0 if cfg.invert else dilated > 0
 
+    def __call__(self, image: np.ndarray) -> np.ndarray:
+        """(H, W, 3) uint8 RGB (or (H, W) uint8 gray) -> (S, S) bool mask."""
+        return self.finish(self.median(self.resized(image)))
+
+
+class SplitMedian7:
+    """The 7 x 7 medians of two images computed in two parts that can run at once: the top rows
+    of both images with one sorting network (:class:`Median7`, numpy: it holds the GIL between
+    its short operations) and the bottom rows with OpenCV's ``medianBlur`` (long calls that
+    release the GIL), so that two threads share the work. Each part reads 3 rows of the other
+    (the kernel's reach), so the results equal ``cv2.medianBlur(image, 7)`` exactly.
+
+    Args:
+        height, width: the image size.
+        top_rows: rows done by the sorting network (the rest by OpenCV).
+    """
+
+    def __init__(self, height: int, width: int, top_rows: int) -> None:
+        r = Median7.RADIUS
+        if not 0 < top_rows < height - r:
+            raise ValueError(f"top_rows must lie in 1..{height - r - 1}, got {top_rows}")
+        self.height, self.top_rows = height, top_rows
+        self._top = Median7(top_rows + r, width, count=2)
+
+    def top(self, images: Sequence[np.ndarray]) -> np.ndarray:
+        """Rows ``[0, top_rows)`` of both medians, (2, top_rows, W)."""
+        r = Median7.RADIUS
+        return self._top([image[: self.top_rows + r] for image in images])[:, : self.top_rows]
+
+    def bottom(self, image: np.ndarray) -> np.ndarray:
+        """Rows ``[top_rows, H)`` of one image's median, (H - top_rows, W)."""
+        start = max(0, self.top_rows - Median7.RADIUS)  # the rows the kernel reaches above
+        strip = np.ascontiguousarray(image[start:])
+        return cv2.medianBlur(strip, 7)[self.top_rows - start :]
+
 
 class PairMasker:
-    """One image per camera -> (C, S, S) bool masks, the cameras in parallel threads.
+    """One image per camera -> (C, S, S) bool masks, equal to
+    :func:`voke.preprocess.preprocess_pair` bit for bit.
 
-    Equal to :func:`voke.preprocess.preprocess_pair` (bit for bit).
+    With ``parallel`` and two cameras with the 7 x 7 median, two threads (the caller and one
+    worker) share the work so that neither waits long: each crops and resizes one camera
+    (OpenCV, GIL released), then the caller runs the sorting-network median of both cameras'
+    top rows while the worker runs OpenCV's median on their bottom rows (:class:`SplitMedian7`;
+    ``split_fraction`` of the rows go to the sorting network, several times faster per row),
+    and each finishes one camera. Other cases: one camera per
+    thread, or one after the other.
 
     Args:
         crops: one crop box (or None for the centred square) per camera, in camera order.
         cfg: the preprocessing parameters (the run's).
-        parallel: preprocess the cameras in parallel threads (camera 0 in the calling thread).
+        parallel: use a worker thread.
+        split_fraction: share of the median rows done by the sorting network.
     """
 
     def __init__(
-        self, crops: Sequence[CropConfig | None], cfg: PreprocessConfig, parallel: bool = True
+        self,
+        crops: Sequence[CropConfig | None],
+        cfg: PreprocessConfig,
+        parallel: bool = True,
+        split_fraction: float = 0.75,
     ) -> None:
         self.crops = list(crops)
         self.cfg = cfg
         self.parallel = parallel and len(self.crops) > 1
         self._maskers = [FastMasker(crop, cfg) for crop in self.crops]
-        self._locks = [threading.Lock() for _ in self.crops]
+        self._split = None
+        if self.parallel and len(self.crops) == 2 and cfg.median_ksize == 7:
+            size = cfg.output_size
+            top = int(np.clip(round(split_fraction * size), 1, size - Median7.RADIUS - 1))
+            self._split = SplitMedian7(size, size, top)
+        self._lock = threading.Lock()
         self._pool: ThreadPoolExecutor | None = None
-        self._pool_lock = threading.Lock()
 
-    def mask(self, image: np.ndarray, camera_index: int) -> np.ndarray:
-        """(H, W, 3) uint8 RGB of camera ``camera_index`` -> (S, S) bool."""
-        with self._locks[camera_index]:
-            return self._maskers[camera_index](image)
+    def _pool_(self) -> ThreadPoolExecutor:
+        if self._pool is None:
+            self._pool = ThreadPoolExecutor(len(self.crops) - 1, thread_name_prefix="voke-mask")
+        return self._pool
 
     def __call__(self, images: Sequence[np.ndarray]) -> np.ndarray:
         if len(images) != len(self.crops):
             raise ValueError(
                 f"expected {len(self.crops)} images (one per camera), got {len(images)}"
             )
-        size = self.cfg.output_size
-        out = np.empty((len(images), size, size), dtype=bool)
-        if not self.parallel:
-            for i, image in enumerate(images):
-                out[i] = self.mask(image, i)
-            return out
-        with self._pool_lock:
-            if self._pool is None:
-                self._pool = ThreadPoolExecutor(len(images) - 1, thread_name_prefix="voke-mask")
-        futures = [self._pool.submit(self.mask, images[i], i) for i in range(1, len(images))]
-        out[0] = self.mask(images[0], 0)
-        for i, future in enumerate(futures, start=1):
-            out[i] = future.result()
-        return out
+        with self._lock:  # the maskers own buffers: one pair at a time
+            if self._split is not None:
+                return self._split_schedule(images)
+            if not self.parallel:
+                return np.stack([m(image) for m, image in zip(self._maskers, images)])
+            pool = self._pool_()
+            futures = [pool.submit(m, image) for m, image in zip(self._maskers[1:], images[1:])]
+            first = self._maskers[0](images[0])
+            return np.stack([first, *(f.result() for f in futures)])
+
+    def _split_schedule(self, images: Sequence[np.ndarray]) -> np.ndarray:
+        m0, m1 = self._maskers
+        split = self._split
+        pool = self._pool_()
+        # The worker runs its jobs in order: camera 1's crop and resize, the OpenCV medians of
+        # both bottoms, camera 0's finish. The caller resizes camera 0 meanwhile, then runs the
+        # sorting network on both tops, then finishes camera 1.
+        resized1 = pool.submit(m1.resized, images[1])
+        resized0 = m0.resized(images[0])
+
+        def bottoms() -> list[np.ndarray]:
+            return [split.bottom(resized0), split.bottom(resized1.result())]
+
+        bottom = pool.submit(bottoms)
+        top = split.top([resized0, resized1.result()])
+        bottom0, bottom1 = bottom.result()
+        finish0 = pool.submit(m0.finish, np.vstack([top[0], bottom0]))
+        mask1 = m1.finish(np.vstack([top[1], bottom1]))
+        return np.stack([finish0.result(), mask1])
 
     def close(self) -> None:
-        """Stop the worker threads."""
-        with self._pool_lock:
+        """Stop the worker thread."""
+        with self._lock:
             if self._pool is not None:
                 self._pool.shutdown()
                 self._pool = None
 
 
-__all__ = ["SORT7", "FastMasker", "Median7", "PairMasker", "median7_network"]
+__all__ = ["SORT7", "FastMasker", "Median7", "PairMasker", "SplitMedian7", "median7_network"]

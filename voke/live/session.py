@@ -19,17 +19,6 @@ from voke.config import BoardConfig, LiveConfig, RigConfig, RobotConfig
 from voke.live.pipeline import Estimate, Estimator, Pipeline, PipelineStats
 
 
-def _export_file(run_dir: Path, backend: str) -> Path | None:
-    """The run's exported model for ``backend`` (``voke export``), if there is one."""
-    from voke.live.export import default_export_path
-
-    fmt = {"onnx": "onnx", "onnx-int8": "onnx", "torchscript": "torchscript"}.get(backend)
-    if fmt is None:
-        return None
-    path = default_export_path(run_dir, fmt)
-    return path if path.is_file() else None
-
-
 def _simulated(rig: RigConfig | None) -> RigConfig | None:
     """``rig`` when every camera has a simulated pose (a simulated dataset's rig), else None."""
     if rig is not None and all(c.sim_pose is not None for c in rig.cameras):
@@ -69,7 +58,6 @@ class LiveSession:
         pipeline: the pipeline (not started).
         estimator: the run's estimator (preprocessing, back-end, decoding).
         backend: the back-end name.
-        model_file: the exported model the back-end loaded, or None.
         sinks: the sinks from the specs.
         summary: the summary sink (latency and tip error of every estimate).
     """
@@ -77,7 +65,6 @@ class LiveSession:
     pipeline: Pipeline
     estimator: Estimator
     backend: str
-    model_file: Path | None
     sinks: list = field(default_factory=list)
     summary: SummarySink | None = None
 
@@ -180,8 +167,7 @@ def open_session(
     backend = backend or live.backend
     run_dir = Path(run_dir)
     run = load_run(run_dir)
-    model_file = _export_file(run_dir, backend)
-    estimator = Estimator.from_run(run, backend, live.threads, model_file=model_file)
+    estimator = Estimator.from_run(run, backend, live.threads)
     is_sim = source.split(":", 1)[0] == "sim"
     source_rig = rig or (_simulated(run.rig) if is_sim else run.rig)
     if is_sim and source_rig is None:
@@ -218,7 +204,7 @@ def open_session(
         keep_images=keep_images,
         max_estimates=frames,
     )
-    return LiveSession(pipeline, estimator, backend, model_file, opened, summary)
+    return LiveSession(pipeline, estimator, backend, opened, summary)
 
 
 def format_report(report: dict) -> str:
