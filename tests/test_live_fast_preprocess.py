@@ -10,7 +10,8 @@ import numpy as np
 import pytest
 
 from voke.config import CropConfig, PreprocessConfig
-from voke.live.fast_preprocess import SORT7, FastMasker, Median7, PairMasker, SplitMedian7
+from voke.live.fast_preprocess import SORT7, FastMasker, Median7, PairMasker
+from voke.live.kernels import AreaResize, area_taps
 from voke.preprocess import preprocess_image, preprocess_pair
 
 
@@ -24,10 +25,11 @@ def test_sort7_sorts_every_binary_input():
         assert wires == sorted(bits)
 
 
-@pytest.mark.parametrize("shape", [(256, 256), (37, 53), (7, 9), (128, 128)])
-def test_median7_equals_opencv(shape):
+@pytest.mark.parametrize("shape", [(256, 256), (37, 53), (7, 9), (1, 1), (128, 128)])
+@pytest.mark.parametrize("strip_rows", [1, 5, 16, 300])
+def test_median7_equals_opencv(shape, strip_rows):
     rng = np.random.default_rng(sum(shape))
-    median = Median7(*shape)
+    median = Median7(*shape, strip_rows=strip_rows)
     images = [
         rng.integers(0, 256, shape, dtype=np.uint8),
         (rng.integers(0, 3, shape) * 127).astype(np.uint8),  # many ties
@@ -38,18 +40,33 @@ def test_median7_equals_opencv(shape):
         np.testing.assert_array_equal(median(image), cv2.medianBlur(image, 7))
 
 
-def test_median7_of_several_images_at_once_and_split_in_two_parts():
-    rng = np.random.default_rng(7)
-    images = [rng.integers(0, 256, (64, 48), dtype=np.uint8) for _ in range(2)]
-    expected = [cv2.medianBlur(image, 7) for image in images]
-    np.testing.assert_array_equal(Median7(64, 48, count=2)(images), np.stack(expected))
-    for top_rows in (1, 20, 60):
-        split = SplitMedian7(64, 48, top_rows)
-        top = split.top(images)
-        for i, image in enumerate(images):
-            np.testing.assert_array_equal(np.vstack([top[i], split.bottom(image)]), expected[i])
-    with pytest.raises(ValueError, match="top_rows must lie in 1..60"):
-        SplitMedian7(64, 48, 61)
+@pytest.mark.parametrize("src_size", [480, 400, 333, 257, 300, 700])
+def test_area_resize_equals_opencv(src_size):
+    rng = np.random.default_rng(src_size)
+    resize = AreaResize(src_size, 256)
+    noise = rng.integers(0, 256, (src_size, src_size), dtype=np.uint8)
+    images = [
+        noise,  # every rounding case many times over
+        cv2.GaussianBlur(noise, (0, 0), 3),
+        np.full((src_size, src_size), 255, np.uint8),  # saturation
+        np.tile(np.arange(src_size) % 256, (src_size, 1)).astype(np.uint8),
+    ]
+    for image in images:
+        expected = cv2.resize(image, (256, 256), interpolation=cv2.INTER_AREA)
+        np.testing.assert_array_equal(resize(image), expected)
+
+
+def test_area_taps_sum_to_one_and_reject_other_cases():
+    index, weight = area_taps(480, 256)
+    assert index.shape == weight.shape == (256, 3)
+    np.testing.assert_allclose(weight.sum(axis=1), 1.0, atol=1e-6)
+    assert index.min() == 0 and index.max() == 479
+    with pytest.raises(ValueError, match="shrinks"):
+        area_taps(200, 256)
+    with pytest.raises(ValueError, match="integer shrink"):
+        AreaResize(512, 256)
+    with pytest.raises(ValueError, match=r"expected a \(480, 480\) uint8 image"):
+        AreaResize(480, 256)(np.zeros((480, 481), np.uint8))
 
 
 def test_median7_rejects_other_shapes():
@@ -64,7 +81,12 @@ CONFIGS = [
     dataclasses.replace(PreprocessConfig(), median_ksize=5, erode_iterations=2),
     dataclasses.replace(PreprocessConfig(), output_size=128, median_ksize=1),
 ]
-CROPS = [None, CropConfig(x=150, y=40, size=400), CropConfig(x=0, y=0, size=256)]
+CROPS = [
+    None,
+    CropConfig(x=150, y=40, size=400),
+    CropConfig(x=0, y=0, size=256),
+    CropConfig(x=64, y=0, size=128),  # an enlargement for the 256 px configs
+]
 
 
 @pytest.mark.parametrize("cfg", CONFIGS, ids=lambda c: f"S{c.output_size}-m{c.median_ksize}")
@@ -90,8 +112,8 @@ def test_pair_masker_equals_preprocess_pair(sim_dataset):
     ds = read_dataset(sim_dataset)
     crops = [CropConfig(x=100, y=20, size=440), None]
     cfg = PreprocessConfig()
-    for parallel, fraction in ((True, 0.75), (True, 0.2), (False, 0.75)):
-        masker = PairMasker(crops, cfg, parallel=parallel, split_fraction=fraction)
+    for parallel in (True, False):
+        masker = PairMasker(crops, cfg, parallel=parallel)
         for i in (3, 120):
             images = [ds.load_image(c, i) for c in ds.meta.cameras]
             masks = masker(images)

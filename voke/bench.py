@@ -293,6 +293,7 @@ def _step_functions(frames: Sequence[np.ndarray], crop, cfg: PreprocessConfig) -
     import cv2
 
     from voke.live.fast_preprocess import Median7
+    from voke.live.kernels import AreaResize
     from voke.preprocess import resolve_crop
 
     box = resolve_crop(crop, frames[0].shape[1], frames[0].shape[0])
@@ -316,9 +317,12 @@ def _step_functions(frames: Sequence[np.ndarray], crop, cfg: PreprocessConfig) -
         eroded = cv2.erode(thr, kernel, iterations=cfg.erode_iterations)
         return cv2.dilate(eroded, kernel, iterations=cfg.dilate_iterations) == 0
 
-    return {
-        "gray_of_crop": lambda i: cv2.cvtColor(squares[i % n], cv2.COLOR_RGB2GRAY),
-        "resize_area": lambda i: cv2.resize(
+    steps = {"gray_of_crop": lambda i: cv2.cvtColor(squares[i % n], cv2.COLOR_RGB2GRAY)}
+    if box.size > size and box.size % size:  # the live path's own resize
+        resize = AreaResize(box.size, size)
+        steps["resize_area_kernel"] = lambda i: resize(grays[i % n])
+    return steps | {
+        "resize_area_opencv": lambda i: cv2.resize(
             grays[i % n], (size, size), interpolation=cv2.INTER_AREA
         ),
         "median7_sorting_network": lambda i: median(small[i % n]),

@@ -7,17 +7,20 @@ configs). What differs here:
 
 1. Grayscale conversion of the crop box only (``cv2.cvtColor`` is per pixel, so converting the
    crop equals cropping the converted image).
-2. The 7 x 7 median (OpenCV's ``medianBlur`` takes a slow histogram path for kernels above 5:
-   2.7 ms of the 4.3 ms per frame) as a sorting network of whole-image ``numpy.minimum`` /
-   ``numpy.maximum`` operations (:class:`Median7`): the rows of each 7-pixel column are sorted
-   once for the whole image (16 comparators), three neighbouring sorted columns are merged
-   (odd-even merges, shared by every output pixel through horizontal shifts), two such
-   21-element runs are merged, and the 25th smallest of that 42-element run and the seventh
-   column is selected with ``min_i max(a_i, b_(25-i))``. Only the comparisons that feed the
-   median are kept: 238 whole-image operations instead of a sort per pixel. Borders are
+2. The INTER_AREA resize of a non-integer shrink (480 -> 256 px) by a compiled kernel with
+   OpenCV's arithmetic (:class:`voke.live.kernels.AreaResize`); integer shrinks and
+   enlargements stay with OpenCV, whose paths for them are fast.
+3. The 7 x 7 median (OpenCV's ``medianBlur`` takes a slow histogram path for kernels above 5:
+   2.7 ms of the 4.3 ms per frame) as a sorting network of whole-image min/max operations
+   (:class:`Median7`): the rows of each 7-pixel column are sorted once for the whole image (16
+   comparators), three neighbouring sorted columns are merged (odd-even merges, shared by every
+   output pixel through horizontal shifts), two such 21-element runs are merged, and the 25th
+   smallest of that 42-element run and the seventh column is selected with
+   ``min_i max(a_i, b_(25-i))``. Only the comparisons that feed the median are kept: 238
+   operations instead of a sort per pixel, run by a compiled kernel strip by strip. Borders are
    replicated as in OpenCV. Min and max of integers are exact, so the result equals
    ``cv2.medianBlur(image, 7)`` exactly.
-3. The two cameras run in parallel threads (:class:`PairMasker`; OpenCV and numpy release the
+4. The cameras run in parallel threads (:class:`PairMasker`; the kernels and OpenCV release the
    GIL).
 
 Every other step calls the same OpenCV function with the same arguments as the reference.
@@ -33,6 +36,7 @@ import cv2
 import numpy as np
 
 from voke.config import CropConfig, PreprocessConfig
+from voke.live.kernels import AreaResize, run_min_max_network
 from voke.preprocess import resolve_crop
 
 _THRESHOLD_METHODS = {
@@ -148,95 +152,96 @@ def _live_nodes(nodes, output: Ref) -> list[int]:
 class Median7:
     """``cv2.medianBlur(image, 7)`` (border replicated), exactly, as a sorting network.
 
-    Every signal is a flat uint8 buffer over the padded image's rows (width W + 6), so that a
-    horizontal shift by s pixels is a flat offset of s and a vertical one of k rows an offset of
-    k * (W + 6): every operation is one contiguous ``numpy.minimum``/``maximum``. Values at
-    positions no output depends on are left unspecified. Buffers are reused once their last
-    reader ran (30 buffers in all). Several images of one size can go through at once (their
-    padded copies lie one after the other; each operation then covers all of them, which costs
-    less than one pass per image). One instance is not thread-safe (it owns its buffers).
+    Every signal is a flat uint8 buffer over rows of the padded image's width (W + 6), so that
+    a horizontal shift by s pixels is a flat offset of s and a vertical one of k rows an offset
+    of k * (W + 6): every operation is one contiguous min or max. The network runs on strips
+    of ``strip_rows`` output rows (:func:`voke.live.kernels.run_min_max_network`, compiled), so
+    that its 30 buffers stay in the core's cache. Values at positions no output depends on are
+    left unspecified. One instance is not thread-safe (it owns its buffers).
 
     Args:
         height, width: the image size, pixels.
-        count: images per call.
+        strip_rows: output rows per strip.
     """
 
     RADIUS = 3
 
-    def __init__(self, height: int, width: int, count: int = 1) -> None:
+    def __init__(self, height: int, width: int, strip_rows: int = 16) -> None:
         r = self.RADIUS
-        if count < 1:
-            raise ValueError(f"count must be >= 1, got {count}")
-        self.height, self.width, self.count = height, width, count
-        padded_w, padded_h = width + 2 * r, height + 2 * r
+        if height < 1 or width < 1 or strip_rows < 1:
+            raise ValueError(f"need positive sizes, got {height} x {width}, strip {strip_rows}")
+        self.height, self.width = height, width
+        self.strip_rows = rows = min(strip_rows, height)
+        row_step = width + 2 * r
         nodes, output = median7_network()
         live = _live_nodes(nodes, output)
-        # Positions each node must hold: the output's, plus each reader's shift, backwards.
-        block = padded_h * padded_w
-        length = {output[0]: (count - 1) * block + (height - 1) * padded_w + width}
+        # Positions each node must hold for one strip: the output's, plus each reader's shift.
+        length = {output[0]: (rows - 1) * row_step + width}
         for node in reversed(live):
             _, a, b = nodes[node]
             for src, shift in (a, b):
                 if src >= 0:
                     length[src] = max(length.get(src, 0), length[node] + shift)
+        input_reach = max(
+            (-1 - src) * row_step + shift + length[node]
+            for node in live
+            for src, shift in nodes[node][1:]
+            if src < 0
+        )
+        strips = -(-height // rows)
+        input_rows = -(-((strips - 1) * rows * row_step + input_reach) // row_step)
+        input_size = input_rows * row_step
+        buffer_size = max(length.values())
         last_reader = {}
         for node in live:
-            _, a, b = nodes[node]
-            for src, _shift_px in (a, b):
+            for src, _shift_px in nodes[node][1:]:
                 if src >= 0:
                     last_reader[src] = node
-        total = count * block
-        self._padded = np.zeros((count, padded_h, padded_w), np.uint8)
-        flat_input = self._padded.reshape(-1)
-        buffers: list[np.ndarray] = []
         free: list[int] = []
         slot_of: dict[int, int] = {}
+        n_slots = 0
 
-        def view(ref: Ref, n: int) -> np.ndarray:
+        def offset(ref: Ref) -> int:
             src, shift = ref
             if src < 0:
-                start = (-1 - src) * padded_w + shift
-                return flat_input[start : start + n]
-            return buffers[slot_of[src]][shift : shift + n]
+                return (-1 - src) * row_step + shift
+            return input_size + slot_of[src] * buffer_size + shift
 
-        self._steps = []
+        ops = []
         for node in live:
             kind, a, b = nodes[node]
             if free:
                 slot = free.pop()
             else:
-                buffers.append(np.zeros(total, np.uint8))
-                slot = len(buffers) - 1
+                slot, n_slots = n_slots, n_slots + 1
             slot_of[node] = slot
-            n = length[node]
-            ufunc = np.minimum if kind == "min" else np.maximum
-            self._steps.append((ufunc, view(a, n), view(b, n), buffers[slot][:n]))
+            out = input_size + slot * buffer_size
+            ops.append((0 if kind == "min" else 1, offset(a), offset(b), length[node], out))
             for src in {a[0], b[0]}:
                 if src >= 0 and last_reader.get(src) == node:
                     free.append(slot_of[src])
-        self.n_operations = len(self._steps)
-        self.n_buffers = len(buffers)
-        out = buffers[slot_of[output[0]]]
-        self._out = out.reshape(count, padded_h, padded_w)[:, :height, :width]
+        self.n_operations = len(ops)
+        self.n_buffers = n_slots
+        self._ops = np.array(ops, np.int64)
+        self._workspace = np.zeros(input_size + n_slots * buffer_size, np.uint8)
+        self._padded = self._workspace[:input_size].reshape(input_rows, row_step)
+        self._args = (input_size, rows * row_step, rows, row_step)
+        self._result_offset = input_size + slot_of[output[0]] * buffer_size
 
-    def __call__(self, images: np.ndarray | Sequence[np.ndarray]) -> np.ndarray:
-        """(H, W) uint8 -> (H, W) uint8 median-filtered copy; with ``count`` > 1, a sequence of
-        ``count`` (H, W) images -> (count, H, W)."""
-        single = isinstance(images, np.ndarray) and images.ndim == 2
-        batch = [images] if single else list(images)
-        if len(batch) != self.count:
-            raise ValueError(f"expected {self.count} image(s), got {len(batch)}")
+    def __call__(self, image: np.ndarray) -> np.ndarray:
+        """(H, W) uint8 -> new (H, W) uint8, the median-filtered image."""
+        if image.shape != (self.height, self.width) or image.dtype != np.uint8:
+            raise ValueError(
+                f"expected a ({self.height}, {self.width}) uint8 image, got {image.shape} "
+                f"{image.dtype}"
+            )
         r = self.RADIUS
-        for i, image in enumerate(batch):
-            if image.shape != (self.height, self.width) or image.dtype != np.uint8:
-                raise ValueError(
-                    f"expected a ({self.height}, {self.width}) uint8 image, got {image.shape} "
-                    f"{image.dtype}"
-                )
-            cv2.copyMakeBorder(image, r, r, r, r, cv2.BORDER_REPLICATE, dst=self._padded[i])
-        for ufunc, a, b, out in self._steps:
-            ufunc(a, b, out=out)
-        return self._out[0].copy() if single else self._out.copy()
+        cv2.copyMakeBorder(
+            image, r, r, r, r, cv2.BORDER_REPLICATE, dst=self._padded[: self.height + 2 * r]
+        )
+        out = np.empty((self.height, self.width), np.uint8)
+        run_min_max_network(self._workspace, self._ops, *self._args, self._result_offset, out)
+        return out
 
 
 class FastMasker:
@@ -260,6 +265,7 @@ class FastMasker:
         self.cfg = cfg
         self._kernel = np.ones((cfg.morph_ksize, cfg.morph_ksize), np.uint8)
         self._median = Median7(cfg.output_size, cfg.output_size) if cfg.median_ksize == 7 else None
+        self._resizers: dict[int, AreaResize] = {}  # by crop edge
 
     def resized(self, image: np.ndarray) -> np.ndarray:
         """Steps 1-3: (H, W, 3) uint8 RGB (or (H, W) gray) -> (S, S) uint8 gray crop."""
@@ -277,9 +283,13 @@ class FastMasker:
         else:
             gray = np.ascontiguousarray(square)
         size = self.cfg.output_size
-        if box.size != size:
-            gray = cv2.resize(gray, (size, size), interpolation=cv2.INTER_AREA)
-        return gray
+        if box.size == size:
+            return gray
+        if box.size < size or box.size % size == 0:  # OpenCV's fast paths
+            return cv2.resize(gray, (size, size), interpolation=cv2.INTER_AREA)
+        if box.size not in self._resizers:
+            self._resizers[box.size] = AreaResize(box.size, size)
+        return self._resizers[box.size](gray)
 
     def median(self, resized: np.ndarray) -> np.ndarray:
         """Step 4: the median filter of the (S, S) uint8 image."""
@@ -309,54 +319,18 @@ class FastMasker:
         return self.finish(self.median(self.resized(image)))
 
 
-class SplitMedian7:
-    """The 7 x 7 medians of two images computed in two parts that can run at once: the top rows
-    of both images with one sorting network (:class:`Median7`, numpy: it holds the GIL between
-    its short operations) and the bottom rows with OpenCV's ``medianBlur`` (long calls that
-    release the GIL), so that two threads share the work. Each part reads 3 rows of the other
-    (the kernel's reach), so the results equal ``cv2.medianBlur(image, 7)`` exactly.
-
-    Args:
-        height, width: the image size.
-        top_rows: rows done by the sorting network (the rest by OpenCV).
-    """
-
-    def __init__(self, height: int, width: int, top_rows: int) -> None:
-        r = Median7.RADIUS
-        if not 0 < top_rows < height - r:
-            raise ValueError(f"top_rows must lie in 1..{height - r - 1}, got {top_rows}")
-        self.height, self.top_rows = height, top_rows
-        self._top = Median7(top_rows + r, width, count=2)
-
-    def top(self, images: Sequence[np.ndarray]) -> np.ndarray:
-        """Rows ``[0, top_rows)`` of both medians, (2, top_rows, W)."""
-        r = Median7.RADIUS
-        return self._top([image[: self.top_rows + r] for image in images])[:, : self.top_rows]
-
-    def bottom(self, image: np.ndarray) -> np.ndarray:
-        """Rows ``[top_rows, H)`` of one image's median, (H - top_rows, W)."""
-        start = max(0, self.top_rows - Median7.RADIUS)  # the rows the kernel reaches above
-        strip = np.ascontiguousarray(image[start:])
-        return cv2.medianBlur(strip, 7)[self.top_rows - start :]
-
-
 class PairMasker:
     """One image per camera -> (C, S, S) bool masks, equal to
     :func:`voke.preprocess.preprocess_pair` bit for bit.
 
-    With ``parallel`` and two cameras with the 7 x 7 median, two threads (the caller and one
-    worker) share the work so that neither waits long: each crops and resizes one camera
-    (OpenCV, GIL released), then the caller runs the sorting-network median of both cameras'
-    top rows while the worker runs OpenCV's median on their bottom rows (:class:`SplitMedian7`;
-    ``split_fraction`` of the rows go to the sorting network, several times faster per row),
-    and each finishes one camera. Other cases: one camera per
-    thread, or one after the other.
+    With ``parallel``, each camera's masks are made in its own thread (the caller takes the
+    first camera, one worker thread per further camera); the compiled kernels and OpenCV
+    release the GIL, so the threads run at once.
 
     Args:
         crops: one crop box (or None for the centred square) per camera, in camera order.
         cfg: the preprocessing parameters (the run's).
-        parallel: use a worker thread.
-        split_fraction: share of the median rows done by the sorting network.
+        parallel: use worker threads.
     """
 
     def __init__(
@@ -364,24 +338,13 @@ class PairMasker:
         crops: Sequence[CropConfig | None],
         cfg: PreprocessConfig,
         parallel: bool = True,
-        split_fraction: float = 0.75,
     ) -> None:
         self.crops = list(crops)
         self.cfg = cfg
         self.parallel = parallel and len(self.crops) > 1
         self._maskers = [FastMasker(crop, cfg) for crop in self.crops]
-        self._split = None
-        if self.parallel and len(self.crops) == 2 and cfg.median_ksize == 7:
-            size = cfg.output_size
-            top = int(np.clip(round(split_fraction * size), 1, size - Median7.RADIUS - 1))
-            self._split = SplitMedian7(size, size, top)
         self._lock = threading.Lock()
         self._pool: ThreadPoolExecutor | None = None
-
-    def _pool_(self) -> ThreadPoolExecutor:
-        if self._pool is None:
-            self._pool = ThreadPoolExecutor(len(self.crops) - 1, thread_name_prefix="voke-mask")
-        return self._pool
 
     def __call__(self, images: Sequence[np.ndarray]) -> np.ndarray:
         if len(images) != len(self.crops):
@@ -389,41 +352,22 @@ class PairMasker:
                 f"expected {len(self.crops)} images (one per camera), got {len(images)}"
             )
         with self._lock:  # the maskers own buffers: one pair at a time
-            if self._split is not None:
-                return self._split_schedule(images)
             if not self.parallel:
                 return np.stack([m(image) for m, image in zip(self._maskers, images)])
-            pool = self._pool_()
-            futures = [pool.submit(m, image) for m, image in zip(self._maskers[1:], images[1:])]
+            if self._pool is None:
+                self._pool = ThreadPoolExecutor(len(self.crops) - 1, thread_name_prefix="voke-mask")
+            futures = [
+                self._pool.submit(m, image) for m, image in zip(self._maskers[1:], images[1:])
+            ]
             first = self._maskers[0](images[0])
             return np.stack([first, *(f.result() for f in futures)])
 
-    def _split_schedule(self, images: Sequence[np.ndarray]) -> np.ndarray:
-        m0, m1 = self._maskers
-        split = self._split
-        pool = self._pool_()
-        # The worker runs its jobs in order: camera 1's crop and resize, the OpenCV medians of
-        # both bottoms, camera 0's finish. The caller resizes camera 0 meanwhile, then runs the
-        # sorting network on both tops, then finishes camera 1.
-        resized1 = pool.submit(m1.resized, images[1])
-        resized0 = m0.resized(images[0])
-
-        def bottoms() -> list[np.ndarray]:
-            return [split.bottom(resized0), split.bottom(resized1.result())]
-
-        bottom = pool.submit(bottoms)
-        top = split.top([resized0, resized1.result()])
-        bottom0, bottom1 = bottom.result()
-        finish0 = pool.submit(m0.finish, np.vstack([top[0], bottom0]))
-        mask1 = m1.finish(np.vstack([top[1], bottom1]))
-        return np.stack([finish0.result(), mask1])
-
     def close(self) -> None:
-        """Stop the worker thread."""
+        """Stop the worker threads."""
         with self._lock:
             if self._pool is not None:
                 self._pool.shutdown()
                 self._pool = None
 
 
-__all__ = ["SORT7", "FastMasker", "Median7", "PairMasker", "SplitMedian7", "median7_network"]
+__all__ = ["SORT7", "FastMasker", "Median7", "PairMasker", "median7_network"]

@@ -1,0 +1,208 @@
+"""Compiled kernels of the live mask path (numba), each equal to its OpenCV counterpart bit for
+bit.
+
+* :func:`resize_area`: ``cv2.resize(..., interpolation=cv2.INTER_AREA)`` of a uint8 image for a
+  non-integer shrink factor (the 480 px crop of a 640 x 480 camera to 256 px). OpenCV runs a
+  scattered horizontal pass per source row and output row (0.46 ms alone, 0.9 ms beside a
+  second camera); here each pass runs over contiguous memory (the source is transposed first,
+  the intermediate back), 0.15 ms. The arithmetic is OpenCV's, in its order, in float32: the
+  horizontal taps summed from 0, the vertical ones started with a product, then rounded half
+  to even and saturated. A tap of weight 0 pads every output to the same number of taps (adding
+  an exact 0 changes no float).
+* :func:`run_min_max_network`: runs a network of whole-image ``min``/``max`` operations on
+  shifted signals (the 7 x 7 median of :mod:`voke.live.fast_preprocess`) strip by strip, so
+  the working set stays in the core's cache and no Python runs between operations.
+
+Every kernel releases the GIL (``nogil``), so the two cameras' masks are made in parallel
+threads, and is compiled once per machine (``cache``: the machine code is kept next to this
+file, or in numba's user cache directory if that is not writable).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba
+import numpy as np
+
+#: Taps per output pixel of :func:`area_taps` (a shrink factor below 2 touches at most 3 source
+#: pixels per output pixel; larger factors need more).
+_MIN_TAPS = 3
+
+
+def area_taps(src_size: int, dst_size: int) -> tuple[np.ndarray, np.ndarray]:
+    """OpenCV's INTER_AREA weights (``computeResizeAreaTab``) for one axis, as fixed taps.
+
+    Args:
+        src_size, dst_size: source and output length, pixels (``src_size > dst_size``).
+
+    Returns:
+        index (dst_size, T) int64 source pixel of each tap; weight (dst_size, T) float32, 0 for
+        the taps that pad an output to T.
+    """
+    if not src_size > dst_size > 0:
+        raise ValueError(
+            f"area_taps shrinks: need src_size > dst_size > 0, got {src_size}, {dst_size}"
+        )
+    scale = src_size / dst_size
+    rows = []
+    for dx in range(dst_size):
+        fsx1 = dx * scale
+        fsx2 = fsx1 + scale
+        cell = min(scale, src_size - fsx1)
+        sx2 = min(math.floor(fsx2), src_size - 1)
+        sx1 = min(math.ceil(fsx1), sx2)
+        taps = []
+        if sx1 - fsx1 > 1e-3:
+            taps.append((sx1 - 1, (sx1 - fsx1) / cell))
+        taps += [(sx, 1.0 / cell) for sx in range(sx1, sx2)]
+        if fsx2 - sx2 > 1e-3:
+            taps.append((sx2, min(min(fsx2 - sx2, 1.0), cell) / cell))
+        rows.append(taps)
+    width = max(_MIN_TAPS, max(len(t) for t in rows))
+    index = np.zeros((dst_size, width), np.int64)
+    weight = np.zeros((dst_size, width), np.float32)
+    for dx, taps in enumerate(rows):
+        for k, (sx, alpha) in enumerate(taps):
+            index[dx, k], weight[dx, k] = sx, np.float32(alpha)
+        index[dx, len(taps) :] = taps[-1][0]  # weight 0
+    return index, weight
+
+
+@numba.njit(
+    "void(uint8[:, ::1], int64[:, ::1], float32[:, ::1], float32[:, ::1], float32[:, ::1], "
+    "uint8[:, ::1])",
+    nogil=True,
+    cache=True,
+    boundscheck=False,
+)
+def _resize_area_transposed(source_t, index, weight, across_t, across, out):
+    """The two passes of :func:`resize_area` on the transposed source.
+
+    Args:
+        source_t: (S, S) uint8, the source transposed (row x = source column x).
+        index, weight: (D, T) taps (:func:`area_taps`, both axes alike).
+        across_t, across: (D, S) and (S, D) float32 scratch.
+        out: (D, D) uint8 result.
+    """
+    size = source_t.shape[1]
+    dst, taps = index.shape
+    for dx in range(dst):  # horizontal pass: across_t[dx, y] = sum_k source[y, s_k] * w_k
+        row = across_t[dx]
+        for y in range(size):
+            row[y] = np.float32(0.0)
+        for k in range(taps):
+            src = source_t[index[dx, k]]
+            alpha = weight[dx, k]
+            for y in range(size):
+                row[y] += np.float32(src[y]) * alpha
+    for y in range(size):
+        for dx in range(dst):
+            across[y, dx] = across_t[dx, y]
+    acc = across_t[0, :dst]  # reused as the vertical pass's accumulator
+    for dy in range(dst):  # vertical pass: out[dy, dx] = sum_k across[s_k, dx] * w_k
+        beta = weight[dy, 0]
+        src = across[index[dy, 0]]
+        for dx in range(dst):
+            acc[dx] = src[dx] * beta
+        for k in range(1, taps):
+            beta = weight[dy, k]
+            src = across[index[dy, k]]
+            for dx in range(dst):
+                acc[dx] += src[dx] * beta
+        for dx in range(dst):
+            out[dy, dx] = np.uint8(min(max(np.rint(acc[dx]), np.float32(0.0)), np.float32(255.0)))
+
+
+class AreaResize:
+    """``cv2.resize(square, (D, D), interpolation=cv2.INTER_AREA)`` of (S, S) uint8 images with
+    S > D and S / D not an integer, bit for bit (:func:`_resize_area_transposed`). One instance
+    per thread (it owns its scratch buffers).
+
+    Args:
+        src_size: edge of the input square, pixels.
+        dst_size: edge of the output square, pixels.
+    """
+
+    def __init__(self, src_size: int, dst_size: int) -> None:
+        if src_size % dst_size == 0:
+            raise ValueError(
+                f"{src_size} -> {dst_size} is an integer shrink (OpenCV's fast path: use it)"
+            )
+        self.src_size, self.dst_size = src_size, dst_size
+        self.index, self.weight = area_taps(src_size, dst_size)
+        self._source_t = np.empty((src_size, src_size), np.uint8)
+        self._across_t = np.empty((dst_size, src_size), np.float32)
+        self._across = np.empty((src_size, dst_size), np.float32)
+
+    def __call__(self, square: np.ndarray) -> np.ndarray:
+        """(S, S) uint8 -> new (D, D) uint8."""
+        import cv2
+
+        if square.shape != (self.src_size, self.src_size) or square.dtype != np.uint8:
+            raise ValueError(
+                f"expected a ({self.src_size}, {self.src_size}) uint8 image, got {square.shape} "
+                f"{square.dtype}"
+            )
+        cv2.transpose(square, self._source_t)
+        out = np.empty((self.dst_size, self.dst_size), np.uint8)
+        _resize_area_transposed(
+            self._source_t, self.index, self.weight, self._across_t, self._across, out
+        )
+        return out
+
+
+@numba.njit(
+    "void(uint8[::1], int64[:, ::1], int64, int64, int64, int64, int64, uint8[:, ::1])",
+    nogil=True,
+    cache=True,
+    boundscheck=False,
+)
+def run_min_max_network(workspace, ops, input_size, strip_step, rows, row_step, result, out):
+    """Run a min/max network strip by strip in one flat workspace.
+
+    The workspace holds the input (``input_size`` bytes: the rows of every strip's input, one
+    strip after the other, ``row_step`` bytes a row) followed by the network's buffers.
+    Operation ``j`` is ``ops[j] = (kind, a, b, n, o)``: ``workspace[o + i]`` = min (kind 0) or
+    max (kind 1) of ``workspace[a + i]`` and ``workspace[b + i]`` for ``i < n``, where an offset
+    below ``input_size`` points into the input and moves on by ``strip_step`` bytes a strip.
+    After each strip, ``rows`` rows of the buffer at offset ``result`` (``row_step`` bytes a
+    row) are the strip's output rows.
+
+    Args:
+        workspace: uint8 input and buffers.
+        ops: (N, 5) int64 operations.
+        input_size: bytes of the input part.
+        strip_step: input bytes from one strip to the next.
+        rows: output rows per strip.
+        row_step: bytes from one row to the next, input and buffers alike.
+        result: offset of the network's output buffer.
+        out: (H, W) uint8, the output (H <= strips * rows).
+    """
+    height, width = out.shape
+    strips = (height + rows - 1) // rows
+    for strip in range(strips):
+        base = strip * strip_step
+        for j in range(ops.shape[0]):
+            a, b, n, o = ops[j, 1], ops[j, 2], ops[j, 3], ops[j, 4]
+            if a < input_size:
+                a += base
+            if b < input_size:
+                b += base
+            x = workspace[a : a + n]
+            y = workspace[b : b + n]
+            z = workspace[o : o + n]
+            if ops[j, 0] == 0:
+                for i in range(n):
+                    z[i] = x[i] if x[i] < y[i] else y[i]
+            else:
+                for i in range(n):
+                    z[i] = y[i] if x[i] < y[i] else x[i]
+        for r in range(min(rows, height - strip * rows)):
+            row = workspace[result + r * row_step : result + r * row_step + width]
+            dst = out[strip * rows + r]
+            for i in range(width):
+                dst[i] = row[i]
+
+
+__all__ = ["AreaResize", "area_taps", "run_min_max_network"]
