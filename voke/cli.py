@@ -13,6 +13,8 @@ import argparse
 import sys
 from collections.abc import Callable, Sequence
 
+from voke.live.backends import BACKENDS
+
 EXIT_OK, EXIT_PROBLEMS, EXIT_BAD_INPUT = 0, 1, 2
 
 
@@ -1054,8 +1056,8 @@ def _add_live(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--frames", type=_positive_int, help="stop after this many estimates")
     p.add_argument(
         "--backend",
-        choices=("torch", "torch-int8", "torchscript", "onnx", "onnx-int8"),
-        help="inference back-end (default: the live config's)",
+        choices=BACKENDS,
+        help="inference back-end (default: the live config's, compiled)",
     )
     p.add_argument("--config", help="live config, configs/live/*.yaml (default: built-in)")
     p.add_argument("--rig", help="rig config (default: the run's rig; sim: its simulated rig)")

@@ -419,9 +419,10 @@ class LiveConfig:
             period, e.g. 0.017 at 30 Hz).
         camera_timeout_s: a live camera that delivers nothing this long has stopped, seconds.
         reconnect: reopen a stopped camera instead of ending with an error.
-        backend: inference back-end (``voke.live.backends``): ``torch`` (eager, channels-last),
-            ``torch-int8`` (int8 fully connected layers), ``torchscript``, ``onnx`` (ONNX
-            Runtime) or ``onnx-int8``.
+        backend: inference back-end (``voke.live.backends``): ``compiled`` (VGG-s-bn's first
+            block and head as compiled kernels, the rest in ONNX Runtime; the fastest),
+            ``torch`` (eager, channels-last), ``torch-int8`` (int8 fully connected layers),
+            ``torchscript``, ``onnx`` (ONNX Runtime) or ``onnx-int8``.
         threads: intra-op threads of the back-end.
     """
 
@@ -429,7 +430,9 @@ class LiveConfig:
     max_pair_skew_s: float = 0.010
     camera_timeout_s: float = 2.0
     reconnect: bool = False
-    backend: Literal["torch", "torch-int8", "torchscript", "onnx", "onnx-int8"] = "onnx"
+    backend: Literal["torch", "torch-int8", "torchscript", "onnx", "onnx-int8", "compiled"] = (
+        "compiled"
+    )
     threads: int = 2
 
     def __post_init__(self) -> None:

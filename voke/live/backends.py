@@ -1,6 +1,6 @@
 """Inference back-ends: one trained network, several ways to run its forward pass on the CPU.
 
-Every back-end is a callable ``(B, C, S, S) float32 masks -> (B, D) float32 outputs`` with a
+Every back-end is a callable ``(B, C, S, S) bool or float32 masks -> (B, D) float32 outputs`` with a
 ``name``; the outputs are the network's raw (standardised) outputs, which the run's target codec
 turns into key points. Back-ends (:data:`BACKENDS`):
 
@@ -10,11 +10,15 @@ turns into key points. Back-ends (:data:`BACKENDS`):
   parameters, so this cuts the weights read per forward pass from 33 MB to 8 MB.
 * ``torchscript``: ``torch.jit.trace`` + ``torch.jit.freeze`` (a file written by
   ``voke export --format torchscript``, or traced in memory).
-* ``onnx``: ONNX Runtime's CPU provider with all graph optimisations and idle threads that
-  sleep rather than spin (exported in memory; VGG-s-bn in two stages, see :class:`OnnxBackend`;
-  or a file written by ``voke export --format onnx``).
+* ``onnx``: ONNX Runtime's CPU provider with all graph optimisations; its pool threads spin
+  only within a forward pass (exported in memory, or a file written by ``voke export --format
+  onnx``).
 * ``onnx-int8``: ONNX Runtime on the model with its fully connected layers dynamically quantised
   to int8 (``onnxruntime.quantization.quantize_dynamic``).
+* ``compiled`` (the live default): VGG-s-bn's first block and fully connected head as compiled
+  kernels (numba), its other convolution blocks in ONNX Runtime (:class:`CompiledBackend`);
+  fp32 throughout, equal to ``torch`` up to float rounding. Other networks (or an exported
+  file) run whole in ONNX Runtime, as ``onnx``.
 
 A quantised back-end changes the outputs; check the change on a test split (``voke bench
 --run ... --accuracy``, see :func:`compare_backends`) before using it.
@@ -35,12 +39,12 @@ from typing import Protocol
 import numpy as np
 
 #: Back-end names, in the order benchmarks list them.
-BACKENDS = ("torch", "torch-int8", "torchscript", "onnx", "onnx-int8")
+BACKENDS = ("torch", "torch-int8", "torchscript", "onnx", "onnx-int8", "compiled")
 ONNX_INPUT, ONNX_OUTPUT = "masks", "outputs"
 
 
 class Backend(Protocol):
-    """A forward pass: ``(B, C, S, S) float32 -> (B, D) float32``."""
+    """A forward pass: ``(B, C, S, S) bool or float32 masks -> (B, D) float32``."""
 
     name: str
 
@@ -176,77 +180,186 @@ def quantize_onnx_bytes(model: bytes) -> bytes:
         return dst.read_bytes()
 
 
-def _onnx_session(model: bytes | str | os.PathLike, threads: int | None, layout_transform: bool):
+def _onnx_session(model: bytes | str | os.PathLike, threads: int | None):
     import onnxruntime as ort
 
     options = ort.SessionOptions()
-    # ORT_ENABLE_ALL adds the NCHWc layout transform (blocks of 16 channels), which pays off
-    # except on layers with few channels.
-    options.graph_optimization_level = (
-        ort.GraphOptimizationLevel.ORT_ENABLE_ALL
-        if layout_transform
-        else ort.GraphOptimizationLevel.ORT_ENABLE_EXTENDED
-    )
+    # ORT_ENABLE_ALL includes the NCHWc layout transform (blocks of 16 channels).
+    options.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
     options.inter_op_num_threads = 1
-    # Idle pool threads sleep instead of spinning: the live pipeline's other stages (and other
-    # back-ends in the same process) need those cores between forward passes.
-    options.add_session_config_entry("session.intra_op.allow_spinning", "0")
+    # Pool threads spin between the operators of a run (waking a sleeping thread costs more
+    # than a small operator takes on a virtual machine) and stop spinning when the run ends,
+    # so that the live pipeline's other stages have the cores between forward passes.
+    options.add_session_config_entry("session.intra_op.allow_spinning", "1")
+    options.add_session_config_entry("session.force_spinning_stop", "1")
     if threads is not None:
         options.intra_op_num_threads = threads
     source = model if isinstance(model, bytes) else str(model)
     return ort.InferenceSession(source, options, providers=["CPUExecutionProvider"])
 
 
-class OnnxBackend:
-    """ONNX Runtime, CPU provider, all graph optimisations, one model or a chain of stages.
+def _batch_norm_affine(bn) -> tuple[np.ndarray, np.ndarray]:
+    """An eval-mode ``nn.BatchNorm2d`` as ``scale * x + shift``: (C,) float32 each."""
+    import torch
 
-    VGG-s-bn runs as two stages (:func:`onnx_stages`): its first block (2 input channels, 6
-    output channels at 256 x 256) without ONNX Runtime's NCHWc layout transform, which pads
-    those 6 channels to 16 and makes the block twice as slow, and the rest with it.
+    with torch.no_grad():
+        scale = bn.weight.double() / torch.sqrt(bn.running_var.double() + bn.eps)
+        shift = bn.bias.double() - bn.running_mean.double() * scale
+    return scale.float().numpy(), shift.float().numpy()
+
+
+class CompiledFirstBlock:
+    """VGG-s-bn's first block (batch norm, 3 x 3 convolution 2 -> 6 channels, ReLU, 2 x 2 max
+    pooling) and the second block's batch norm, as compiled kernels
+    (:func:`voke.live.kernels.conv3x3_relu_pool_affine`).
+
+    That block has few channels at the full 256 x 256: ONNX Runtime spends 0.7 ms on it
+    (im2col with 18 values per pixel, a separate pooling pass, and the NCHWc transform's
+    padding of 6 channels to 16 if allowed), the fused kernel 0.5 ms in one thread. (Split
+    between two threads it gained nothing here: waking the second thread costs about as much
+    as its half of the work on a virtual machine.) The result equals PyTorch's up to float
+    rounding (the sums run in another order).
 
     Args:
-        model: the ONNX model (bytes or a ``.onnx`` path), or a list of stage models whose
-            outputs feed the next stage.
+        net: a :class:`voke.nets.vgg_s_bn.VGGsBN` (eval mode).
+    """
+
+    #: The modules of ``net.features`` this block replaces (the second block's batch norm is
+    #: the fifth).
+    N_MODULES = 5
+
+    def __init__(self, net) -> None:
+        import torch
+
+        bn1, conv, _relu, _pool, bn2 = list(net.features)[: self.N_MODULES]
+        self.in_scale, self.in_shift = _batch_norm_affine(bn1)
+        self.out_scale, self.out_shift = _batch_norm_affine(bn2)
+        with torch.no_grad():
+            self.weight = np.ascontiguousarray(conv.weight.float().numpy())
+            self.bias = np.ascontiguousarray(conv.bias.float().numpy())
+        self.channels = self.weight.shape[0]
+        self._scratch: dict[tuple[int, int], tuple[np.ndarray, np.ndarray]] = {}
+
+    def _buffers(self, channels: int, size: int) -> tuple[np.ndarray, np.ndarray]:
+        key = (channels, size)
+        if key not in self._scratch:  # zero borders stay zero: only the inside is written
+            padded = np.zeros((channels, size + 2, size + 2), np.float32)
+            self._scratch[key] = (padded, np.empty((2, size), np.float32))
+        return self._scratch[key]
+
+    def __call__(self, masks: np.ndarray) -> np.ndarray:
+        """(B, C, S, S) bool or float32 masks -> (B, 6, S / 2, S / 2) float32."""
+        from voke.live.kernels import affine_into_padded, conv3x3_relu_pool_affine
+
+        masks = np.asarray(masks)
+        if masks.dtype == bool:
+            masks = np.ascontiguousarray(masks).view(np.uint8)
+        else:
+            masks = np.ascontiguousarray(masks, dtype=np.float32)
+        batch, channels, size = masks.shape[0], masks.shape[1], masks.shape[2]
+        padded, rows = self._buffers(channels, size)
+        out = np.empty((batch, self.channels, size // 2, size // 2), np.float32)
+        args = (self.weight, self.bias, self.out_scale, self.out_shift, 0, self.channels, rows)
+        for b in range(batch):
+            affine_into_padded(masks[b], self.in_scale, self.in_shift, padded)
+            conv3x3_relu_pool_affine(padded, *args, out[b])
+        return out
+
+
+class CompiledHead:
+    """VGG-s-bn's head (fc1, ReLU, dropout, fc2) at inference, with
+    :func:`voke.live.kernels.sparse_linear`: fc1 reads only the weight rows of its non-zero
+    inputs (after the last ReLU and pooling most are 0: 94 % on a trained run), so it reads
+    about 2 MB of its 33 MB of weights. Equal to PyTorch's up to float rounding.
+
+    Args:
+        head: ``VGGsBN.head`` (Flatten, Linear, ReLU, Dropout, Linear).
+    """
+
+    def __init__(self, head) -> None:
+        import torch
+
+        linears = [m for m in head if isinstance(m, torch.nn.Linear)]
+        if len(linears) != 2:
+            raise ValueError(f"expected a head with two Linear layers, got {len(linears)}")
+        with torch.no_grad():
+            self.layers = [
+                (np.ascontiguousarray(m.weight.float().numpy().T), m.bias.float().numpy().copy())
+                for m in linears
+            ]
+
+    def __call__(self, features: np.ndarray) -> np.ndarray:
+        """(B, K) float32 features -> (B, D) float32 outputs."""
+        from voke.live.kernels import sparse_linear
+
+        features = np.ascontiguousarray(features, dtype=np.float32)
+        (w1, b1), (w2, b2) = self.layers
+        hidden = np.empty((len(features), w1.shape[1]), np.float32)
+        out = np.empty((len(features), w2.shape[1]), np.float32)
+        for b, x in enumerate(features):
+            sparse_linear(x, w1, b1, 0, w1.shape[1], True, hidden[b])
+            sparse_linear(hidden[b], w2, b2, 0, w2.shape[1], False, out[b])
+        return out
+
+
+class CompiledBackend:
+    """VGG-s-bn with compiled kernels where ONNX Runtime is slow, and ONNX Runtime between:
+    :class:`CompiledFirstBlock` (2 -> 6 channels at full size), ONNX Runtime for convolution
+    blocks 2-5 (:func:`onnx_middle_of_vgg`), and :class:`CompiledHead` (sparse fc1). The
+    outputs equal the eager model's up to float rounding.
+
+    Args:
+        net: a :class:`voke.nets.vgg_s_bn.VGGsBN` (eval mode).
+        input_shape: (B, C, S, S) of the inputs (batch may vary).
+        threads: ONNX Runtime's intra-op threads (the compiled layers run in the caller's).
+    """
+
+    name = "compiled"
+
+    def __init__(self, net, input_shape: Sequence[int], threads: int | None = None) -> None:
+        self.first = CompiledFirstBlock(net)
+        self.middle = OnnxBackend(onnx_middle_of_vgg(net, input_shape), threads)
+        self.head = CompiledHead(net.head)
+
+    def __call__(self, masks: np.ndarray) -> np.ndarray:
+        """(B, C, S, S) bool or float32 masks -> (B, D) float32."""
+        features = self.middle(self.first(masks))
+        return self.head(features.reshape(len(features), -1))
+
+
+class OnnxBackend:
+    """ONNX Runtime, CPU provider, all graph optimisations.
+
+    Args:
+        model: the ONNX model (bytes or a ``.onnx`` path).
         threads: intra-op threads (None: ONNX Runtime's default, one per core).
         name: the back-end name to report.
     """
 
     def __init__(
-        self,
-        model: bytes | str | os.PathLike | Sequence[bytes],
-        threads: int | None = None,
-        name: str = "onnx",
+        self, model: bytes | str | os.PathLike, threads: int | None = None, name: str = "onnx"
     ) -> None:
-        stages = list(model) if isinstance(model, list | tuple) else [model]
-        self.sessions = [
-            _onnx_session(m, threads, layout_transform=(i > 0 or len(stages) == 1))
-            for i, m in enumerate(stages)
-        ]
-        self.input_names = [s.get_inputs()[0].name for s in self.sessions]
+        self.session = _onnx_session(model, threads)
+        self.input_name = self.session.get_inputs()[0].name
         self.name = name
 
     def __call__(self, masks: np.ndarray) -> np.ndarray:
+        """(B, ...) bool or float32 inputs -> the model's first output."""
         x = np.ascontiguousarray(masks, dtype=np.float32)
-        for session, input_name in zip(self.sessions, self.input_names):
-            x = session.run(None, {input_name: x})[0]
-        return x
+        return self.session.run(None, {self.input_name: x})[0]
 
 
-def onnx_stages(net, input_shape: Sequence[int]) -> list[bytes]:
-    """ONNX models of ``net`` in stages: for VGG-s-bn its first block and the rest, else the
-    whole network (see :class:`OnnxBackend`)."""
+def onnx_middle_of_vgg(net, input_shape: Sequence[int]) -> bytes:
+    """ONNX model of VGG-s-bn's convolution blocks after :class:`CompiledFirstBlock`:
+    (B, 6, S / 2, S / 2) -> (B, 128, S / 32, S / 32)."""
     import torch
 
-    from voke.nets.vgg_s_bn import VGGsBN
-
-    if not isinstance(net, VGGsBN):
-        return [onnx_bytes(net, input_shape)]
     model = copy.deepcopy(net).eval()
-    first = torch.nn.Sequential(*list(model.features)[:4])
-    rest = torch.nn.Sequential(*list(model.features)[4:], model.head)
+    first = torch.nn.Sequential(*list(model.features)[: CompiledFirstBlock.N_MODULES])
+    middle = torch.nn.Sequential(*list(model.features)[CompiledFirstBlock.N_MODULES :])
     with torch.no_grad():
         middle_shape = tuple(first(_example_input(input_shape)).shape)
-    return [onnx_bytes(first, input_shape), onnx_bytes(rest, middle_shape)]
+    return onnx_bytes(middle, middle_shape)
 
 
 def make_backend(
@@ -264,8 +377,8 @@ def make_backend(
         input_shape: (B, C, S, S) of the inputs (for tracing and export; batch may vary).
         threads: intra-op threads (PyTorch: process-wide; ONNX Runtime: per session).
         model_file: an exported model to load instead of exporting in memory (``torchscript``:
-            a ``.ts`` file; ``onnx``: an ``.onnx`` file, also quantised for ``onnx-int8``; one
-            stage).
+            a ``.ts`` file; ``onnx``: an ``.onnx`` file, also quantised for ``onnx-int8``, and
+            run whole in ONNX Runtime for ``compiled``).
 
     Raises:
         ValueError: an unknown name.
@@ -279,12 +392,17 @@ def make_backend(
         if model_file is not None:
             return TorchScriptBackend.from_file(model_file)
         return TorchScriptBackend(torchscript_module(net, input_shape))
-    stages = (
-        [Path(model_file).read_bytes()] if model_file is not None else onnx_stages(net, input_shape)
-    )
+    from voke.nets.vgg_s_bn import VGGsBN
+
+    if name == "compiled" and model_file is None and isinstance(net, VGGsBN):
+        return CompiledBackend(net, input_shape, threads)
+    if model_file is not None:
+        model = Path(model_file).read_bytes()
+    else:
+        model = onnx_bytes(net, input_shape)
     if name == "onnx-int8":
-        stages[-1] = quantize_onnx_bytes(stages[-1])  # the fully connected layers are last
-    return OnnxBackend(stages, threads, name=name)
+        model = quantize_onnx_bytes(model)
+    return OnnxBackend(model, threads, name=name)
 
 
 def compare_backends(
@@ -317,13 +435,16 @@ def compare_backends(
 __all__ = [
     "BACKENDS",
     "Backend",
+    "CompiledBackend",
+    "CompiledFirstBlock",
+    "CompiledHead",
     "OnnxBackend",
     "TorchBackend",
     "TorchScriptBackend",
     "compare_backends",
     "make_backend",
     "onnx_bytes",
-    "onnx_stages",
+    "onnx_middle_of_vgg",
     "quantize_onnx_bytes",
     "set_threads",
     "torchscript_module",

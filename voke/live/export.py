@@ -3,10 +3,10 @@ eager model.
 
 The file (for use outside VOKE: a controller in C++, another runtime) goes to
 ``RUN/export/model.onnx`` (or ``model.ts``) unless told otherwise; ``voke live`` exports in
-memory (VGG-s-bn in two ONNX stages, see :class:`voke.live.backends.OnnxBackend`), and
+memory (VGG-s-bn after its first block run by compiled kernels, see
+:class:`voke.live.backends.CompiledFirstBlock`), and
 ``voke.live.backends.make_backend(..., model_file=...)`` loads such a file. The input is
-``masks`` (B, C, S, S)
-float32 (0 or 1, cameras in the run's order) and the output ``outputs`` (B, D): the run's
+``masks`` (B, C, S, S) float32 (0 or 1, cameras in the run's order) and the output ``outputs`` (B, D): the run's
 standardised targets, which ``RUN/targets.json`` (mean, std) turns into metres (key points) or
 1/m (PCC ``kappa cos phi, kappa sin phi`` per section).
 """

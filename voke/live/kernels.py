@@ -1,7 +1,6 @@
-"""Compiled kernels of the live mask path (numba), each equal to its OpenCV counterpart bit for
-bit.
+"""Compiled kernels of the live path (numba).
 
-* :func:`resize_area`: ``cv2.resize(..., interpolation=cv2.INTER_AREA)`` of a uint8 image for a
+* :class:`AreaResize`: ``cv2.resize(..., interpolation=cv2.INTER_AREA)`` of a uint8 image for a
   non-integer shrink factor (the 480 px crop of a 640 x 480 camera to 256 px). OpenCV runs a
   scattered horizontal pass per source row and output row (0.46 ms alone, 0.9 ms beside a
   second camera); here each pass runs over contiguous memory (the source is transposed first,
@@ -9,12 +8,17 @@ bit.
   horizontal taps summed from 0, the vertical ones started with a product, then rounded half
   to even and saturated. A tap of weight 0 pads every output to the same number of taps (adding
   an exact 0 changes no float).
+* :func:`affine_into_padded` and :func:`conv3x3_relu_pool_affine`: a convolution block of few channels (VGG-s-bn's first: 2 -> 6
+  channels at 256 x 256, where ONNX Runtime's im2col and separate pooling take 0.7 ms), fused
+  with its ReLU, pooling and the next batch norm; equal to PyTorch's up to float rounding.
+* :func:`sparse_linear`: a fully connected layer that reads only the weight rows of non-zero
+  inputs (VGG-s-bn's fc1 after ReLU and pooling).
 * :func:`run_min_max_network`: runs a network of whole-image ``min``/``max`` operations on
   shifted signals (the 7 x 7 median of :mod:`voke.live.fast_preprocess`) strip by strip, so
   the working set stays in the core's cache and no Python runs between operations.
 
-Every kernel releases the GIL (``nogil``), so the two cameras' masks are made in parallel
-threads, and is compiled once per machine (``cache``: the machine code is kept next to this
+The mask kernels equal their OpenCV counterparts bit for bit. Every kernel releases the GIL
+(``nogil``), so that two threads run them at once (one camera each, or half the channels), and is compiled once per machine (``cache``: the machine code is kept next to this
 file, or in numba's user cache directory if that is not writable).
 """
 
@@ -205,4 +209,122 @@ def run_min_max_network(workspace, ops, input_size, strip_step, rows, row_step, 
                 dst[i] = row[i]
 
 
-__all__ = ["AreaResize", "area_taps", "run_min_max_network"]
+@numba.njit(
+    [
+        "void(uint8[:, :, ::1], float32[::1], float32[::1], float32[:, :, ::1])",
+        "void(float32[:, :, ::1], float32[::1], float32[::1], float32[:, :, ::1])",
+    ],
+    nogil=True,
+    cache=True,
+    boundscheck=False,
+)
+def affine_into_padded(masks, scale, shift, padded):
+    """``padded[c, 1:-1, 1:-1] = scale[c] * masks[c] + shift[c]`` (a batch norm of the masks);
+    the one-pixel border of ``padded`` is left as it is (zero: the convolution's padding).
+
+    Args:
+        masks: (C, S, S) float32, or uint8 0/1 (a bool array's bytes).
+        scale, shift: (C,) float32.
+        padded: (C, S + 2, S + 2) float32.
+    """
+    channels, size = masks.shape[0], masks.shape[1]
+    for c in range(channels):
+        for y in range(size):
+            src = masks[c, y]
+            dst = padded[c, y + 1]
+            for x in range(size):
+                dst[x + 1] = np.float32(src[x]) * scale[c] + shift[c]
+
+
+@numba.njit(
+    "void(float32[:, :, ::1], float32[:, :, :, ::1], float32[::1], float32[::1], float32[::1], "
+    "int64, int64, float32[:, ::1], float32[:, :, ::1])",
+    nogil=True,
+    cache=True,
+    boundscheck=False,
+    fastmath={"contract"},
+)
+def conv3x3_relu_pool_affine(padded, weight, bias, scale, shift, lo, hi, rows, out):
+    """Output channels ``lo..hi-1`` of a 3 x 3 convolution, ReLU, 2 x 2 max pooling with stride
+    2, then a per-channel ``scale * x + shift`` (the next layer's batch norm).
+
+    Args:
+        padded: (C, S + 2, S + 2) float32 input with its one-pixel zero border.
+        weight: (O, C, 3, 3) float32 kernels; bias, scale, shift: (O,) float32.
+        lo, hi: the output channels to compute.
+        rows: (2, S) float32 scratch (two convolution rows).
+        out: (O, S / 2, S / 2) float32 result.
+    """
+    channels = padded.shape[0]
+    size = padded.shape[1] - 2
+    for o in range(lo, hi):
+        for yo in range(size // 2):
+            for r in range(2):
+                acc = rows[r]
+                for x in range(size):
+                    acc[x] = bias[o]
+                for c in range(channels):
+                    w = weight[o, c]
+                    r0 = padded[c, 2 * yo + r]
+                    r1 = padded[c, 2 * yo + r + 1]
+                    r2 = padded[c, 2 * yo + r + 2]
+                    for x in range(size):
+                        acc[x] += (
+                            w[0, 0] * r0[x] + w[0, 1] * r0[x + 1] + w[0, 2] * r0[x + 2]
+                            + w[1, 0] * r1[x] + w[1, 1] * r1[x + 1] + w[1, 2] * r1[x + 2]
+                            + w[2, 0] * r2[x] + w[2, 1] * r2[x + 1] + w[2, 2] * r2[x + 2]
+                        )  # fmt: skip
+            dst = out[o, yo]
+            for xo in range(size // 2):
+                v = max(
+                    max(rows[0, 2 * xo], rows[0, 2 * xo + 1]),
+                    max(rows[1, 2 * xo], rows[1, 2 * xo + 1]),
+                )
+                dst[xo] = max(v, np.float32(0.0)) * scale[o] + shift[o]
+
+
+@numba.njit(
+    "void(float32[::1], float32[:, ::1], float32[::1], int64, int64, boolean, float32[::1])",
+    nogil=True,
+    cache=True,
+    boundscheck=False,
+    fastmath={"contract"},
+)
+def sparse_linear(x, weight_t, bias, lo, hi, relu, out):
+    """Outputs ``lo..hi-1`` of a fully connected layer, ``bias + x @ weight_t``, reading only
+    the weight rows of the inputs that are not 0 (then ReLU if ``relu``).
+
+    After a ReLU and max pooling most inputs are exactly 0 (94 % for VGG-s-bn's fc1 on a
+    trained run), and skipping their rows skips most of the layer's memory traffic (fc1's
+    weights are 33 MB). Dense inputs take the same time as a plain product.
+
+    Args:
+        x: (K,) float32 inputs.
+        weight_t: (K, N) float32, the layer's weight transposed (one row per input).
+        bias: (N,) float32.
+        lo, hi: the outputs to compute.
+        relu: apply a ReLU.
+        out: (N,) float32 result (only ``lo..hi-1`` written).
+    """
+    acc = out[lo:hi]  # contiguous slices: the inner loop vectorises
+    acc[:] = bias[lo:hi]
+    n = hi - lo
+    for j in range(x.shape[0]):
+        v = x[j]
+        if v != 0:
+            row = weight_t[j, lo:hi]
+            for i in range(n):
+                acc[i] += v * row[i]
+    if relu:
+        for i in range(n):
+            acc[i] = max(acc[i], np.float32(0.0))
+
+
+__all__ = [
+    "AreaResize",
+    "affine_into_padded",
+    "area_taps",
+    "conv3x3_relu_pool_affine",
+    "run_min_max_network",
+    "sparse_linear",
+]

@@ -594,7 +594,7 @@ class Estimator:
 
     Args:
         mask_fn: ``(images in camera order) -> (C, S, S) bool`` masks.
-        backend: forward pass ``(B, C, S, S) float32 -> (B, D)``.
+        backend: forward pass ``(B, C, S, S) bool or float32 masks -> (B, D)``.
         decode: ``(B, D) outputs -> ((B, K, 3) key points, (B, n, 2) pcc or None)``.
         cameras: camera names in input-channel order.
     """
@@ -651,7 +651,7 @@ class Estimator:
 
     def predict(self, masks: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
         """(C, S, S) masks -> (key points (K, 3), pcc (n, 2) or None)."""
-        outputs = self.backend(np.ascontiguousarray(masks[None], dtype=np.float32))
+        outputs = self.backend(masks[None])
         keypoints, pcc = self.decode(outputs)
         return keypoints[0], None if pcc is None else pcc[0]
 

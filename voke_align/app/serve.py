@@ -16,6 +16,7 @@ import sys
 from pathlib import Path
 
 from voke.cli import CommandError
+from voke.live.backends import BACKENDS
 from voke_align.app.demo import DEMO_FRAMES, DEMO_TRAIN_MINUTES
 
 DEFAULT_RIG = "configs/rigs/sim.yaml"
@@ -72,8 +73,8 @@ def add_serve_arguments(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument(
         "--backend",
-        help="inference back-end of the live view (torch, torch-int8, torchscript, onnx, "
-        "onnx-int8; default: the live config's, voke.config.LiveConfig)",
+        choices=BACKENDS,
+        help="inference back-end of the live view (default: the live config's, compiled)",
     )
     p.add_argument(
         "--demo",

@@ -1,0 +1,86 @@
+"""The compiled layers of the ``compiled`` back-end equal PyTorch's up to float rounding."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from voke.live.backends import CompiledBackend, CompiledFirstBlock, CompiledHead, make_backend
+from voke.live.kernels import sparse_linear
+from voke.nets.vgg_s_bn import VGGsBN
+
+
+@pytest.fixture(scope="module")
+def net() -> VGGsBN:
+    """A VGG-s-bn whose batch norms are not the identity (as after training)."""
+    torch.manual_seed(3)
+    model = VGGsBN(output_size=9)
+    with torch.no_grad():
+        for module in model.modules():
+            if isinstance(module, torch.nn.BatchNorm2d):
+                module.running_mean.uniform_(-0.5, 0.5)
+                module.running_var.uniform_(0.5, 2.0)
+                module.weight.uniform_(0.5, 1.5)
+                module.bias.uniform_(-0.3, 0.3)
+    return model.eval()
+
+
+def _masks(batch: int, seed: int = 0) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    masks = rng.random((batch, 2, 256, 256)) < 0.2
+    masks[:, :, 100:160, 40:220] = True  # a robot-sized blob
+    masks[:, :, 0, :] = True  # the border, where the batch norm meets the zero padding
+    return masks
+
+
+def test_first_block_equals_pytorch_for_bool_and_float_masks(net):
+    masks = _masks(3)
+    first = CompiledFirstBlock(net)
+    with torch.no_grad():
+        modules = list(net.features)[: CompiledFirstBlock.N_MODULES]
+        expected = torch.nn.Sequential(*modules)(torch.from_numpy(masks.astype(np.float32)))
+    for inputs in (masks, masks.astype(np.float32)):
+        out = first(inputs)
+        assert out.shape == (3, 6, 128, 128) and out.dtype == np.float32
+        np.testing.assert_allclose(out, expected.numpy(), rtol=0, atol=2e-5)
+
+
+def test_sparse_linear_skips_zero_inputs_exactly_and_handles_dense_ones():
+    rng = np.random.default_rng(1)
+    weight_t = rng.standard_normal((300, 70)).astype(np.float32)
+    bias = rng.standard_normal(70).astype(np.float32)
+    for density in (0.0, 0.05, 1.0):
+        x = (rng.random(300) * (rng.random(300) < density)).astype(np.float32)
+        out = np.full(70, np.nan, np.float32)
+        sparse_linear(x, weight_t, bias, 0, 70, False, out)
+        np.testing.assert_allclose(out, bias + x @ weight_t, rtol=1e-5, atol=1e-5)
+        relu = np.full(70, np.nan, np.float32)
+        sparse_linear(x, weight_t, bias, 10, 40, True, relu)
+        np.testing.assert_allclose(relu[10:40], np.maximum(out[10:40], 0), rtol=1e-6, atol=1e-6)
+        assert np.isnan(relu[:10]).all() and np.isnan(relu[40:]).all()  # only lo..hi written
+
+
+def test_head_equals_pytorch(net):
+    rng = np.random.default_rng(2)
+    features = np.maximum(rng.standard_normal((4, 8192)), 0).astype(np.float32)
+    features[:2] *= rng.random((2, 8192)) < 0.06  # as sparse as on a trained run
+    with torch.no_grad():
+        expected = net.head(torch.from_numpy(features)).numpy()
+    np.testing.assert_allclose(CompiledHead(net.head)(features), expected, rtol=0, atol=1e-5)
+
+
+def test_compiled_backend_equals_eager_and_other_networks_fall_back_to_onnx(net):
+    masks = _masks(2, seed=5)
+    backend = make_backend("compiled", net, threads=2)
+    assert isinstance(backend, CompiledBackend) and backend.name == "compiled"
+    reference = make_backend("torch", net)(masks)
+    np.testing.assert_allclose(backend(masks), reference, rtol=0, atol=1e-5)
+    from voke.nets import build_net
+
+    other = build_net("resnet18", 9).eval()
+    fallback = make_backend("compiled", other, threads=2)
+    assert not isinstance(fallback, CompiledBackend) and fallback.name == "compiled"
+    np.testing.assert_allclose(
+        fallback(masks), make_backend("torch", other)(masks), rtol=0, atol=1e-4
+    )
