@@ -15,8 +15,9 @@ from voke.cli import main
 from voke.data.dataset import read_dataset, validate_dataset
 
 FIXTURES = Path(__file__).parent / "fixtures" / "mocap"
-ROBOT = str(FIXTURES / "segment-arm.yaml")
-MARKERS = str(FIXTURES / "segment-arm-markers.yaml")
+CONFIGS = Path(__file__).parents[1] / "configs"
+ROBOT = str(CONFIGS / "robots" / "segment-arm.yaml")
+MARKERS = str(CONFIGS / "markers" / "segment-arm.yaml")
 
 
 def test_qualisys_recordings_fit_and_order_by_pressure(shared_data, tmp_path, capsys):
@@ -129,7 +130,7 @@ def test_a_given_offset_leaves_frames_outside_the_recording_out(imported, capsys
         (lambda lines: lines[:16], r"bad\.tsv: line 17: the file ends after 3 of the 12 frames"),
         (
             lambda lines: [line.replace("tip - 4", "tip 4") for line in lines],
-            r"bad\.tsv: marker\(s\) \['tip - 4'\] named in .*segment-arm-markers\.yaml are not in",
+            r"bad\.tsv: marker\(s\) \['tip - 4'\] named in .*markers/segment-arm\.yaml are not in",
         ),
         (
             lambda lines: (

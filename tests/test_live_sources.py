@@ -234,9 +234,13 @@ def test_camera_that_stops_raises_after_timeout(short_videos):
     cam1 = _Paced(OpenCVCameraReader("cam1", str(short_videos["cam1"])), 100)
     source = SyncedSource([cam0, cam1], max_skew_s=0.02, timeout_s=0.3)
     frames = []
-    with source, pytest.raises(CameraTimeoutError, match=r"camera 'cam[01]' \(uvc:.*no frame"):
+    with (
+        source,
+        pytest.raises(CameraTimeoutError, match=r"camera 'cam[01]' \(uvc:.*no frame") as stopped,
+    ):
         while True:
             frames.append(source.read())
+    assert stopped.value.camera in ("cam0", "cam1") and stopped.value.silent_s > 0.3
     assert 1 <= len(frames) <= 12
     assert all(f.skew_s <= 0.02 for f in frames)
     assert [f.seq for f in frames] == list(range(len(frames)))

@@ -18,8 +18,9 @@ from voke.data.rings import MarkerConfig, RingModel, fit_rigid, fit_sections, lo
 from voke.geometry import T_from_xyz_rpy, invert_T, make_T, transform_points
 
 FIXTURES = Path(__file__).parent / "fixtures" / "mocap"
-ROBOT = load_robot(FIXTURES / "segment-arm.yaml")
-MARKERS = load_markers(FIXTURES / "segment-arm-markers.yaml")
+CONFIGS = Path(__file__).parents[1] / "configs"
+ROBOT = load_robot(CONFIGS / "robots" / "segment-arm.yaml")
+MARKERS = load_markers(CONFIGS / "markers" / "segment-arm.yaml")
 #: The generator's ground truth for the qtm-* fixtures.
 T_MOCAP_BASE = T_from_xyz_rpy([0.412, -0.137, 0.288], [0.3, -0.2, 1.1])
 KAPPA = np.concatenate([[0, 0, 0], np.linspace(0.5, 4.0, 9)])
@@ -47,7 +48,7 @@ def test_fit_rigid_recovers_a_transform_with_a_hidden_marker(rotvec, shift, hidd
 
 
 def _fit(rec, markers=MARKERS):
-    model = RingModel.build(rec, markers, "segment-arm-markers.yaml")
+    model = RingModel.build(rec, markers, "markers/segment-arm.yaml")
     return model, fit_sections(model.frames(rec), ROBOT)
 
 

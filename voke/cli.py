@@ -1219,34 +1219,46 @@ SUBCOMMANDS: list[Callable[[argparse._SubParsersAction], None]] = [
 ]
 
 
-def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
-        prog="voke",
-        description=(
-            "VOKE: shape estimation of soft robots from two cameras. Simulate a rig, build and "
-            "check datasets, train and evaluate networks, and run the live pipeline."
-        ),
-    )
+def command_parser(
+    prog: str, description: str, subcommands: Sequence[Callable]
+) -> argparse.ArgumentParser:
+    """The parser of a command with subcommands (``voke``, ``voke-align``): each of
+    ``subcommands`` adds one subparser whose defaults hold its ``handler``."""
+    parser = argparse.ArgumentParser(prog=prog, description=description)
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
-    for add in SUBCOMMANDS:
+    for add in subcommands:
         add(sub)
     return parser
 
 
-def main(argv: Sequence[str] | None = None) -> int:
-    """Entry point of ``voke``; returns the exit status."""
+def run_command(parser: argparse.ArgumentParser, argv: Sequence[str] | None) -> int:
+    """Parse ``argv`` and run the chosen handler; bad input becomes a one-line error and exit
+    status 2, Ctrl-C exit status 130."""
     from voke.config import ConfigError
 
-    parser = build_parser()
     args = parser.parse_args(argv)
     try:
         return args.handler(args)
-    except (CommandError, ConfigError, FileNotFoundError, ValueError) as err:
-        print(f"voke: error: {err}", file=sys.stderr)
+    except (CommandError, ConfigError, FileNotFoundError, FileExistsError, ValueError) as err:
+        print(f"{parser.prog}: error: {err}", file=sys.stderr)
         return EXIT_BAD_INPUT
     except KeyboardInterrupt:
-        print("voke: interrupted", file=sys.stderr)
+        print(f"{parser.prog}: interrupted", file=sys.stderr)
         return 130
+
+
+def build_parser() -> argparse.ArgumentParser:
+    return command_parser(
+        "voke",
+        "VOKE: shape estimation of soft robots from two cameras. Simulate a rig, build and "
+        "check datasets, train and evaluate networks, and run the live pipeline.",
+        SUBCOMMANDS,
+    )
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of ``voke``; returns the exit status."""
+    return run_command(build_parser(), argv)
 
 
 if __name__ == "__main__":

@@ -20,7 +20,7 @@ import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
-from voke.cli import CommandError
+from voke.cli import CommandError, command_parser, run_command
 
 EXIT_OK, EXIT_PROBLEMS, EXIT_BAD_INPUT = 0, 1, 2
 
@@ -770,34 +770,17 @@ SUBCOMMANDS: list[Callable[[argparse._SubParsersAction], None]] = [
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
-        prog="voke-align",
-        description=(
-            "Camera realignment for VOKE rigs: detect AprilTags, print the tag board, calibrate "
-            "intrinsics, save every camera's pose as a reference and guide the cameras back to "
-            "it."
-        ),
+    return command_parser(
+        "voke-align",
+        "Camera realignment for VOKE rigs: detect AprilTags, print the tag board, calibrate "
+        "intrinsics, save every camera's pose as a reference and guide the cameras back to it.",
+        SUBCOMMANDS,
     )
-    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
-    for add in SUBCOMMANDS:
-        add(sub)
-    return parser
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``voke-align``; returns the exit status."""
-    from voke.config import ConfigError
-
-    parser = build_parser()
-    args = parser.parse_args(argv)
-    try:
-        return args.handler(args)
-    except (CommandError, ConfigError, FileNotFoundError, FileExistsError, ValueError) as err:
-        print(f"voke-align: error: {err}", file=sys.stderr)
-        return EXIT_BAD_INPUT
-    except KeyboardInterrupt:
-        print("voke-align: interrupted", file=sys.stderr)
-        return 130
+    return run_command(build_parser(), argv)
 
 
 if __name__ == "__main__":

@@ -60,7 +60,17 @@ class SourceError(RuntimeError):
 
 
 class CameraTimeoutError(SourceError):
-    """A camera delivered no frame within the timeout."""
+    """A camera delivered no frame within the timeout.
+
+    Attributes:
+        camera: the camera's name.
+        silent_s: how long it has delivered nothing, seconds.
+    """
+
+    def __init__(self, message: str, camera: str, silent_s: float) -> None:
+        super().__init__(message)
+        self.camera = camera
+        self.silent_s = silent_s
 
 
 class PairingError(SourceError):
@@ -711,7 +721,9 @@ class SyncedSource(SourceBase):
                                 f"camera {reader.name!r} ({reader.description}) delivered no "
                                 f"frame for {silent[reader.name]:.1f} s (timeout "
                                 f"{self.timeout_s:g} s); check its cable, or set reconnect to "
-                                f"reopen it"
+                                f"reopen it",
+                                camera=reader.name,
+                                silent_s=silent[reader.name],
                             )
                 unpaired_s = now - self._last_pair
                 if unpaired_s > self.timeout_s and max(silent.values()) < self.timeout_s:
