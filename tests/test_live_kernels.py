@@ -6,7 +6,14 @@ import numpy as np
 import pytest
 import torch
 
-from voke.live.backends import CompiledBackend, CompiledFirstBlock, CompiledHead, make_backend
+from voke.live.backends import (
+    CompiledBackend,
+    CompiledFirstBlock,
+    CompiledHead,
+    OnnxBackend,
+    make_backend,
+    onnx_bytes,
+)
 from voke.live.kernels import sparse_linear
 from voke.nets.vgg_s_bn import VGGsBN
 
@@ -61,13 +68,25 @@ def test_sparse_linear_skips_zero_inputs_exactly_and_handles_dense_ones():
         assert np.isnan(relu[:10]).all() and np.isnan(relu[40:]).all()  # only lo..hi written
 
 
-def test_head_equals_pytorch(net):
+def test_head_equals_pytorch_sparse_or_dense(net):
     rng = np.random.default_rng(2)
-    features = np.maximum(rng.standard_normal((4, 8192)), 0).astype(np.float32)
-    features[:2] *= rng.random((2, 8192)) < 0.06  # as sparse as on a trained run
-    with torch.no_grad():
-        expected = net.head(torch.from_numpy(features)).numpy()
-    np.testing.assert_allclose(CompiledHead(net.head)(features), expected, rtol=0, atol=1e-5)
+    features = np.maximum(rng.standard_normal((4, 8192)), 0).astype(np.float32)  # half are 0
+    sparse = features * (rng.random((4, 8192)) < 0.1)  # as sparse as on a trained run
+    dense_calls = []
+
+    def dense(x: np.ndarray) -> np.ndarray:
+        dense_calls.append(len(x))
+        return OnnxBackend(onnx_bytes(net.head, (1, 8192)))(x)
+
+    head = CompiledHead(net.head, dense, max_density=0.3)
+    for inputs, calls in ((sparse, []), (features, [4])):
+        with torch.no_grad():
+            expected = net.head(torch.from_numpy(inputs)).numpy()
+        np.testing.assert_allclose(head(inputs), expected, rtol=0, atol=1e-5)
+        assert dense_calls == calls  # the sparse kernel for sparse inputs, else ONNX Runtime
+    np.testing.assert_allclose(
+        CompiledHead(net.head)(features), head(features), rtol=0, atol=1e-5
+    )  # the sparse kernel is right for dense inputs too
 
 
 def test_compiled_backend_equals_eager_and_other_networks_fall_back_to_onnx(net):

@@ -269,14 +269,24 @@ class CompiledFirstBlock:
 class CompiledHead:
     """VGG-s-bn's head (fc1, ReLU, dropout, fc2) at inference, with
     :func:`voke.live.kernels.sparse_linear`: fc1 reads only the weight rows of its non-zero
-    inputs (after the last ReLU and pooling most are 0: 94 % on a trained run), so it reads
-    about 2 MB of its 33 MB of weights. Equal to PyTorch's up to float rounding.
+    inputs. After the last ReLU and pooling most are 0 on a trained run (94 % on the accuracy
+    benchmark's), so fc1 reads about 2 MB of its 33 MB of weights, in one thread. Denser inputs
+    (an untrained or barely trained network: half of them non-zero) go to ``dense``, which
+    reads all weights with every core. Equal to PyTorch's up to float rounding.
 
     Args:
         head: ``VGGsBN.head`` (Flatten, Linear, ReLU, Dropout, Linear).
+        dense: the head for dense inputs, ``(B, K) -> (B, D)``, or None to use the sparse
+            kernel always.
+        max_density: the share of non-zero inputs up to which the sparse kernel is used.
     """
 
-    def __init__(self, head) -> None:
+    def __init__(
+        self,
+        head,
+        dense: Callable[[np.ndarray], np.ndarray] | None = None,
+        max_density: float = 0.3,
+    ) -> None:
         import torch
 
         linears = [m for m in head if isinstance(m, torch.nn.Linear)]
@@ -287,12 +297,18 @@ class CompiledHead:
                 (np.ascontiguousarray(m.weight.float().numpy().T), m.bias.float().numpy().copy())
                 for m in linears
             ]
+        self.dense = dense
+        self.max_density = max_density
 
     def __call__(self, features: np.ndarray) -> np.ndarray:
         """(B, K) float32 features -> (B, D) float32 outputs."""
         from voke.live.kernels import sparse_linear
 
         features = np.ascontiguousarray(features, dtype=np.float32)
+        if self.dense is not None and (
+            np.count_nonzero(features) > self.max_density * features.size
+        ):
+            return self.dense(features)
         (w1, b1), (w2, b2) = self.layers
         hidden = np.empty((len(features), w1.shape[1]), np.float32)
         out = np.empty((len(features), w2.shape[1]), np.float32)
@@ -305,8 +321,8 @@ class CompiledHead:
 class CompiledBackend:
     """VGG-s-bn with compiled kernels where ONNX Runtime is slow, and ONNX Runtime between:
     :class:`CompiledFirstBlock` (2 -> 6 channels at full size), ONNX Runtime for convolution
-    blocks 2-5 (:func:`onnx_middle_of_vgg`), and :class:`CompiledHead` (sparse fc1). The
-    outputs equal the eager model's up to float rounding.
+    blocks 2-5 (:func:`onnx_middle_of_vgg`), and :class:`CompiledHead` (sparse fc1; ONNX
+    Runtime for dense inputs). The outputs equal the eager model's up to float rounding.
 
     Args:
         net: a :class:`voke.nets.vgg_s_bn.VGGsBN` (eval mode).
@@ -319,7 +335,9 @@ class CompiledBackend:
     def __init__(self, net, input_shape: Sequence[int], threads: int | None = None) -> None:
         self.first = CompiledFirstBlock(net)
         self.middle = OnnxBackend(onnx_middle_of_vgg(net, input_shape), threads)
-        self.head = CompiledHead(net.head)
+        features = int(np.prod(net.head[1].weight.shape[1:]))
+        dense = OnnxBackend(onnx_bytes(net.head, (1, features)), threads)
+        self.head = CompiledHead(net.head, dense)
 
     def __call__(self, masks: np.ndarray) -> np.ndarray:
         """(B, C, S, S) bool or float32 masks -> (B, D) float32."""
