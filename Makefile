@@ -45,8 +45,11 @@ demo: setup
 test: setup
 	$(BIN)/python -m pytest $(PYTEST_ARGS)
 
+# The speed benchmark times the accuracy benchmark's trained run when there is one (a trained
+# network's sparse fc1 inputs make the default back-end faster than an untrained one's).
+BENCH_RUN := $(wildcard .cache/bench-accuracy/run/best.pt)
 bench: setup
-	$(BIN)/voke bench
+	$(BIN)/voke bench $(if $(BENCH_RUN),--run .cache/bench-accuracy/run)
 
 bench-accuracy: setup
 	$(BIN)/voke bench-accuracy

@@ -1164,7 +1164,11 @@ def _add_bench(sub: argparse._SubParsersAction) -> None:
             "Frames are rendered by the simulated rig unless --dataset is given."
         ),
     )
-    p.add_argument("--run", help="trained run (default: an untrained VGG-s-bn, same speed)")
+    p.add_argument(
+        "--run",
+        help="trained run (default: an untrained VGG-s-bn; a trained one is faster with the "
+        "compiled back-end, whose fc1 skips the weights of zero inputs)",
+    )
     p.add_argument("--dataset", help="take the frames from this dataset instead of rendering")
     p.add_argument(
         "--robot",
