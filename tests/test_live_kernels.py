@@ -103,3 +103,16 @@ def test_compiled_backend_equals_eager_and_other_networks_fall_back_to_onnx(net)
     np.testing.assert_allclose(
         fallback(masks), make_backend("torch", other)(masks), rtol=0, atol=1e-4
     )
+
+
+def test_compiled_backend_is_safe_to_share_between_threads(net):
+    from concurrent.futures import ThreadPoolExecutor
+
+    backend = make_backend("compiled", net, threads=1)
+    inputs = [_masks(1, seed=s) for s in range(6)]
+    expected = [backend(m) for m in inputs]
+    with ThreadPoolExecutor(3) as pool:
+        for _ in range(3):
+            results = list(pool.map(backend, inputs))
+            for got, want in zip(results, expected):
+                np.testing.assert_array_equal(got, want)

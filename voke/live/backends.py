@@ -31,6 +31,7 @@ import copy
 import io
 import os
 import tempfile
+import threading
 import warnings
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -239,6 +240,7 @@ class CompiledFirstBlock:
             self.bias = np.ascontiguousarray(conv.bias.float().numpy())
         self.channels = self.weight.shape[0]
         self._scratch: dict[tuple[int, int], tuple[np.ndarray, np.ndarray]] = {}
+        self._lock = threading.Lock()  # the scratch buffers serve one call at a time
 
     def _buffers(self, channels: int, size: int) -> tuple[np.ndarray, np.ndarray]:
         key = (channels, size)
@@ -257,12 +259,13 @@ class CompiledFirstBlock:
         else:
             masks = np.ascontiguousarray(masks, dtype=np.float32)
         batch, channels, size = masks.shape[0], masks.shape[1], masks.shape[2]
-        padded, rows = self._buffers(channels, size)
         out = np.empty((batch, self.channels, size // 2, size // 2), np.float32)
-        args = (self.weight, self.bias, self.out_scale, self.out_shift, 0, self.channels, rows)
-        for b in range(batch):
-            affine_into_padded(masks[b], self.in_scale, self.in_shift, padded)
-            conv3x3_relu_pool_affine(padded, *args, out[b])
+        with self._lock:
+            padded, rows = self._buffers(channels, size)
+            args = (self.weight, self.bias, self.out_scale, self.out_shift, 0, self.channels, rows)
+            for b in range(batch):
+                affine_into_padded(masks[b], self.in_scale, self.in_shift, padded)
+                conv3x3_relu_pool_affine(padded, *args, out[b])
         return out
 
 
