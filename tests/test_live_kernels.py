@@ -60,12 +60,11 @@ def test_sparse_linear_skips_zero_inputs_exactly_and_handles_dense_ones():
     for density in (0.0, 0.05, 1.0):
         x = (rng.random(300) * (rng.random(300) < density)).astype(np.float32)
         out = np.full(70, np.nan, np.float32)
-        sparse_linear(x, weight_t, bias, 0, 70, False, out)
+        sparse_linear(x, weight_t, bias, False, out)
         np.testing.assert_allclose(out, bias + x @ weight_t, rtol=1e-5, atol=1e-5)
         relu = np.full(70, np.nan, np.float32)
-        sparse_linear(x, weight_t, bias, 10, 40, True, relu)
-        np.testing.assert_allclose(relu[10:40], np.maximum(out[10:40], 0), rtol=1e-6, atol=1e-6)
-        assert np.isnan(relu[:10]).all() and np.isnan(relu[40:]).all()  # only lo..hi written
+        sparse_linear(x, weight_t, bias, True, relu)
+        np.testing.assert_allclose(relu, np.maximum(out, 0), rtol=1e-6, atol=1e-6)
 
 
 def test_head_equals_pytorch_sparse_or_dense(net):

@@ -262,7 +262,7 @@ class CompiledFirstBlock:
         out = np.empty((batch, self.channels, size // 2, size // 2), np.float32)
         with self._lock:
             padded, rows = self._buffers(channels, size)
-            args = (self.weight, self.bias, self.out_scale, self.out_shift, 0, self.channels, rows)
+            args = (self.weight, self.bias, self.out_scale, self.out_shift, rows)
             for b in range(batch):
                 affine_into_padded(masks[b], self.in_scale, self.in_shift, padded)
                 conv3x3_relu_pool_affine(padded, *args, out[b])
@@ -316,8 +316,8 @@ class CompiledHead:
         hidden = np.empty((len(features), w1.shape[1]), np.float32)
         out = np.empty((len(features), w2.shape[1]), np.float32)
         for b, x in enumerate(features):
-            sparse_linear(x, w1, b1, 0, w1.shape[1], True, hidden[b])
-            sparse_linear(hidden[b], w2, b2, 0, w2.shape[1], False, out[b])
+            sparse_linear(x, w1, b1, True, hidden[b])
+            sparse_linear(hidden[b], w2, b2, False, out[b])
         return out
 
 

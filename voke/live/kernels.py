@@ -2,24 +2,25 @@
 
 * :class:`AreaResize`: ``cv2.resize(..., interpolation=cv2.INTER_AREA)`` of a uint8 image for a
   non-integer shrink factor (the 480 px crop of a 640 x 480 camera to 256 px). OpenCV runs a
-  scattered horizontal pass per source row and output row (0.46 ms alone, 0.9 ms beside a
-  second camera); here each pass runs over contiguous memory (the source is transposed first,
-  the intermediate back), 0.15 ms. The arithmetic is OpenCV's, in its order, in float32: the
-  horizontal taps summed from 0, the vertical ones started with a product, then rounded half
-  to even and saturated. A tap of weight 0 pads every output to the same number of taps (adding
-  an exact 0 changes no float).
-* :func:`affine_into_padded` and :func:`conv3x3_relu_pool_affine`: a convolution block of few channels (VGG-s-bn's first: 2 -> 6
-  channels at 256 x 256, where ONNX Runtime's im2col and separate pooling take 0.7 ms), fused
-  with its ReLU, pooling and the next batch norm; equal to PyTorch's up to float rounding.
-* :func:`sparse_linear`: a fully connected layer that reads only the weight rows of non-zero
-  inputs (VGG-s-bn's fc1 after ReLU and pooling).
+  scattered horizontal pass per source row and output row (0.8-0.9 ms); here each pass runs
+  over contiguous memory (the source is transposed first, the intermediate back), 0.2 ms. The
+  arithmetic is OpenCV's, in its order, in float32: the horizontal taps summed from 0, the
+  vertical ones started with a product, then rounded half to even and saturated. A tap of
+  weight 0 pads every output to the same number of taps (adding an exact 0 changes no float).
 * :func:`run_min_max_network`: runs a network of whole-image ``min``/``max`` operations on
   shifted signals (the 7 x 7 median of :mod:`voke.live.fast_preprocess`) strip by strip, so
   the working set stays in the core's cache and no Python runs between operations.
+* :func:`affine_into_padded` and :func:`conv3x3_relu_pool_affine`: a convolution block of few
+  channels (VGG-s-bn's first: 2 -> 6 channels at 256 x 256, where ONNX Runtime's im2col and
+  separate pooling take 0.7 ms), fused with its ReLU, pooling and the next batch norm; equal to
+  PyTorch's up to float rounding.
+* :func:`sparse_linear`: a fully connected layer that reads only the weight rows of non-zero
+  inputs (VGG-s-bn's fc1 after ReLU and pooling).
 
 The mask kernels equal their OpenCV counterparts bit for bit. Every kernel releases the GIL
-(``nogil``), so that two threads run them at once (one camera each, or half the channels), and is compiled once per machine (``cache``: the machine code is kept next to this
-file, or in numba's user cache directory if that is not writable).
+(``nogil``), so that the two cameras' masks are made in parallel threads, and is compiled once
+per machine (``cache``: the machine code is kept next to this file, or in numba's user cache
+directory if that is not writable).
 """
 
 from __future__ import annotations
@@ -81,7 +82,7 @@ def area_taps(src_size: int, dst_size: int) -> tuple[np.ndarray, np.ndarray]:
     boundscheck=False,
 )
 def _resize_area_transposed(source_t, index, weight, across_t, across, out):
-    """The two passes of :func:`resize_area` on the transposed source.
+    """The two passes of :class:`AreaResize` on the transposed source.
 
     Args:
         source_t: (S, S) uint8, the source transposed (row x = source column x).
@@ -238,26 +239,25 @@ def affine_into_padded(masks, scale, shift, padded):
 
 @numba.njit(
     "void(float32[:, :, ::1], float32[:, :, :, ::1], float32[::1], float32[::1], float32[::1], "
-    "int64, int64, float32[:, ::1], float32[:, :, ::1])",
+    "float32[:, ::1], float32[:, :, ::1])",
     nogil=True,
     cache=True,
     boundscheck=False,
     fastmath={"contract"},
 )
-def conv3x3_relu_pool_affine(padded, weight, bias, scale, shift, lo, hi, rows, out):
-    """Output channels ``lo..hi-1`` of a 3 x 3 convolution, ReLU, 2 x 2 max pooling with stride
-    2, then a per-channel ``scale * x + shift`` (the next layer's batch norm).
+def conv3x3_relu_pool_affine(padded, weight, bias, scale, shift, rows, out):
+    """A 3 x 3 convolution, ReLU, 2 x 2 max pooling with stride 2, then a per-channel
+    ``scale * x + shift`` (the next layer's batch norm).
 
     Args:
         padded: (C, S + 2, S + 2) float32 input with its one-pixel zero border.
         weight: (O, C, 3, 3) float32 kernels; bias, scale, shift: (O,) float32.
-        lo, hi: the output channels to compute.
         rows: (2, S) float32 scratch (two convolution rows).
         out: (O, S / 2, S / 2) float32 result.
     """
     channels = padded.shape[0]
     size = padded.shape[1] - 2
-    for o in range(lo, hi):
+    for o in range(weight.shape[0]):
         for yo in range(size // 2):
             for r in range(2):
                 acc = rows[r]
@@ -284,15 +284,15 @@ def conv3x3_relu_pool_affine(padded, weight, bias, scale, shift, lo, hi, rows, o
 
 
 @numba.njit(
-    "void(float32[::1], float32[:, ::1], float32[::1], int64, int64, boolean, float32[::1])",
+    "void(float32[::1], float32[:, ::1], float32[::1], boolean, float32[::1])",
     nogil=True,
     cache=True,
     boundscheck=False,
     fastmath={"contract"},
 )
-def sparse_linear(x, weight_t, bias, lo, hi, relu, out):
-    """Outputs ``lo..hi-1`` of a fully connected layer, ``bias + x @ weight_t``, reading only
-    the weight rows of the inputs that are not 0 (then ReLU if ``relu``).
+def sparse_linear(x, weight_t, bias, relu, out):
+    """A fully connected layer, ``out = bias + x @ weight_t``, reading only the weight rows of
+    the inputs that are not 0 (then ReLU if ``relu``).
 
     After a ReLU and max pooling most inputs are exactly 0 (94 % for VGG-s-bn's fc1 on a
     trained run), and skipping their rows skips most of the layer's memory traffic (fc1's
@@ -302,22 +302,20 @@ def sparse_linear(x, weight_t, bias, lo, hi, relu, out):
         x: (K,) float32 inputs.
         weight_t: (K, N) float32, the layer's weight transposed (one row per input).
         bias: (N,) float32.
-        lo, hi: the outputs to compute.
         relu: apply a ReLU.
-        out: (N,) float32 result (only ``lo..hi-1`` written).
+        out: (N,) float32 result.
     """
-    acc = out[lo:hi]  # contiguous slices: the inner loop vectorises
-    acc[:] = bias[lo:hi]
-    n = hi - lo
+    out[:] = bias
+    n = out.shape[0]
     for j in range(x.shape[0]):
         v = x[j]
         if v != 0:
-            row = weight_t[j, lo:hi]
+            row = weight_t[j]  # a contiguous row: the inner loop vectorises
             for i in range(n):
-                acc[i] += v * row[i]
+                out[i] += v * row[i]
     if relu:
         for i in range(n):
-            acc[i] = max(acc[i], np.float32(0.0))
+            out[i] = max(out[i], np.float32(0.0))
 
 
 __all__ = [
