@@ -42,10 +42,14 @@ def test_bench_json(capsys):
     ):
         assert set(figure) >= {"median", "p90"} and 0 < figure["median"] <= figure["p90"]
     assert isinstance(result["meets_target"], bool) and result["target_ms"] == 5.0
+    assert result["backend"] == "compiled"  # the live default
+    # An untrained network's fc1 inputs: ReLU and pooling zero a part, far from all.
+    assert 0.05 < result["fc1_input_nonzero"] < 0.95
     vgg = result["archs"]["vgg_s_bn"]
     assert vgg["params_m"] == pytest.approx(8.30, abs=0.01) and vgg["forward_per_s"] > 0
     text = format_bench(result)
     assert machine["cpu"] in text and "end to end" in text and "VGG-s-bn" in text
+    assert "non-zero fc1 inputs" in text
 
 
 def test_bench_accuracy_against_fp32(tmp_path_factory, sim_dataset):

@@ -348,7 +348,13 @@ def run_bench(
     Every figure is timed in ``rounds`` interleaved rounds (each of ``repeats / rounds`` calls;
     the slow reference path gets a fifth of that), so that background load affects them alike.
     """
-    from voke.live.backends import BACKENDS, TorchBackend, make_backend, set_threads
+    from voke.live.backends import (
+        BACKENDS,
+        CompiledBackend,
+        TorchBackend,
+        make_backend,
+        set_threads,
+    )
     from voke.live.fast_preprocess import FastMasker, PairMasker
     from voke.live.pipeline import Estimator
     from voke.preprocess import preprocess_image
@@ -404,6 +410,12 @@ def run_bench(
         n[len("step:") :]: t for n, t in timed.items() if n.startswith("step:")
     }
     result.update({n: t for n, t in timed.items() if ":" not in n})
+    compiled = next((f for f in forwards.values() if isinstance(f, CompiledBackend)), None)
+    if compiled is not None:  # what the compiled head's speed depends on
+        features = [compiled.middle(compiled.first(m)) for m in masks]
+        result["fc1_input_nonzero"] = float(
+            np.mean([np.count_nonzero(f) / f.size for f in features])
+        )
     result["target_ms"] = TARGET_END_TO_END_MS
     result["meets_target"] = result["end_to_end_ms"]["median"] <= TARGET_END_TO_END_MS
     if archs:
@@ -419,6 +431,8 @@ def run_bench(
 
 def format_bench(result: dict) -> str:
     """The human-readable report."""
+    from voke.live.backends import CompiledHead
+
     m = result["machine"]
 
     def q(t: dict) -> str:
@@ -440,6 +454,11 @@ def format_bench(result: dict) -> str:
     for name, t in result["forward_ms"].items():
         lines.append(f"forward {name:<12}                      {q(t)}")
     lines.append(f"decode to key points                      {q(result['decode_ms'])}")
+    if "fc1_input_nonzero" in result:
+        lines.append(
+            f"non-zero fc1 inputs: {result['fc1_input_nonzero']:.0%} (compiled: up to "
+            f"{CompiledHead.MAX_DENSITY:.0%} fc1 reads only their weights, else all of them)"
+        )
     lines += [
         "",
         f"end to end, two {w}x{h} frames -> key points ({result['backend']}): "

@@ -284,11 +284,15 @@ class CompiledHead:
         max_density: the share of non-zero inputs up to which the sparse kernel is used.
     """
 
+    #: The default ``max_density``: the sparse kernel in one thread reads a share d of the
+    #: weights, ONNX Runtime reads all of them with two cores (break-even near d = 0.5).
+    MAX_DENSITY = 0.3
+
     def __init__(
         self,
         head,
         dense: Callable[[np.ndarray], np.ndarray] | None = None,
-        max_density: float = 0.3,
+        max_density: float = MAX_DENSITY,
     ) -> None:
         import torch
 
