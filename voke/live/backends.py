@@ -342,8 +342,7 @@ class CompiledBackend:
     def __init__(self, net, input_shape: Sequence[int], threads: int | None = None) -> None:
         self.first = CompiledFirstBlock(net)
         self.middle = OnnxBackend(onnx_middle_of_vgg(net, input_shape), threads)
-        features = int(np.prod(net.head[1].weight.shape[1:]))
-        dense = OnnxBackend(onnx_bytes(net.head, (1, features)), threads)
+        dense = OnnxBackend(onnx_bytes(net.head, (1, net.head[1].in_features)), threads)
         self.head = CompiledHead(net.head, dense)
 
     def __call__(self, masks: np.ndarray) -> np.ndarray:

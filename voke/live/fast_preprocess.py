@@ -225,8 +225,8 @@ class Median7:
         self._ops = np.array(ops, np.int64)
         self._workspace = np.zeros(input_size + n_slots * buffer_size, np.uint8)
         self._padded = self._workspace[:input_size].reshape(input_rows, row_step)
-        self._args = (input_size, rows * row_step, rows, row_step)
-        self._result_offset = input_size + slot_of[output[0]] * buffer_size
+        result = input_size + slot_of[output[0]] * buffer_size
+        self._args = (input_size, rows * row_step, rows, row_step, result)
 
     def __call__(self, image: np.ndarray) -> np.ndarray:
         """(H, W) uint8 -> new (H, W) uint8, the median-filtered image."""
@@ -240,7 +240,7 @@ class Median7:
             image, r, r, r, r, cv2.BORDER_REPLICATE, dst=self._padded[: self.height + 2 * r]
         )
         out = np.empty((self.height, self.width), np.uint8)
-        run_min_max_network(self._workspace, self._ops, *self._args, self._result_offset, out)
+        run_min_max_network(self._workspace, self._ops, *self._args, out)
         return out
 
 

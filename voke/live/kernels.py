@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import math
 
+import cv2
 import numba
 import numpy as np
 
@@ -142,8 +143,6 @@ class AreaResize:
 
     def __call__(self, square: np.ndarray) -> np.ndarray:
         """(S, S) uint8 -> new (D, D) uint8."""
-        import cv2
-
         if square.shape != (self.src_size, self.src_size) or square.dtype != np.uint8:
             raise ValueError(
                 f"expected a ({self.src_size}, {self.src_size}) uint8 image, got {square.shape} "
