@@ -22,7 +22,7 @@ import json
 import math
 import os
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -291,6 +291,7 @@ def train(
     resume: bool = False,
     cache_dir: str | os.PathLike | None = None,
     progress: bool = True,
+    on_epoch: Callable[[dict], None] | None = None,
 ) -> TrainResult:
     """Train a network on a dataset and write the run folder (see :mod:`voke.training.run`).
 
@@ -303,6 +304,8 @@ def train(
         resume: continue the run in ``out`` from its last finished epoch.
         cache_dir: where masks are cached (default ``DATASET/.cache``).
         progress: show progress bars (rank 0 only).
+        on_epoch: called on rank 0 after each finished epoch with its metrics row (the keys
+            of :data:`METRIC_COLUMNS`, plus ``max_epochs``), e.g. to report progress in a UI.
 
     Returns:
         What was done; the weights are in ``out/best.pt`` and ``out/last.pt``.
@@ -444,6 +447,8 @@ def train(
                 atomic_torch_save({"model": net.state_dict(), "epoch": epoch}, out / "best.pt")
             _write_checkpoint(out, net, optimizer, scheduler, state, history, row["elapsed_s"])
             _write_metrics(out / "metrics.csv", history)
+            if on_epoch is not None:
+                on_epoch({**row, "max_epochs": cfg.max_epochs})
         _barrier(d)
         patience = cfg.early_stopping_patience
         if patience and state["bad_epochs"] >= patience:
