@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -22,11 +23,18 @@ def write_sim_dataset(
     rate_hz: float = 30.0,
     options: SimOptions | None = None,
     progress: bool = True,
+    on_frame: Callable[[int, int], None] | None = None,
 ) -> Path:
     """Render ``n_frames`` frame pairs of the robot's simulated motion into a new dataset.
 
     Frames are taken at ``rate_hz`` from t = 0; key points and per-section PCC parameters
     (kappa, phi) are the simulator's exact ground truth.
+
+    Args:
+        progress: show a progress bar.
+        on_frame: called as ``on_frame(frames_written, n_frames)`` after each frame pair is
+            written (e.g. to report progress in a UI); an exception it raises stops the
+            rendering, leaving every finished frame readable.
 
     Returns:
         The dataset folder.
@@ -55,4 +63,6 @@ def write_sim_dataset(
             t = i / rate_hz
             frame = sim.render(t)
             writer.add(frame.images, t, frame.keypoints, np.column_stack([frame.kappa, frame.phi]))
+            if on_frame is not None:
+                on_frame(i + 1, n_frames)
     return Path(out)
