@@ -1,4 +1,4 @@
-"""The live view: estimated key points in 3D, camera images with masks, rates, tip plot, drift.
+"""The live view: estimated key points in 3D, camera images with masks, rates, tip plots, drift.
 
 :class:`LivePanel` holds the live view's GUI elements; :class:`ViserViewSink` is the live
 pipeline's sink (:class:`voke.live.pipeline.Pipeline` calls ``send(estimate)`` from its own sink
@@ -107,6 +107,17 @@ class LivePanel:
                 title="Tip position",
                 scales={"x": {"time": False}},
                 aspect=2.0,
+            )
+            self.error_plot = gui.add_uplot(
+                data=(empty, empty),
+                series=(
+                    {"label": "t (s)"},
+                    {"label": "tip error (mm)", "stroke": "#9467bd"},
+                ),
+                title="Tip error against the ground truth",
+                scales={"x": {"time": False}},
+                aspect=2.0,
+                visible=False,  # shown once the source delivers ground truth
             )
             self.images = {
                 name: gui.add_image(
@@ -224,7 +235,11 @@ class ViserViewSink:
         self.panel.tip_plot.data = (t - t[-1], tips[:, 0], tips[:, 1], tips[:, 2])
         truth = np.array([r[2] for r in rows]) * 1000
         errors = np.linalg.norm(tips - truth, axis=1)
-        errors = errors[np.isfinite(errors)]
+        known = np.isfinite(errors)
+        if known.sum() >= 2:
+            self.panel.error_plot.data = (t[known] - t[-1], errors[known])
+            self.panel.error_plot.visible = True
+        errors = errors[known]
         text = (
             f"Tip error against the ground truth: mean {errors.mean():.1f} mm, max "
             f"{errors.max():.1f} mm over the last {t[-1] - t[0]:.0f} s."
