@@ -215,19 +215,31 @@ def _state(path: Path) -> dict:
     return torch.load(path, weights_only=True)
 
 
+#: The CPU recipe's parts: warm-up and cosine schedule, weight average, metric loss, bf16.
+CPU_RECIPE = {
+    "lr_schedule": "cosine",
+    "warmup_epochs": 0.5,
+    "ema_epochs": 0.5,
+    "loss": "keypoint_mm",
+    "precision": "bf16",
+    "dropout": 0.0,
+}
+
+
+@pytest.mark.parametrize("recipe", [{}, CPU_RECIPE], ids=["paper", "cpu-recipe"])
 def test_resume_after_interruption_gives_the_same_weights(
-    sim_dataset, tmp_path_factory, monkeypatch
+    sim_dataset, tmp_path_factory, monkeypatch, recipe
 ):
-    cfg = dataclasses.replace(TINY, max_epochs=2, lr_halve_every_epochs=1)
+    cfg = dataclasses.replace(TINY, max_epochs=2, lr_halve_every_epochs=1, **recipe)
     cache = mask_cache_dir(tmp_path_factory)
     base = tmp_path_factory.mktemp("resume")
     train(sim_dataset, cfg, base / "straight", cache_dir=cache, progress=False)
 
     real_write = loop_module._write_checkpoint
 
-    def interrupt_after_epoch_1(out, net, optimizer, scheduler, state, history, elapsed_s):
-        real_write(out, net, optimizer, scheduler, state, history, elapsed_s)
-        if state["epoch"] == 1:
+    def interrupt_after_epoch_1(*args, **kwargs):
+        real_write(*args, **kwargs)
+        if kwargs["state"]["epoch"] == 1:
             raise KeyboardInterrupt
 
     monkeypatch.setattr(loop_module, "_write_checkpoint", interrupt_after_epoch_1)
@@ -249,7 +261,18 @@ def test_resume_after_interruption_gives_the_same_weights(
     for key in a["model"]:
         assert torch.equal(a["model"][key], b["model"][key]), key
     assert [r["train_loss"] for r in a["history"]] == [r["train_loss"] for r in b["history"]]
-    assert [r["lr"] for r in b["history"]] == [1e-3, 5e-4]  # the scheduler state came back
+    if not recipe:
+        assert [r["lr"] for r in b["history"]] == [1e-3, 5e-4]  # the scheduler state came back
+    else:  # the weight average came back, and best.pt holds it
+        assert a["average"]["n_averaged"] == b["average"]["n_averaged"] > 0
+        for key, value in a["average"].items():
+            assert torch.equal(value, b["average"][key]), key
+        best = _state(base / "interrupted" / "best.pt")["model"]
+        averaged = {k.removeprefix("module."): v for k, v in b["average"].items()}
+        assert any(not torch.equal(best[k], b["model"][k]) for k in best)
+        assert all(torch.equal(best[k], averaged[k]) for k in best) or (
+            _state(base / "interrupted" / "best.pt")["epoch"] == 1
+        )
     assert (base / "straight" / "metrics.csv").read_text().count("\n") == 3
 
 

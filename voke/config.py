@@ -348,19 +348,32 @@ class TrainConfig:
         target: regress ``keypoints`` (3 per key point) or ``pcc`` (wrap-free kx, ky per
             section).
         optimizer: ``adamw``.
-        lr: initial learning rate.
-        lr_halve_every_epochs: the learning rate halves every this many epochs.
+        lr: initial (peak, with warm-up) learning rate.
+        lr_schedule: ``step`` (halve every ``lr_halve_every_epochs``, the paper's) or
+            ``cosine`` (linear warm-up over ``warmup_epochs``, then a cosine decay to zero at
+            the end of ``max_epochs``).
+        lr_halve_every_epochs: the ``step`` schedule halves the learning rate this often.
+        warmup_epochs: the ``cosine`` schedule's warm-up, epochs (fractions allowed).
         weight_decay: AdamW weight decay.
-        loss: ``l1`` (mean absolute error) or ``mse`` on the standardised targets.
+        loss: ``l1`` (mean absolute error) or ``mse`` on the standardised targets, or
+            ``keypoint_mm`` (mean Euclidean key point error in mm; ``keypoints`` target only).
         batch_size: frames per optimisation step (all processes together under DDP).
         dropout: dropout probability of the network's head.
-        max_epochs: most epochs.
+        ema_epochs: time constant, in epochs, of an exponential moving average of the weights
+            used for validation, ``best.pt`` and the live engine (0: no average).
+        precision: ``auto`` (bf16 autocast on CPUs with bf16 hardware, mixed precision on
+            GPUs, fp32 elsewhere), ``fp32``, ``bf16`` or ``amp`` (GPU only); the resolved
+            choice is recorded in run.yaml.
+        max_epochs: most epochs (with ``cosine``, the schedule ends here).
         early_stopping_patience: stop after this many epochs without a lower validation loss
             (0: never stop early).
+        split: ``blocks`` (contiguous blocks of time, see ``split_blocks``) or ``shuffled``
+            (frames drawn at random with ``seed``, the paper's protocol; neighbouring frames are
+            near-duplicates, so it scores lower than the block split).
         train_fraction: share of each time block used for training + validation (rest: test).
         val_fraction: share of the training part kept for validation.
         split_blocks: number of contiguous time blocks the split cuts (1: test is the end).
-        seed: seed of the weights, the batch order and dropout.
+        seed: seed of the weights, the batch order, dropout and a shuffled split.
         time_budget_min: training time limit in minutes (None: none): no epoch starts that
             would end after it, judging by the slowest of the last three epochs.
         preprocess: the mask pipeline.
@@ -370,13 +383,18 @@ class TrainConfig:
     target: Literal["keypoints", "pcc"] = "keypoints"
     optimizer: Literal["adamw"] = "adamw"
     lr: float = 1e-4
+    lr_schedule: Literal["step", "cosine"] = "step"
     lr_halve_every_epochs: int = 200
+    warmup_epochs: float = 0.0
     weight_decay: float = 1e-2
-    loss: Literal["l1", "mse"] = "l1"
+    loss: Literal["l1", "mse", "keypoint_mm"] = "l1"
     batch_size: int = 64
     dropout: float = 0.5
+    ema_epochs: float = 0.0
+    precision: Literal["auto", "fp32", "bf16", "amp"] = "auto"
     max_epochs: int = 450
     early_stopping_patience: int = 50
+    split: Literal["blocks", "shuffled"] = "blocks"
     train_fraction: float = 0.9
     val_fraction: float = 0.1
     split_blocks: int = 1
@@ -405,6 +423,15 @@ class TrainConfig:
             )
         if self.time_budget_min is not None and self.time_budget_min <= 0:
             raise ConfigError(f"time_budget_min must be > 0 or null, got {self.time_budget_min}")
+        if self.warmup_epochs < 0 or self.ema_epochs < 0:
+            raise ConfigError(
+                f"expected warmup_epochs >= 0 and ema_epochs >= 0, got {self.warmup_epochs} "
+                f"and {self.ema_epochs}"
+            )
+        if self.loss == "keypoint_mm" and self.target != "keypoints":
+            raise ConfigError(
+                f"loss 'keypoint_mm' needs target 'keypoints', got {self.target!r}"
+            )
 
 
 @dataclass(frozen=True)

@@ -157,7 +157,13 @@ def split_of(run: LoadedRun, dataset: Dataset, split: str) -> np.ndarray:
         return _frames_to_indices(dataset, saved[split])
     cfg = run.train_cfg
     names = resolve_split(
-        dataset.time_s, dataset.split, cfg.train_fraction, cfg.val_fraction, cfg.split_blocks
+        dataset.time_s,
+        dataset.split,
+        cfg.train_fraction,
+        cfg.val_fraction,
+        cfg.split_blocks,
+        mode=cfg.split,
+        seed=cfg.seed,
     )
     return split_indices(names)[split]
 

@@ -45,6 +45,7 @@ from voke.data.dataset import Dataset, read_dataset
 from voke.nets import build_net, count_parameters
 from voke.preprocess import rig_crops
 from voke.shapes.points import keypoint_errors_m
+from voke.training import recipe
 from voke.training.masks import load_or_compute_masks, unpack_masks
 from voke.training.run import RUN_FORMAT, atomic_torch_save, write_json
 from voke.training.splits import resolve_split, split_indices
@@ -144,14 +145,15 @@ def _batches(train_idx: np.ndarray, batch_size: int, seed: int, epoch: int) -> l
     return [order[i : i + batch_size] for i in range(0, len(order), batch_size)]
 
 
-def _to_input(packed: np.ndarray, size: int, device: torch.device) -> torch.Tensor:
-    """Packed masks (B, C, S, S/8) -> float input (B, C, S, S), channels-last like the net."""
+def _to_input(
+    packed: np.ndarray,
+    size: int,
+    device: torch.device,
+    layout: torch.memory_format = torch.channels_last,
+) -> torch.Tensor:
+    """Packed masks (B, C, S, S/8) -> float input (B, C, S, S) in the network's layout."""
     x = torch.from_numpy(unpack_masks(packed, size)).to(device=device, dtype=torch.float32)
-    return x.contiguous(memory_format=torch.channels_last)
-
-
-def _loss_fn(name: str) -> nn.Module:
-    return nn.L1Loss() if name == "l1" else nn.MSELoss()
+    return x.contiguous(memory_format=layout)
 
 
 def _prepare_run_dir(out: Path, resume: bool) -> None:
@@ -196,6 +198,7 @@ def _write_run_files(
     splits: dict[str, np.ndarray],
     net: nn.Module,
     d: _Dist,
+    precision: recipe.Precision,
 ) -> None:
     out.mkdir(parents=True, exist_ok=True)
     meta = {
@@ -210,6 +213,7 @@ def _write_run_files(
         "torch": str(torch.__version__),
         "world_size": d.world,
         "device": d.device.type,
+        "precision": precision,
     }
     atomic_write_text(out / "run.yaml", yaml.safe_dump(meta, sort_keys=False))
     dump_config(cfg, out / "train.yaml")
@@ -237,7 +241,13 @@ def _usable_splits(
 ) -> dict[str, np.ndarray]:
     """Split indices, without frames whose targets are incomplete (NaN)."""
     split = resolve_split(
-        dataset.time_s, dataset.split, cfg.train_fraction, cfg.val_fraction, cfg.split_blocks
+        dataset.time_s,
+        dataset.split,
+        cfg.train_fraction,
+        cfg.val_fraction,
+        cfg.split_blocks,
+        mode=cfg.split,
+        seed=cfg.seed,
     )
     complete = np.isfinite(targets).all(axis=1)
     return {k: v[complete[v]] for k, v in split_indices(split).items()}
@@ -253,6 +263,7 @@ def _validate(
     codec: TargetCodec,
     dataset: Dataset,
     cfg: TrainConfig,
+    loss_fn: recipe.LossFn,
     d: _Dist,
 ) -> tuple[float, float, float]:
     """(validation loss, mean tip error mm, max tip error mm) over all ranks' shards."""
@@ -265,10 +276,7 @@ def _validate(
         idx = mine[start : start + 128]
         out = net(_to_input(packed[idx], size, d.device)).cpu()
         y = torch.from_numpy(encoded[idx])
-        if cfg.loss == "l1":
-            loss_sum += (out - y).abs().sum().item()
-        else:
-            loss_sum += ((out - y) ** 2).sum().item()
+        loss_sum += loss_fn(out, y).item() * len(idx)
         pred = codec.keypoints(out.numpy(), dataset.meta.robot)
         err = keypoint_errors_m(pred[:, tip], truth_kp[idx, tip]) * 1000
         tip_sum += float(np.nansum(err))
@@ -279,8 +287,7 @@ def _validate(
         t = torch.tensor([tip_max], dtype=torch.float64, device=d.device)
         dist.all_reduce(t, op=dist.ReduceOp.MAX)
         tip_max = t.item()
-    n_values = len(val_idx) * codec.size
-    return float(loss_total / n_values), float(tip_total / max(n, 1)), float(tip_max)
+    return float(loss_total / len(val_idx)), float(tip_total / max(n, 1)), float(tip_max)
 
 
 def train(
@@ -351,11 +358,15 @@ def train(
         in_channels=len(dataset.meta.cameras),
         input_size=cfg.preprocess.output_size,
     )
-    # channels-last: oneDNN's convolutions, pooling and batch norm run about 1.6x faster on the
-    # CPU in this layout (measured for VGG-s-bn, batch 32); the numbers are the same model's
-    net.to(d.device, memory_format=torch.channels_last)
+    precision = recipe.resolve_precision(cfg.precision, d.device)
+    layout = recipe.memory_format(precision, d.device)
+    net.to(d.device, memory_format=layout)
+    steps_per_epoch = len(_batches(splits["train"], cfg.batch_size, cfg.seed, 1))
     optimizer = torch.optim.AdamW(net.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
-    scheduler = torch.optim.lr_scheduler.StepLR(optimizer, cfg.lr_halve_every_epochs, gamma=0.5)
+    scheduler = torch.optim.lr_scheduler.LambdaLR(optimizer, recipe.lr_factor(cfg, steps_per_epoch))
+    scaler = recipe.grad_scaler(precision, d.device)
+    average = recipe.WeightAverage(net, cfg.ema_epochs, steps_per_epoch) if cfg.ema_epochs else None
+    kept = average.network if average else net  # what is validated and saved as best.pt
     state = {"epoch": 0, "best_val_loss": math.inf, "best_epoch": 0, "bad_epochs": 0}
     history: list[dict] = []
     elapsed_before = 0.0
@@ -364,6 +375,10 @@ def train(
         net.load_state_dict(ckpt["model"])
         optimizer.load_state_dict(ckpt["optimizer"])
         scheduler.load_state_dict(ckpt["scheduler"])
+        if ckpt.get("scaler"):
+            scaler.load_state_dict(ckpt["scaler"])
+        if average is not None:
+            average.model.load_state_dict(ckpt["average"])
         state = ckpt["state"]
         history = ckpt["history"]
         elapsed_before = ckpt["elapsed_s"]
@@ -371,10 +386,10 @@ def train(
         if resume:
             dump_config(cfg, out / "train.yaml")
         else:
-            _write_run_files(out, dataset, cfg, rig, codec, splits, net, d)
+            _write_run_files(out, dataset, cfg, rig, codec, splits, net, d, precision)
     model = nn.parallel.DistributedDataParallel(net) if d.world > 1 else net
 
-    loss_fn = _loss_fn(cfg.loss)
+    loss_fn = recipe.make_loss(cfg, torch.from_numpy(codec.std))
     size = cfg.preprocess.output_size
     start_time = time.perf_counter()
     stop_reason = "max_epochs"
@@ -402,23 +417,36 @@ def train(
             leave=True,
         )
         loss_sum, loss_count = 0.0, 0
+        lr = optimizer.param_groups[0]["lr"]  # at the epoch's first step
         for idx in bar:
-            x = _to_input(packed[idx], size, d.device)
+            x = _to_input(packed[idx], size, d.device, layout)
             y = torch.from_numpy(encoded[idx]).to(d.device)
-            loss = loss_fn(model(x), y)
+            with recipe.autocast(precision, d.device):
+                loss = loss_fn(model(x), y)
             optimizer.zero_grad(set_to_none=True)
-            loss.backward()
-            optimizer.step()
+            scaler.scale(loss).backward()
+            scaler.step(optimizer)
+            scaler.update()
+            scheduler.step()
+            if average is not None:
+                average.update(net)
             loss_sum += loss.item() * len(idx)
             loss_count += len(idx)
             bar.set_postfix(loss=f"{loss_sum / loss_count:.4f}")
-        lr = optimizer.param_groups[0]["lr"]
-        scheduler.step()
         total, count = _all_reduce([loss_sum, loss_count], d)
         train_loss = float(total / max(count, 1))
         if len(splits["val"]):
             val_loss, tip_mm, tip_max_mm = _validate(
-                net, packed, encoded, dataset.keypoints, splits["val"], codec, dataset, cfg, d
+                kept,
+                packed,
+                encoded,
+                dataset.keypoints,
+                splits["val"],
+                codec,
+                dataset,
+                cfg,
+                loss_fn,
+                d,
             )
         else:
             val_loss, tip_mm, tip_max_mm = train_loss, math.nan, math.nan
@@ -444,8 +472,18 @@ def train(
         state["epoch"] = epoch
         if d.main:
             if improved:
-                atomic_torch_save({"model": net.state_dict(), "epoch": epoch}, out / "best.pt")
-            _write_checkpoint(out, net, optimizer, scheduler, state, history, row["elapsed_s"])
+                atomic_torch_save({"model": kept.state_dict(), "epoch": epoch}, out / "best.pt")
+            _write_checkpoint(
+                out,
+                net,
+                optimizer,
+                scheduler,
+                scaler=scaler,
+                average=average,
+                state=state,
+                history=history,
+                elapsed_s=row["elapsed_s"],
+            )
             _write_metrics(out / "metrics.csv", history)
             if on_epoch is not None:
                 on_epoch({**row, "max_epochs": cfg.max_epochs})
@@ -473,6 +511,9 @@ def _write_checkpoint(
     net: nn.Module,
     optimizer: torch.optim.Optimizer,
     scheduler: torch.optim.lr_scheduler.LRScheduler,
+    *,
+    scaler: torch.amp.GradScaler,
+    average: recipe.WeightAverage | None,
     state: dict,
     history: list[dict],
     elapsed_s: float,
@@ -482,6 +523,8 @@ def _write_checkpoint(
             "model": net.state_dict(),
             "optimizer": optimizer.state_dict(),
             "scheduler": scheduler.state_dict(),
+            "scaler": scaler.state_dict(),
+            "average": average.model.state_dict() if average is not None else None,
             "state": dict(state),
             "history": list(history),
             "elapsed_s": elapsed_s,

@@ -4,7 +4,8 @@ Neighbouring frames of a video are near-duplicates, so a split by shuffled frame
 the test frames into the training set and inflates test scores. VOKE cuts the time line instead:
 the frames, in time order, fall into ``blocks`` equal blocks; the last ``1 - train_fraction`` of
 every block is test, and the last ``val_fraction`` of what remains of the block is validation.
-A ``split`` column in frames.csv, when present, wins.
+A ``split`` column in frames.csv, when present, wins. The paper's protocol, frames shuffled
+before the cut (:func:`shuffled_split`), is there to compare with published figures.
 """
 
 from __future__ import annotations
@@ -48,14 +49,32 @@ def block_split(
     return split.astype(str)
 
 
+def shuffled_split(n: int, train_fraction: float, val_fraction: float, seed: int) -> np.ndarray:
+    """Assign ``n`` frames to ``train``, ``val`` or ``test`` in a seeded random order.
+
+    The shares are those of :func:`block_split` with one block; only the order differs.
+
+    Returns:
+        (n,) array of split names.
+    """
+    order = np.random.default_rng([seed, 0x5917]).permutation(n)
+    in_order = block_split(np.arange(n, dtype=float), train_fraction, val_fraction, 1)
+    split = np.empty(n, dtype=in_order.dtype)
+    split[order] = in_order
+    return split
+
+
 def resolve_split(
     time_s: np.ndarray,
     column: np.ndarray | None,
     train_fraction: float,
     val_fraction: float,
     blocks: int = 1,
+    mode: str = "blocks",
+    seed: int = 0,
 ) -> np.ndarray:
-    """The split of every frame: the dataset's ``split`` column where it has one, else blocks.
+    """The split of every frame: the dataset's ``split`` column where it has one, else blocks
+    of time (``mode="blocks"``) or a seeded shuffle (``mode="shuffled"``).
 
     A column that names ``train`` and ``test`` frames but no ``val`` frame gets its validation
     frames carved from the end of each contiguous run of training frames. Frames whose cell is
@@ -65,11 +84,15 @@ def resolve_split(
         time_s: (N,) frame times, seconds.
         column: (N,) the frames.csv ``split`` column, or None.
         train_fraction, val_fraction, blocks: see :func:`block_split`.
+        mode: ``blocks`` or ``shuffled`` (:func:`shuffled_split`).
+        seed: the shuffle's seed.
 
     Returns:
         (N,) ``train``/``val``/``test``/``""``.
     """
     if column is None or not any(column):
+        if mode == "shuffled":
+            return shuffled_split(len(time_s), train_fraction, val_fraction, seed)
         return block_split(time_s, train_fraction, val_fraction, blocks)
     split = np.asarray(column).astype(str).copy()
     unknown = sorted(set(split) - {"", *SPLIT_NAMES})

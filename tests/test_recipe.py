@@ -1,0 +1,134 @@
+"""The training recipe's parts: schedule, metric loss, weight average, precision, shuffled split."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+import torch
+from torch import nn
+
+from voke.config import ConfigError, TrainConfig
+from voke.training import recipe
+from voke.training.search import read_variants, results_markdown, variant_config
+from voke.training.splits import block_split, resolve_split, shuffled_split
+
+
+def _factors(cfg: TrainConfig, steps_per_epoch: int) -> np.ndarray:
+    f = recipe.lr_factor(cfg, steps_per_epoch)
+    return np.array([f(step) for step in range(cfg.max_epochs * steps_per_epoch)])
+
+
+def test_cosine_schedule_warms_up_then_ends_at_zero_with_the_last_step():
+    cfg = TrainConfig(lr_schedule="cosine", warmup_epochs=2, max_epochs=10)
+    factors = _factors(cfg, steps_per_epoch=5)
+    assert factors[0] == pytest.approx(0.1) and factors[9] == pytest.approx(1.0)
+    assert np.all(np.diff(factors[:10]) > 0)  # linear warm-up
+    assert np.all(np.diff(factors[10:]) < 0)  # then only down
+    assert factors[-1] < 0.002 and recipe.lr_factor(cfg, 5)(50) == pytest.approx(0.0)
+    # halfway through the decay the factor is one half
+    assert recipe.lr_factor(cfg, 5)(10 + 20) == pytest.approx(0.5)
+
+
+def test_step_schedule_halves_every_n_epochs():
+    cfg = TrainConfig(lr_schedule="step", lr_halve_every_epochs=3, max_epochs=9)
+    factors = _factors(cfg, steps_per_epoch=4)
+    assert set(factors[:12]) == {1.0} and set(factors[12:24]) == {0.5}
+    assert set(factors[24:]) == {0.25}
+
+
+def test_keypoint_mm_loss_is_the_mean_euclidean_error_in_millimetres():
+    rng = np.random.default_rng(0)
+    std = np.array([0.01, 0.02, 0.005] * 3)  # metres, three key points
+    out, y = rng.normal(size=(4, 9)), rng.normal(size=(4, 9))
+    loss = recipe.make_loss(TrainConfig(loss="keypoint_mm"), torch.from_numpy(std))
+    got = loss(torch.from_numpy(out).float(), torch.from_numpy(y).float()).item()
+    diff_mm = ((out - y) * std * 1000).reshape(4, 3, 3)
+    assert got == pytest.approx(np.linalg.norm(diff_mm, axis=-1).mean(), rel=1e-5)
+    with pytest.raises(ConfigError, match="keypoint_mm"):
+        TrainConfig(loss="keypoint_mm", target="pcc")
+
+
+def test_keypoint_mm_loss_weighs_a_millimetre_of_every_point_alike():
+    # the L1 loss on standardised targets counts a millimetre of a point with a small spread
+    # more than one of the tip's; the metric loss counts them the same
+    std = torch.tensor([0.001, 0.001, 0.001, 0.1, 0.1, 0.1])
+    l1 = recipe.make_loss(TrainConfig(loss="l1"), std)
+    mm = recipe.make_loss(TrainConfig(loss="keypoint_mm"), std)
+    zero = torch.zeros(1, 6)
+    base_off = torch.tensor([[1.0, 0, 0, 0, 0, 0]])  # 1 mm at the base point
+    tip_off = torch.tensor([[0, 0, 0, 0.01, 0, 0]])  # 1 mm at the tip
+    assert l1(base_off, zero) > 50 * l1(tip_off, zero)
+    assert mm(base_off, zero).item() == pytest.approx(mm(tip_off, zero).item(), rel=1e-3)
+
+
+def test_weight_average_follows_then_settles_to_its_time_constant():
+    net = nn.Sequential(nn.Linear(2, 2), nn.BatchNorm1d(2))
+    average = recipe.WeightAverage(net, time_constant_epochs=2, steps_per_epoch=50)
+    with torch.no_grad():
+        net[0].weight.fill_(0.0)
+    average.update(net)  # the first update copies
+    with torch.no_grad():
+        net[0].weight.fill_(1.0)
+    average.update(net)  # decay (1 + 1) / (10 + 1) at n = 1
+    assert average.network[0].weight[0, 0].item() == pytest.approx(1 - 2 / 11)
+    for _ in range(2000):
+        average.update(net)
+    assert average.network[0].weight[0, 0].item() == pytest.approx(1.0, abs=1e-6)
+    # the batch-norm step counter is copied, not averaged
+    assert average.network[1].num_batches_tracked.dtype == torch.int64
+
+
+def test_precision_auto_follows_the_hardware():
+    cpu = torch.device("cpu")
+    expected = "bf16" if recipe.cpu_has_bf16() else "fp32"
+    assert recipe.resolve_precision("auto", cpu) == expected
+    assert recipe.resolve_precision("fp32", cpu) == "fp32"
+    with pytest.raises(ValueError, match="CUDA"):
+        recipe.resolve_precision("amp", cpu)
+    assert recipe.memory_format("bf16", cpu) == torch.contiguous_format
+    assert recipe.memory_format("fp32", cpu) == torch.channels_last
+
+
+def test_shuffled_split_has_the_block_splits_shares_in_a_seeded_order():
+    blocks = block_split(np.arange(1000.0), 0.9, 0.1)
+    shuffled = shuffled_split(1000, 0.9, 0.1, seed=3)
+    for name in ("train", "val", "test"):
+        assert (shuffled == name).sum() == (blocks == name).sum()
+    test = np.flatnonzero(shuffled == "test")
+    assert test.min() < 100 and test.max() > 900  # spread over the whole recording
+    assert np.array_equal(shuffled, shuffled_split(1000, 0.9, 0.1, seed=3))
+    assert not np.array_equal(shuffled, shuffled_split(1000, 0.9, 0.1, seed=4))
+    via = resolve_split(np.arange(1000.0), None, 0.9, 0.1, mode="shuffled", seed=3)
+    assert np.array_equal(via, shuffled)
+
+
+def test_search_variants_change_only_what_they_name(tmp_path):
+    path = tmp_path / "search.yaml"
+    path.write_text("variants:\n  - {name: a}\n  - {name: b, lr: 0.002, ema_epochs: 1}\n")
+    base_path, variants = read_variants(path)
+    assert base_path is None and [v["name"] for v in variants] == ["a", "b"]
+    base = TrainConfig(max_epochs=99, time_budget_min=5.0)
+    cfg = variant_config(base, variants[1], epochs=7)
+    assert cfg == dataclasses.replace(
+        base,
+        lr=0.002,
+        ema_epochs=1,
+        max_epochs=7,
+        time_budget_min=None,
+        early_stopping_patience=0,
+    )
+    with pytest.raises(ConfigError, match="unknown TrainConfig fields"):
+        variant_config(base, {"name": "c", "learning_rate": 1}, 7)
+    path.write_text("variants:\n  - {name: a}\n  - {name: a}\n")
+    with pytest.raises(ConfigError, match="repeats"):
+        read_variants(path)
+    rows = [
+        {"name": n, "changes": "", "precision": "bf16", "train_min": "1", "best_epoch": "3"}
+        | {k: v for k in ("test_tip_mean_pct", "test_tip_max_mm", "test_tip_max_pct")}
+        | {"test_tip_mean_mm": v, "train_tip_mean_mm": "1"}
+        for n, v in (("slow", "9"), ("good", "2"))
+    ]
+    table = results_markdown(rows, "d", 7)
+    assert table.index("| good |") < table.index("| slow |")  # best first

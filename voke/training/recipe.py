@@ -1,0 +1,171 @@
+"""The parts of a training recipe that the loop applies: schedule, loss, weight average, precision.
+
+- Learning-rate schedule (:func:`lr_factor`): the paper's fixed halvings (``step``), or a linear
+  warm-up followed by a cosine decay that reaches zero at the last optimisation step of
+  ``max_epochs`` (``cosine``), so a short run anneals within the budget it has.
+- Loss (:func:`make_loss`): L1 or MSE on the standardised targets, or ``keypoint_mm``, the mean
+  Euclidean key point error in millimetres, which is what evaluation scores. Standardising
+  divides every coordinate by its spread, so the L1 loss counts a millimetre of the tip (which
+  moves most) less than a millimetre of a point near the base.
+- Exponential moving average of the weights (:class:`WeightAverage`), with a time constant given
+  in epochs; validation, ``best.pt`` and so the live engine use the average.
+- Precision (:func:`resolve_precision`): bf16 autocast on CPUs with bf16 hardware (AMX or
+  AVX512-BF16), automatic mixed precision on GPUs, fp32 elsewhere. bf16 pays on the CPU only in
+  NCHW layout, fp32 in channels-last (:func:`memory_format`).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+from collections.abc import Callable
+
+import torch
+from torch import nn
+from torch.optim.swa_utils import AveragedModel
+
+from voke.config import TrainConfig
+
+Precision = str  # "fp32", "bf16" or "amp" (resolved, never "auto")
+LossFn = Callable[[torch.Tensor, torch.Tensor], torch.Tensor]
+
+
+def lr_factor(cfg: TrainConfig, steps_per_epoch: int) -> Callable[[int], float]:
+    """The learning rate's multiplier of ``cfg.lr`` as a function of the optimisation step.
+
+    Args:
+        cfg: the recipe (``lr_schedule``, ``warmup_epochs``, ``lr_halve_every_epochs``,
+            ``max_epochs``).
+        steps_per_epoch: optimisation steps in one epoch.
+
+    Returns:
+        ``factor(step)`` for step = 0, 1, ... (the number of steps taken before this one).
+    """
+    steps_per_epoch = max(1, steps_per_epoch)
+    if cfg.lr_schedule == "step":
+        every = cfg.lr_halve_every_epochs * steps_per_epoch
+        return lambda step: 0.5 ** (step // every)
+    warmup = cfg.warmup_epochs * steps_per_epoch
+    total = cfg.max_epochs * steps_per_epoch
+
+    def cosine(step: int) -> float:
+        if step < warmup:
+            return (step + 1) / warmup
+        progress = min(1.0, (step - warmup) / max(1.0, total - warmup))
+        return 0.5 * (1.0 + math.cos(math.pi * progress))
+
+    return cosine
+
+
+def make_loss(cfg: TrainConfig, target_std: torch.Tensor) -> LossFn:
+    """The training loss ``loss(outputs, targets)`` on standardised (B, D) tensors.
+
+    Args:
+        cfg: the recipe (``loss``).
+        target_std: (D,) the targets' training standard deviation (metres for key points).
+
+    Returns:
+        A function giving a scalar: the mean L1 or squared error in standardised units, or
+        for ``keypoint_mm`` the mean Euclidean error over the key points in millimetres.
+    """
+    if cfg.loss == "l1":
+        return nn.L1Loss()
+    if cfg.loss == "mse":
+        return nn.MSELoss()
+    scale_mm = target_std.to(torch.float32) * 1000.0
+
+    def keypoint_mm(outputs: torch.Tensor, targets: torch.Tensor) -> torch.Tensor:
+        diff_mm = ((outputs.float() - targets) * scale_mm.to(outputs.device)).view(
+            len(outputs), -1, 3
+        )
+        # the small epsilon keeps the gradient of the norm finite at a perfect prediction
+        return torch.sqrt((diff_mm**2).sum(dim=-1) + 1e-6).mean()
+
+    return keypoint_mm
+
+
+class WeightAverage:
+    """An exponential moving average of a network's weights and batch-norm statistics.
+
+    The decay after ``n`` updates is ``min(1 - 1 / (time_constant_epochs * steps_per_epoch),
+    (1 + n) / (10 + n))``: the average follows the weights closely at first and settles to the
+    given time constant.
+
+    Attributes:
+        model: the averaged copy (a torch ``AveragedModel``; ``model.module`` is the network).
+    """
+
+    def __init__(self, net: nn.Module, time_constant_epochs: float, steps_per_epoch: int):
+        target = 1.0 - 1.0 / max(1.0, time_constant_epochs * max(1, steps_per_epoch))
+
+        def ema(averaged: torch.Tensor, current: torch.Tensor, n_averaged: torch.Tensor):
+            if not averaged.is_floating_point():  # batch norm's step counter
+                return current
+            n = float(n_averaged)
+            decay = min(target, (1.0 + n) / (10.0 + n))
+            return averaged + (current - averaged) * (1.0 - decay)
+
+        self.model = AveragedModel(net, avg_fn=ema, use_buffers=True)
+
+    def update(self, net: nn.Module) -> None:
+        """Fold the network's current weights into the average."""
+        self.model.update_parameters(net)
+
+    @property
+    def network(self) -> nn.Module:
+        """The averaged network (same class as the trained one)."""
+        return self.model.module
+
+
+def cpu_has_bf16() -> bool:
+    """Whether this CPU computes bf16 in hardware (AMX tiles or AVX512-BF16)."""
+    cpu = torch.cpu
+    checks = ("_is_amx_tile_supported", "_is_avx512_bf16_supported")
+    return any(getattr(cpu, name, lambda: False)() for name in checks)
+
+
+def resolve_precision(asked: str, device: torch.device) -> Precision:
+    """The precision a run trains in.
+
+    Args:
+        asked: ``auto``, ``fp32``, ``bf16`` or ``amp``.
+        device: the training device.
+
+    Returns:
+        ``fp32``, ``bf16`` (autocast to bfloat16) or ``amp`` (CUDA autocast, bf16 where the
+        GPU supports it, else fp16 with gradient scaling).
+
+    Raises:
+        ValueError: ``amp`` asked for without a GPU.
+    """
+    if asked == "auto":
+        if device.type == "cuda":
+            return "amp"
+        return "bf16" if cpu_has_bf16() else "fp32"
+    if asked == "amp" and device.type != "cuda":
+        raise ValueError("precision 'amp' needs a CUDA GPU; use 'bf16', 'fp32' or 'auto'")
+    return asked
+
+
+def memory_format(precision: Precision, device: torch.device) -> torch.memory_format:
+    """The faster tensor layout for a precision (measured for VGG-s-bn on a 2-core CPU:
+    bf16 10.6 ms per sample in NCHW, 15.5 channels-last; fp32 16.3 channels-last, 19.2 NCHW)."""
+    if device.type == "cpu" and precision == "bf16":
+        return torch.contiguous_format
+    return torch.channels_last
+
+
+def autocast(precision: Precision, device: torch.device) -> contextlib.AbstractContextManager:
+    """The autocast context of a precision (a no-op for fp32)."""
+    if precision == "fp32":
+        return contextlib.nullcontext()
+    if precision == "bf16":
+        return torch.autocast(device.type, dtype=torch.bfloat16)
+    dtype = torch.bfloat16 if torch.cuda.is_bf16_supported() else torch.float16
+    return torch.autocast("cuda", dtype=dtype)
+
+
+def grad_scaler(precision: Precision, device: torch.device) -> torch.amp.GradScaler:
+    """Gradient scaling for fp16 on a GPU; disabled (a pass-through) otherwise."""
+    enabled = precision == "amp" and device.type == "cuda" and not torch.cuda.is_bf16_supported()
+    return torch.amp.GradScaler(device.type, enabled=enabled)
