@@ -937,25 +937,50 @@ def _add_compare(sub: argparse._SubParsersAction) -> None:
 
 
 def _cmd_bench_accuracy(args: argparse.Namespace) -> int:
-    from voke.training.bench import bench_accuracy
+    from voke.training.bench import bench_accuracy, bench_search
 
+    if args.search:
+        if args.epochs is None:
+            raise ValueError("--search needs --epochs (every variant trains that many epochs)")
+        out = bench_search(
+            args.search,
+            args.epochs,
+            args.workdir,
+            args.frames,
+            args.config,
+            progress=not args.no_progress,
+        )
+        print((out / "results.md").read_text())
+        return EXIT_OK
     result = bench_accuracy(
-        args.workdir, args.frames, args.budget_min, args.config, progress=not args.no_progress
+        args.workdir,
+        args.frames,
+        args.budget_min,
+        args.config,
+        progress=not args.no_progress,
+        epochs=args.epochs,
+        split=args.split,
     )
-    print((result.workdir / "summary.md").read_text())
+    suffix = "" if args.split == "blocks" else f"-{args.split}"
+    print((result.workdir / f"summary{suffix}.md").read_text())
     return EXIT_OK if result.passed else EXIT_PROBLEMS
 
 
 def _add_bench_accuracy(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "bench-accuracy",
-        help="the accuracy benchmark: simulated WaxCast, VGG-s-bn, time-boxed training",
+        help="the accuracy benchmark: simulated WaxCast, VGG-s-bn, a fixed training budget",
         description=(
             "Render the simulated WaxCast-with-stripes dataset when missing, propose crop "
-            "boxes, train VGG-s-bn within a time budget, evaluate on the test split and write "
-            "summary.md, the report and the learning curve. An interrupted benchmark resumes "
-            "its run. Exit status 0 when the mean tip error is at most 0.5 %% and the maximum "
-            "below 3 %% of the robot length, 1 otherwise."
+            "boxes, train VGG-s-bn for the recipe's fixed number of epochs (chosen to fit an "
+            "hour on a quiet 2-core CPU; the wall time is reported beside the result), "
+            "evaluate on the test split and write summary.md, the report and the learning "
+            "curve. An interrupted benchmark resumes its run. --split shuffled trains a "
+            "second run on the paper's shuffled frame split. --search VARIANTS --epochs N "
+            "trains every variant of a recipe search file (configs/train/search-cpu.yaml) "
+            "for N epochs on the same data and writes a table and a plot. Exit status 0 when "
+            "the mean tip error is at most 0.5 % and the maximum "
+            "below 3 % of the robot length, 1 otherwise."
         ),
     )
     p.add_argument(
@@ -967,9 +992,19 @@ def _add_bench_accuracy(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--budget-min",
         type=float,
-        default=60.0,
-        help="training time budget, minutes (default: %(default)s)",
+        help="also stop training before an epoch that would end after this many minutes "
+        "(default: none; the recipe's epochs decide)",
     )
+    p.add_argument(
+        "--epochs", type=_positive_int, help="epochs to train (default: the recipe's max_epochs)"
+    )
+    p.add_argument(
+        "--split",
+        choices=("blocks", "shuffled"),
+        default="blocks",
+        help="blocks of time (default, honest) or the paper's shuffled frames",
+    )
+    p.add_argument("--search", help="a recipe search file (see configs/train/search-cpu.yaml)")
     p.add_argument(
         "--config",
         default="configs/train/vgg-s-bn-cpu.yaml",

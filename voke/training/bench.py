@@ -1,15 +1,18 @@
 """The accuracy benchmark (``voke bench-accuracy``, ``make bench-accuracy``).
 
 Simulated WaxCast-with-stripes, ``frames`` frame pairs (default 6000), VGG-s-bn trained on this
-machine within a time budget (default 60 minutes), scored on the test split. Everything lives
-under one work folder (default ``.cache/bench-accuracy``):
+machine for the recipe's fixed number of epochs (chosen to fit 60 minutes on the quiet
+reference machine; the wall time is reported beside the result, so the figure does not depend
+on what else the machine runs), scored on the test split. Everything lives under one work
+folder (default ``.cache/bench-accuracy``):
 
 - ``waxcast-stripes-<frames>/``: the dataset, rendered when missing (about 8 minutes);
 - ``rig-autocrop.yaml``: the simulated rig with crop boxes from ``voke preprocess auto-crop``;
-- ``run/``: the training run (an interrupted benchmark resumes it; the time budget counts
-  every session), its ``eval-test/`` report and ``learning_curve.png``;
-- ``summary.md``, ``summary.json``: the figures and whether the goals were met (mean tip error
-  at most 0.5 % of the robot length, maximum below 3 %).
+- ``run/``: the training run (an interrupted benchmark resumes it), its ``eval-test/`` report
+  and ``learning_curve.png``; ``run-shuffled/`` the same with the paper's shuffled frame split;
+- ``summary.md``, ``summary.json`` (``summary-shuffled.*``): the figures and whether the goals
+  were met (mean tip error at most 0.5 % of the robot length, maximum below 3 %);
+- ``search/``: a recipe search (:mod:`voke.training.search`) on this dataset, when asked for.
 """
 
 from __future__ import annotations
@@ -35,6 +38,7 @@ from voke.config import (
     load_robot,
 )
 from voke.data.dataset import read_dataset
+from voke.training.run import read_run_meta
 
 GOAL_MEAN_PCT = 0.5
 GOAL_MAX_PCT = 3.0
@@ -99,31 +103,67 @@ def ensure_autocrop_rig(dataset_path: Path, out: Path, margin_frac: float) -> Pa
     return out
 
 
-def bench_accuracy(
-    workdir: str | os.PathLike = ".cache/bench-accuracy",
-    frames: int = 6000,
-    budget_min: float = 60.0,
-    config: str | os.PathLike = "configs/train/vgg-s-bn-cpu.yaml",
-    robot: str = "configs/robots/waxcast-stripes.yaml",
-    rig: str = "configs/rigs/sim.yaml",
-    board: str = "configs/boards/base.yaml",
-    margin_frac: float = 0.1,
+def prepare_benchmark_data(
+    workdir: Path,
+    frames: int,
+    robot: str,
+    rig: str,
+    board: str,
+    margin_frac: float,
     progress: bool = True,
-) -> BenchResult:
-    """Build (if needed), train within ``budget_min`` minutes, evaluate and summarise."""
-    preload_triton()
-    from voke.evaluate import evaluate_run, plot_learning_curve
-    from voke.training.loop import train
-
-    workdir = Path(workdir)
+) -> tuple[Path, Path]:
+    """(dataset, rig with crop boxes) of the benchmark in ``workdir``, made when missing."""
     workdir.mkdir(parents=True, exist_ok=True)
     robot_cfg = load_robot(robot)
     dataset_path = ensure_dataset(
         workdir / f"{robot_cfg.name}-{frames}", frames, robot, rig, board, progress
     )
     rig_path = ensure_autocrop_rig(dataset_path, workdir / "rig-autocrop.yaml", margin_frac)
-    cfg = dataclasses.replace(load_config(config, TrainConfig), time_budget_min=budget_min)
-    run_dir = workdir / "run"
+    return dataset_path, rig_path
+
+
+def bench_accuracy(
+    workdir: str | os.PathLike = ".cache/bench-accuracy",
+    frames: int = 6000,
+    budget_min: float | None = None,
+    config: str | os.PathLike = "configs/train/vgg-s-bn-cpu.yaml",
+    robot: str = "configs/robots/waxcast-stripes.yaml",
+    rig: str = "configs/rigs/sim.yaml",
+    board: str = "configs/boards/base.yaml",
+    margin_frac: float = 0.1,
+    progress: bool = True,
+    epochs: int | None = None,
+    split: str = "blocks",
+) -> BenchResult:
+    """Build (if needed), train, evaluate and summarise.
+
+    Args:
+        workdir: the work folder.
+        frames: frame pairs of the simulated dataset.
+        budget_min: an optional time limit of the training, minutes (None: the recipe's
+            fixed number of epochs decides, which makes the result independent of the load).
+        config: the training recipe.
+        robot, rig, board: what the simulated rig renders.
+        margin_frac: the crop boxes' margin around the robot's silhouettes.
+        progress: progress bars.
+        epochs: train this many epochs instead of the recipe's ``max_epochs``.
+        split: ``blocks`` (the honest split, run ``run/``) or ``shuffled`` (the paper's,
+            run ``run-shuffled/``).
+    """
+    preload_triton()
+    from voke.evaluate import evaluate_run, plot_learning_curve
+    from voke.training.loop import train
+
+    workdir = Path(workdir)
+    dataset_path, rig_path = prepare_benchmark_data(
+        workdir, frames, robot, rig, board, margin_frac, progress
+    )
+    changes = {"time_budget_min": budget_min, "split": split}
+    if epochs is not None:
+        changes["max_epochs"] = epochs
+    cfg = dataclasses.replace(load_config(config, TrainConfig), **changes)
+    suffix = "" if split == "blocks" else f"-{split}"
+    run_dir = workdir / f"run{suffix}"
     resume = (run_dir / "last.pt").is_file()
     start, cpu_start, load_start = time.perf_counter(), time.process_time(), os.getloadavg()[0]
     result = train(
@@ -141,6 +181,8 @@ def bench_accuracy(
         "frames": frames,
         "config": str(config),
         "net": cfg.net,
+        "split": split,
+        "precision": read_run_meta(run_dir).get("precision", "fp32"),
         "epochs": result.epochs,
         "best_epoch": result.best_epoch,
         "stop_reason": result.stop_reason,
@@ -163,19 +205,27 @@ def bench_accuracy(
         "learning_curve": str(run_dir / "learning_curve.png"),
         "report": str(report.out_dir / "report.md"),
     }
-    atomic_write_text(workdir / "summary.json", json.dumps(summary, indent=2) + "\n")
-    atomic_write_text(workdir / "summary.md", summary_markdown(summary))
+    atomic_write_text(workdir / f"summary{suffix}.json", json.dumps(summary, indent=2) + "\n")
+    atomic_write_text(workdir / f"summary{suffix}.md", summary_markdown(summary))
     return BenchResult(summary, passed, workdir)
 
 
 def summary_markdown(s: dict) -> str:
+    """summary.md's text from summary.json's dict."""
     verdict = "met" if s["passed"] else "NOT met"
+    budget = f"budget {s['budget_min']:g} min, " if s.get("budget_min") else ""
+    split = {
+        "blocks": "blocks of time (the test split is the last 10 % of the recording)",
+        "shuffled": "shuffled frames (the paper's protocol: test frames have near-duplicate "
+        "neighbours in the training split, so this scores lower than the honest block split)",
+    }[s.get("split", "blocks")]
     return (
         "# Accuracy benchmark\n\n"
         f"- dataset: `{s['dataset']}` ({s['frames']} simulated frame pairs)\n"
-        f"- training: {s['net']} with `{s['config']}`, {s['epochs']} epochs in "
-        f"{s['training_min']:.1f} min (budget {s['budget_min']:g} min, stopped by "
-        f"{s['stop_reason']}; best epoch {s['best_epoch']}) on {s['machine']}\n"
+        f"- training: {s['net']} with `{s['config']}` ({s['precision']}), {s['epochs']} epochs "
+        f"in {s['training_min']:.1f} min ({budget}stopped by {s['stop_reason']}; best epoch "
+        f"{s['best_epoch']}) on {s['machine']}\n"
+        f"- split: {split}\n"
         f"- this session: {s['this_session_min']:.1f} min wall, {s['this_session_cpu_min']:.1f} "
         f"min of CPU time; 1-minute load average {s['load_average_start_end'][0]:.1f} at the "
         f"start and {s['load_average_start_end'][1]:.1f} at the end (other work on the machine "
@@ -186,3 +236,34 @@ def summary_markdown(s: dict) -> str:
         f"- goals (mean <= {s['goal_mean_pct']} %, max < {s['goal_max_pct']} %): {verdict}\n"
         f"- learning curve: `{s['learning_curve']}`; report: `{s['report']}`\n"
     )
+
+
+def bench_search(
+    variants_path: str | os.PathLike,
+    epochs: int,
+    workdir: str | os.PathLike = ".cache/bench-accuracy",
+    frames: int = 6000,
+    config: str | os.PathLike = "configs/train/vgg-s-bn-cpu.yaml",
+    robot: str = "configs/robots/waxcast-stripes.yaml",
+    rig: str = "configs/rigs/sim.yaml",
+    board: str = "configs/boards/base.yaml",
+    margin_frac: float = 0.1,
+    progress: bool = True,
+) -> Path:
+    """A recipe search (:mod:`voke.training.search`) on the benchmark's dataset.
+
+    The variants file's ``base`` wins over ``config``. Writes ``WORKDIR/search-<name>/``
+    (``results.md``, ``results.csv``, ``curves.png``, ``runs/``) and returns that folder.
+    """
+    preload_triton()
+    from voke.training.search import read_variants, recipe_search
+
+    workdir = Path(workdir)
+    base_path, variants = read_variants(variants_path)
+    base = load_config(base_path or config, TrainConfig)
+    dataset_path, rig_path = prepare_benchmark_data(
+        workdir, frames, robot, rig, board, margin_frac, progress
+    )
+    out = workdir / f"search-{Path(variants_path).stem}-{epochs}ep"
+    recipe_search(dataset_path, rig_path, base, variants, epochs, out, progress=progress)
+    return out
