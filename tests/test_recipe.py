@@ -132,3 +132,24 @@ def test_search_variants_change_only_what_they_name(tmp_path):
     ]
     table = results_markdown(rows, "d", 7)
     assert table.index("| good |") < table.index("| slow |")  # best first
+
+
+def test_bench_train_times_every_precision_and_layout(tmp_path, capsys):
+    import json
+
+    from voke.cli import main
+    from voke.config import PreprocessConfig, dump_config
+
+    config = tmp_path / "tiny.yaml"
+    dump_config(TrainConfig(batch_size=4, preprocess=PreprocessConfig(output_size=64)), config)
+    code = main(["bench", "--train", "--train-config", str(config), "--train-steps", "2", "--json"])
+    assert code == 0
+    result = json.loads(capsys.readouterr().out)
+    assert result["batch_size"] == 4 and result["input_size"] == 64
+    assert result["auto"] == recipe.resolve_precision("auto", torch.device("cpu"))
+    variants = result["variants"]
+    assert {v["precision"] for v in variants.values()} == {"fp32", "bf16"}
+    assert {v["layout"] for v in variants.values()} == {"NCHW", "channels-last"}
+    for v in variants.values():
+        t = v["ms_per_sample"]
+        assert 0 < t["min"] <= t["median"] <= t["p90"] and t["repeats"] >= 2

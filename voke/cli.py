@@ -1158,6 +1158,8 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     from voke.training.bench import preload_triton
 
     preload_triton()  # before MuJoCo's EGL context (see voke.training.bench)
+    if args.train:
+        return _bench_training(args)
     if args.archs == "all":
         archs = list_nets()
     else:
@@ -1183,6 +1185,27 @@ def _cmd_bench(args: argparse.Namespace) -> int:
         cache_dir=args.cache_dir,
     )
     print(json.dumps(result, indent=2) if args.json else format_bench(result))
+    return EXIT_OK
+
+
+def _bench_training(args: argparse.Namespace) -> int:
+    import json
+
+    import torch
+
+    from voke.config import TrainConfig, load_config
+    from voke.training.speed import bench_training, format_training_bench
+
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    cfg = load_config(args.train_config, TrainConfig)
+    result = bench_training(
+        cfg,
+        "cuda" if torch.cuda.is_available() else "cpu",
+        steps=args.train_steps,
+        progress=not args.json,
+    )
+    print(json.dumps(result, indent=2) if args.json else format_training_bench(result), end="")
     return EXIT_OK
 
 
@@ -1226,6 +1249,24 @@ def _add_bench(sub: argparse._SubParsersAction) -> None:
         help="with --run: each back-end's key points vs fp32 on the test split",
     )
     p.add_argument("--cache-dir", help="mask cache folder for --accuracy (default: DATASET/.cache)")
+    p.add_argument(
+        "--train",
+        action="store_true",
+        help="instead: ms per training sample in each precision and layout (fp32/bf16 "
+        "autocast, NCHW/channels-last on a CPU; fp32/AMP on a GPU), side by side",
+    )
+    p.add_argument(
+        "--train-config",
+        default="configs/train/vgg-s-bn-cpu.yaml",
+        help="with --train: the recipe whose network, batch and loss are timed "
+        "(default: %(default)s)",
+    )
+    p.add_argument(
+        "--train-steps",
+        type=_positive_int,
+        default=10,
+        help="with --train: timed steps per variant (default: %(default)s)",
+    )
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(handler=_cmd_bench)
 
