@@ -22,6 +22,28 @@ class CommandError(Exception):
     """Bad input to a command: printed as ``voke: error: ...`` with exit status 2."""
 
 
+#: What bad input raises: a command reports these as one line with exit status 2, and the web
+#: app shows them in the browser. ``ValueError`` covers ConfigError, DatasetError, PoseError and
+#: CheckpointError; ``OSError`` a file that cannot be read or written (missing, permission
+#: denied, a read-only folder), an address that does not resolve, a port that is taken.
+BAD_INPUT_ERRORS = (CommandError, ValueError, OSError)
+
+
+def error_line(err: BaseException) -> str:
+    """The one-line message of a bad-input error.
+
+    An ``OSError`` about a file reads ``PATH: REASON`` (``out/r.yaml: Permission denied``)
+    instead of ``[Errno 13] Permission denied: 'out/r.yaml'``; any message's line breaks (YAML
+    parser messages have them) become spaces.
+    """
+    if isinstance(err, OSError) and err.strerror:
+        paths = [str(p) for p in (err.filename, err.filename2) if p is not None]
+        text = f"{' -> '.join(paths)}: {err.strerror}" if paths else err.strerror
+    else:
+        text = str(err) or type(err).__name__
+    return " ".join(text.split())
+
+
 # --------------------------------------------------------------------------------------------
 # voke sim ...
 # --------------------------------------------------------------------------------------------
@@ -840,8 +862,40 @@ def _parse_levels(text: str) -> list[float]:
         ) from None
 
 
+def _cmd_camera_offset(args: argparse.Namespace) -> int:
+    from voke.config import load_board
+    from voke.offset_sensitivity import (
+        DEFAULT_ROTATIONS_DEG,
+        DEFAULT_TRANSLATIONS_MM,
+        camera_offset_sweep,
+    )
+    from voke.training.bench import preload_triton
+
+    preload_triton()  # before MuJoCo's EGL context (see voke.training.bench)
+    _, limits, out = camera_offset_sweep(
+        args.run,
+        load_board(args.board),
+        camera=args.camera,
+        dataset_root=args.dataset,
+        frames=args.frames,
+        translations_mm=args.translations or DEFAULT_TRANSLATIONS_MM,
+        rotations_deg=args.rotations or DEFAULT_ROTATIONS_DEG,
+        out_dir=args.out,
+        progress=not args.json,
+    )
+    if args.json:
+        print((out / "camera-offset.json").read_text())
+    else:
+        print((out / "camera-offset.md").read_text())
+        print(f"wrote {out}")
+    return EXIT_OK
+
+
 def _cmd_robustness(args: argparse.Namespace) -> int:
     from voke.robustness import DEFAULT_LEVELS, run_robustness
+
+    if args.camera_offset:
+        return _cmd_camera_offset(args)
 
     levels = {
         name: getattr(args, name) for name in DEFAULT_LEVELS if getattr(args, name) is not None
@@ -874,7 +928,11 @@ def _add_robustness(sub: argparse._SubParsersAction) -> None:
             "(-100..+100 grey levels), Gaussian noise (sigma 0..50) and black strips of growing "
             "height (0..40 px) across a key point's projection, applied to the raw images "
             "before the mask pipeline. Writes a table (robustness.md/.csv/.json) and a plot "
-            "per perturbation."
+            "per perturbation. --camera-offset instead re-renders test frames of a simulated "
+            "dataset with one camera moved (0.25-5 mm along, 0.025-0.5 degrees about each of "
+            "its axes), plots the tip error against the offset and records the offset at "
+            "which the mean tip error grows by 10 %: voke-align check and serve with --run "
+            "take it as their default tolerance."
         ),
     )
     p.add_argument("--run", required=True, help="run folder of 'voke train'")
@@ -902,6 +960,19 @@ def _add_robustness(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--noise", type=_parse_levels, help="sigmas, e.g. 0,10,20")
     p.add_argument("--occlusion", type=_parse_levels, help="strip heights in px, e.g. 0,20,40")
+    p.add_argument(
+        "--camera-offset",
+        action="store_true",
+        help="the camera-offset sweep instead (simulated datasets only)",
+    )
+    p.add_argument("--camera", default="cam0", help="camera the offset sweep moves (default: cam0)")
+    p.add_argument(
+        "--board",
+        default="configs/boards/base.yaml",
+        help="board the offset sweep renders (default: %(default)s)",
+    )
+    p.add_argument("--translations", type=_parse_levels, help="offsets in mm, e.g. 0.5,1,2,5")
+    p.add_argument("--rotations", type=_parse_levels, help="offsets in degrees, e.g. 0.05,0.2")
     p.add_argument("--out", help="output folder (default: RUN/robustness)")
     p.add_argument("--json", action="store_true", help="print JSON")
     p.set_defaults(handler=_cmd_robustness)
@@ -1281,6 +1352,17 @@ def _positive_int(text: str) -> int:
     return value
 
 
+def port_number(text: str) -> int:
+    """An argparse type: a TCP/UDP port, 0 (any free port) to 65535."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a port number, got {text!r}") from None
+    if not 0 <= value <= 65535:
+        raise argparse.ArgumentTypeError(f"expected a port number 0..65535, got {value}")
+    return value
+
+
 #: Functions that each add one top-level subcommand, in the order `voke --help` lists them.
 SUBCOMMANDS: list[Callable[[argparse._SubParsersAction], None]] = [
     _add_sim,
@@ -1312,15 +1394,13 @@ def command_parser(
 
 
 def run_command(parser: argparse.ArgumentParser, argv: Sequence[str] | None) -> int:
-    """Parse ``argv`` and run the chosen handler; bad input becomes a one-line error and exit
-    status 2, Ctrl-C exit status 130."""
-    from voke.config import ConfigError
-
+    """Parse ``argv`` and run the chosen handler; bad input (:data:`BAD_INPUT_ERRORS`) becomes
+    a one-line error (:func:`error_line`) and exit status 2, Ctrl-C exit status 130."""
     args = parser.parse_args(argv)
     try:
         return args.handler(args)
-    except (CommandError, ConfigError, FileNotFoundError, FileExistsError, ValueError) as err:
-        print(f"{parser.prog}: error: {err}", file=sys.stderr)
+    except BAD_INPUT_ERRORS as err:
+        print(f"{parser.prog}: error: {error_line(err)}", file=sys.stderr)
         return EXIT_BAD_INPUT
     except KeyboardInterrupt:
         print(f"{parser.prog}: interrupted", file=sys.stderr)

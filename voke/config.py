@@ -537,7 +537,9 @@ def _convert(value: Any, tp: Any, where: str) -> Any:
 
 def _from_dict(data: Any, cls: type[T], where: str) -> T:
     if not isinstance(data, dict):
-        raise ConfigError(f"{where}: expected a mapping for {cls.__name__}, got {data!r}")
+        got = "an empty file" if data is None and not where else repr(data)
+        problem = f"expected a mapping for {cls.__name__}, got {got}"
+        raise ConfigError(f"{where}: {problem}" if where else problem)
     hints = get_type_hints(cls)
     fields = {f.name: f for f in dataclasses.fields(cls)}
     prefix = f"{where}." if where else ""
@@ -589,14 +591,27 @@ def load_config(path: str | os.PathLike, cls: type[T]) -> T:
     """
     path = Path(path)
     try:
-        text = path.read_text()
-    except OSError as err:
-        raise ConfigError(f"{path}: cannot read config ({err.strerror})") from None
-    try:
-        data = yaml.safe_load(text)
+        data = yaml.safe_load(read_text(path))
     except yaml.YAMLError as err:
         raise ConfigError(f"{path}: invalid YAML: {err}") from None
     return config_from_dict(data, cls, str(path))
+
+
+def read_text(path: str | os.PathLike, what: str = "config") -> str:
+    """The text of a UTF-8 file (a config, a reference, dataset.yaml).
+
+    Raises:
+        ConfigError: the file cannot be read or is not UTF-8 text; the message names the file.
+    """
+    try:
+        return Path(path).read_text(encoding="utf-8")
+    except OSError as err:
+        raise ConfigError(f"{path}: cannot read {what} ({err.strerror})") from None
+    except UnicodeDecodeError as err:
+        raise ConfigError(
+            f"{path}: cannot read {what}: not UTF-8 text (byte {err.start} is 0x"
+            f"{err.object[err.start]:02x})"
+        ) from None
 
 
 def config_to_dict(cfg: Any) -> Any:

@@ -70,7 +70,7 @@ def _cmd_detect(args: argparse.Namespace) -> int:
         refine_edges=args.refine_edges,
         decode_sharpening=args.sharpening,
     )
-    detections = detect_tags(read_image_gray(args.image), args.family, settings)
+    detections = detect_tags(read_image_gray(args.image), args.family, settings, what=args.image)
     if args.json:
         print(
             json.dumps(
@@ -400,8 +400,17 @@ def _detections(frames: list[dict], board, intrinsics, sources: dict[str, list[s
     return out
 
 
+def _measured_from(images: dict[str, list[str]], cameras: Sequence[str], n_frames: int):
+    """``{camera: label}`` naming what each camera was measured from in messages:
+    ``cam0 (a.png, c.png)`` for still images, ``cam0 (10 live frames)`` otherwise."""
+    if images:
+        return {cam: f"{cam} ({', '.join(images[cam])})" for cam in cameras}
+    return {cam: f"{cam} ({n_frames} live frame(s))" for cam in cameras}
+
+
 def _gather(args: argparse.Namespace, rig, board, intrinsics, n_frames: int):
-    """(frames, detections) from --image or the live sources."""
+    """(frames, detections, labels) from --image or the live sources; ``labels`` is
+    :func:`_measured_from`'s."""
     from voke.live.sources import SourceError
 
     images = _parse_images(args.image or [], rig)
@@ -413,7 +422,8 @@ def _gather(args: argparse.Namespace, rig, board, intrinsics, n_frames: int):
                 frames = _live_frames(source, n_frames, progress=True)
         except SourceError as err:
             raise CommandError(f"live source of rig {rig.name!r}: {err}") from None
-    return frames, _detections(frames, board, intrinsics, images or None)
+    labels = _measured_from(images, list(intrinsics), len(frames))
+    return frames, _detections(frames, board, intrinsics, images or None), labels
 
 
 # --------------------------------------------------------------------------------------------
@@ -440,7 +450,7 @@ def _cmd_save(args: argparse.Namespace) -> int:
     )
 
     rig, board, intrinsics = _load_rig_and_board(args)
-    frames, detections = _gather(args, rig, board, intrinsics, args.frames)
+    frames, detections, labels = _gather(args, rig, board, intrinsics, args.frames)
     measurements = {}
     for cam, intr in intrinsics.items():
         try:
@@ -448,7 +458,7 @@ def _cmd_save(args: argparse.Namespace) -> int:
                 detections[cam], board, intr, _pose_options(args)
             )
         except PoseError as err:
-            raise CommandError(f"{cam}: {err}") from None
+            raise CommandError(f"{labels[cam]}: {err}") from None
     stamp = now_iso()
     cameras = []
     for cam, m in measurements.items():
@@ -540,22 +550,28 @@ def _tolerances(args: argparse.Namespace):
     )
 
 
-def _check_all(reference, detections, board, intrinsics, tolerances, options):
+def _check_all(reference, detections, labels, board, intrinsics, tolerances, options):
+    """Per camera the check against the reference; a camera without a measurement is a
+    CommandError naming it and its images (``labels``, :func:`_measured_from`)."""
     from voke_align.compare import check_camera
+    from voke_align.pose import PoseError
 
     checks = {}
     for cam in reference.camera_names:
         saved = reference.camera(cam)
-        checks[cam] = check_camera(
-            cam,
-            saved.pose,
-            saved.corners,
-            detections[cam],
-            board,
-            intrinsics[cam],
-            tolerances,
-            options,
-        )
+        try:
+            checks[cam] = check_camera(
+                cam,
+                saved.pose,
+                saved.corners,
+                detections[cam],
+                board,
+                intrinsics[cam],
+                tolerances,
+                options,
+            )
+        except PoseError as err:
+            raise CommandError(f"{labels[cam]}: {err}") from None
     return checks
 
 
@@ -597,8 +613,10 @@ def _cmd_check(args: argparse.Namespace) -> int:
         if args.image:
             raise CommandError("--watch measures from the live sources; leave out --image")
         return _watch(args, rig, board, intrinsics, reference, tolerances)
-    _, detections = _gather(args, rig, board, intrinsics, args.frames)
-    checks = _check_all(reference, detections, board, intrinsics, tolerances, _pose_options(args))
+    _, detections, labels = _gather(args, rig, board, intrinsics, args.frames)
+    checks = _check_all(
+        reference, detections, labels, board, intrinsics, tolerances, _pose_options(args)
+    )
     all_aligned = all(c.aligned for c in checks.values())
     if args.json:
         print(

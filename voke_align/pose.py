@@ -153,10 +153,11 @@ def detect_board_tags(
     """Detect the board's family in an RGB or grey image and refine the corners for pose.
 
     Raises:
-        ValueError: the image does not have the intrinsics' size (``what`` names it).
+        ValueError: the image does not have the intrinsics' size, or is too small to hold a
+            tag (``what`` names it).
     """
     check_image_size(np.shape(image), intr, what)
-    detections = detect_tags(image, board.family, settings)
+    detections = detect_tags(image, board.family, settings, what=what)
     return refine_corners(image, detections, intr, refine)
 
 

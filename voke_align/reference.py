@@ -17,9 +17,13 @@ The reference is YAML (DESIGN.md section 5)::
         tag_corners:                   # median corners, OpenCV pixels, with distortion
           - {id: 0, corners_px: [[x, y], [x, y], [x, y], [x, y]]}
 
+The last line is ``# sha256: <hex>``, the SHA-256 of the UTF-8 bytes of everything above it
+(header comments included), written by :func:`save_reference`.
+
 Loading is strict (voke.config): a truncated or hand-edited file (missing or unknown key, wrong
 type, a ``T_base_cam`` that is not a rigid transform, ``tags_used`` that disagree with the stored
-corners) is rejected with a message naming the file and the key. Saving never destroys data: an
+corners) is rejected with a message naming the file and the key, and any other change (a
+translation, the RMS, a corner pixel, ``rig:``) by the checksum. Saving never destroys data: an
 existing reference is first copied to a timestamped backup, snapshots get unique names, and every
 file is written to a temporary name and renamed into place.
 """
@@ -27,6 +31,7 @@ file is written to a temporary name and renamed into place.
 from __future__ import annotations
 
 import datetime as dt
+import hashlib
 import os
 import shutil
 from dataclasses import dataclass
@@ -43,9 +48,12 @@ from voke.config import (
     atomic_write_text,
     config_from_dict,
     config_to_dict,
+    read_text,
 )
 
 FORMAT = "voke-reference/1"
+#: Start of a reference file's last line, followed by the SHA-256 (hex) of all lines above it.
+CHECKSUM_PREFIX = "# sha256: "
 
 Row4 = tuple[float, float, float, float]
 Point2 = tuple[float, float]
@@ -271,30 +279,64 @@ def save_reference(path: str | os.PathLike, reference: Reference) -> Path | None
         shutil.copy2(path, backup)
     header = (
         "# VOKE reference camera poses, written by `voke-align save`. Do not edit: a changed\n"
-        "# file is rejected. T_base_cam maps camera coordinates (OpenCV axes) to the base frame,\n"
-        "# metres; tag corners are OpenCV pixels (top-left pixel centre at 0, 0).\n"
+        "# file is rejected (the last line is a checksum of all lines above it). T_base_cam\n"
+        "# maps camera coordinates (OpenCV axes) to the base frame, metres; tag corners are\n"
+        "# OpenCV pixels (top-left pixel centre at 0, 0).\n"
     )
     body = yaml.safe_dump(config_to_dict(reference), sort_keys=False, default_flow_style=None)
-    atomic_write_text(path, header + body)
+    atomic_write_text(path, with_checksum(header + body))
     return backup
+
+
+def _sha256(text: str) -> str:
+    return hashlib.sha256(text.encode("utf-8")).hexdigest()
+
+
+def with_checksum(text: str) -> str:
+    """``text`` (ending in a line end) plus the checksum line of :data:`CHECKSUM_PREFIX`."""
+    return f"{text}{CHECKSUM_PREFIX}{_sha256(text)}\n"
+
+
+def verify_checksum(text: str, path: str | os.PathLike) -> None:
+    """Check the last line of a reference's ``text`` against the lines above it.
+
+    Raises:
+        ConfigError: no checksum line, or it does not match: the file was changed (or cut)
+            after ``save`` wrote it. The message names ``path``.
+    """
+    lines = text.splitlines(keepends=True)
+    if not lines or not lines[-1].startswith(CHECKSUM_PREFIX):
+        raise ConfigError(
+            f"{path}: the checksum line that 'voke-align save' writes last is missing (the file "
+            "is cut short, edited or older than checksums); save the reference again"
+        )
+    stated = lines[-1][len(CHECKSUM_PREFIX) :].strip()
+    if stated != _sha256("".join(lines[:-1])):
+        raise ConfigError(
+            f"{path}: the content does not match its checksum: the file was changed after "
+            "'voke-align save' wrote it; undo the change or save the reference again"
+        )
 
 
 def load_reference(path: str | os.PathLike) -> Reference:
     """Read and validate a reference file.
 
+    The content is checked (strictly, naming the key of a problem) before the checksum, so that
+    a broken file says what is wrong with it.
+
     Raises:
-        ConfigError: unreadable, not YAML, truncated or edited; the message names file and key.
+        ConfigError: unreadable, not UTF-8, not YAML, truncated or edited; the message names
+            the file (and the key where there is one).
     """
     path = Path(path)
-    try:
-        text = path.read_text()
-    except OSError as err:
-        raise ConfigError(f"{path}: cannot read the reference ({err.strerror})") from None
+    text = read_text(path, "the reference")
     try:
         data = yaml.safe_load(text)
     except yaml.YAMLError as err:
         raise ConfigError(f"{path}: not a valid reference (invalid YAML: {err})") from None
-    return config_from_dict(data, Reference, str(path))
+    reference = config_from_dict(data, Reference, str(path))
+    verify_checksum(text, path)
+    return reference
 
 
 def check_reference_matches(

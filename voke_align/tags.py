@@ -53,6 +53,11 @@ APRILTAG_TO_OPENCV_PX = -0.5
 #: Finest template used by corner refinement, pixels per tag cell.
 MAX_TEMPLATE_CELL_PX = 32
 
+#: Smallest image side the detector is given, pixels. The smallest tag of any family (tag16h5
+#: with its white border) is 8 cells across, one pixel per cell at the least; and the C library
+#: crashes the process (segmentation fault) on images under 3 pixels tall.
+MIN_IMAGE_SIDE_PX = 8
+
 
 @dataclass(frozen=True)
 class DetectorSettings:
@@ -180,11 +185,23 @@ def to_gray(image: np.ndarray, order: str = "rgb") -> np.ndarray:
     raise ValueError(f"expected an (H, W) or (H, W, 3) image, got shape {image.shape}")
 
 
+def check_detectable(gray: np.ndarray, what: str = "image") -> None:
+    """Raise ValueError (naming ``what``) when a grey image (H, W) is too small to hold a tag:
+    such an image never reaches the AprilTag library (see :data:`MIN_IMAGE_SIDE_PX`)."""
+    height, width = gray.shape
+    if min(height, width) < MIN_IMAGE_SIDE_PX:
+        raise ValueError(
+            f"{what}: the image is {width}x{height} pixels, too small to hold an AprilTag "
+            f"(at least {MIN_IMAGE_SIDE_PX}x{MIN_IMAGE_SIDE_PX})"
+        )
+
+
 def detect_tags(
     image: np.ndarray,
     family: str = "tag36h11",
     settings: DetectorSettings | None = None,
     order: str = "rgb",
+    what: str = "image",
 ) -> list[TagDetection]:
     """Detect the AprilTags of one family in an image.
 
@@ -193,12 +210,17 @@ def detect_tags(
         family: tag family.
         settings: detector parameters (default :class:`DetectorSettings`).
         order: channel order of a colour image (``rgb`` or ``bgr``).
+        what: names the image in error messages (a file, a camera).
 
     Returns:
         The detections sorted by id, then by the corners' position (as the C library's test
         prints them).
+
+    Raises:
+        ValueError: the image is too small to hold a tag (:func:`check_detectable`).
     """
     gray = to_gray(image, order)
+    check_detectable(gray, what)
     detector = _detector(family, settings or DetectorSettings())
     found = [
         TagDetection(

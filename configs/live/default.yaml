@@ -1,7 +1,8 @@
-# The live pipeline (voke live --config configs/live/default.yaml); these are the defaults.
+# The live pipeline (voke live --config configs/live/default.yaml); these are the defaults of
+# voke.config.LiveConfig, every field (tests/test_hardening.py checks that they agree).
 queue_size: 2            # frame pairs waiting in front of each stage; full queues drop the oldest
 max_pair_skew_s: 0.010   # largest capture-stamp difference in a pair, seconds (free-running cameras: >= half a frame period)
 camera_timeout_s: 2.0    # a camera silent this long has stopped (error, or reopened with reconnect)
 reconnect: false         # reopen a stopped camera instead of ending with an error
-backend: onnx            # torch | torch-int8 | torchscript | onnx | onnx-int8 (voke bench compares them)
+backend: compiled        # compiled | torch | torch-int8 | torchscript | onnx | onnx-int8 (voke bench compares them)
 threads: 2               # intra-op threads of the back-end

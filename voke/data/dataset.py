@@ -22,7 +22,7 @@ import os
 import re
 from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
-from pathlib import Path
+from pathlib import Path, PurePosixPath
 from typing import Literal
 
 import cv2
@@ -36,10 +36,16 @@ from voke.config import (
     atomic_write_text,
     config_from_dict,
     config_to_dict,
+    read_text,
 )
 from voke.shapes.points import keypoint_columns
 
 FORMAT = "voke-dataset/1"
+#: The problem of a frames.csv whose last row has no line end.
+CUT_ROW = (
+    "the last row has no line end: the file was cut short (an interrupted write or copy), so "
+    "its last value may be cut too; delete that row or restore the file"
+)
 SPLITS = ("train", "val", "test")
 _PCC_RE = re.compile(r"^s(\d+)_(kappa|phi|length)$")
 
@@ -64,6 +70,39 @@ class DatasetMeta:
     source: str = ""
     rig: RigConfig | None = None
 
+    def __post_init__(self) -> None:
+        if self.name in ("", ".", "..") or any(c in self.name for c in "/\\\0"):
+            raise ConfigError(
+                f"name: expected a plain name (it names folders), not a path: {self.name!r}"
+            )
+
+
+def image_path_problem(rel: str) -> str | None:
+    """Why an image path of frames.csv is not allowed, or None when it is.
+
+    Image paths are relative to the dataset folder and stay inside it: not empty, not absolute
+    and without ``..``, so that no reader (training, evaluation, merge's hard links) ever
+    touches a file outside the dataset.
+    """
+    if not rel:
+        return "empty image path"
+    path = PurePosixPath(rel)
+    if path.is_absolute():
+        return f"image path {rel!r} is absolute; it must be relative to the dataset folder"
+    if ".." in path.parts:
+        return f"image path {rel!r} leaves the dataset folder ('..')"
+    return None
+
+
+def _cut_last_row(csv_path: Path) -> bool:
+    """Whether ``csv_path`` ends without a line end: its last row was cut short (an interrupted
+    write or copy; every writer ends each row with one)."""
+    with csv_path.open("rb") as fh:
+        if fh.seek(0, os.SEEK_END) == 0:
+            return False
+        fh.seek(-1, os.SEEK_END)
+        return fh.read(1) not in (b"\n", b"\r")
+
 
 def read_meta(root: str | os.PathLike) -> DatasetMeta:
     """Read and check ``dataset.yaml``; raises DatasetError naming the file and key."""
@@ -71,10 +110,12 @@ def read_meta(root: str | os.PathLike) -> DatasetMeta:
     if not path.is_file():
         raise DatasetError(f"{path}: not found (is {Path(root)} a VOKE dataset?)")
     try:
-        data = yaml.safe_load(path.read_text())
+        data = yaml.safe_load(read_text(path, "dataset description"))
         return config_from_dict(data, DatasetMeta, str(path))
-    except (ConfigError, yaml.YAMLError) as err:
+    except ConfigError as err:
         raise DatasetError(str(err)) from None
+    except yaml.YAMLError as err:
+        raise DatasetError(f"{path}: invalid YAML: {err}") from None
 
 
 def pcc_columns(n_sections: int, with_length: bool = False) -> list[str]:
@@ -149,11 +190,16 @@ def read_dataset(root: str | os.PathLike) -> Dataset:
         layout = _column_layout(header, meta, csv_path)
         rows = []
         for line_no, row in enumerate(reader, start=2):
+            where = f"{csv_path}: line {line_no}"
             if len(row) != len(header):
-                raise DatasetError(
-                    f"{csv_path}: line {line_no}: expected {len(header)} fields, got {len(row)}"
-                )
+                raise DatasetError(f"{where}: expected {len(header)} fields, got {len(row)}")
+            for cam in meta.cameras:
+                problem = image_path_problem(row[header.index(cam)])
+                if problem:
+                    raise DatasetError(f"{where}: {cam}: {problem}")
             rows.append(row)
+    if rows and _cut_last_row(csv_path):
+        raise DatasetError(f"{csv_path}: line {len(rows) + 1}: {CUT_ROW}")
     n, K = len(rows), len(meta.keypoints)
     col = {name: i for i, name in enumerate(header)}
     try:
@@ -394,6 +440,8 @@ def validate_dataset(
     problems: list[str] = []
     with csv_path.open(newline="") as fh:
         rows = list(csv.reader(fh))
+    if len(rows) > 1 and _cut_last_row(csv_path):
+        problems.append(f"{csv_path}: line {len(rows)}: {CUT_ROW}")
     if not rows:
         return [f"{csv_path}: empty file (no header)"]
     header, body = rows[0], rows[1:]
@@ -452,7 +500,10 @@ def validate_dataset(
         for cam in meta.cameras:
             rel = row[col[cam]]
             path = root / rel
-            if not rel or not path.is_file():
+            problem = image_path_problem(rel)
+            if problem:
+                problems.append(f"{where}: {cam}: {problem}")
+            elif not path.is_file():
                 problems.append(f"{where}: {cam}: image {rel!r} not found")
             elif check_images:
                 img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)

@@ -78,10 +78,30 @@ def encode_message(estimate: Estimate) -> bytes:
 
 
 def _host_port(text: str, spec: str) -> tuple[str, int]:
+    """``HOST:PORT`` (``[::1]:PORT`` for IPv6) -> (host, port), the port within 1..65535."""
     host, sep, port = text.rpartition(":")
     if not sep or not host or not port.isdigit():
         raise ValueError(f"sink {spec!r}: expected HOST:PORT, got {text!r}")
+    if not 1 <= int(port) <= 65535:
+        raise ValueError(f"sink {spec!r}: the port must be 1..65535, got {port}")
     return host.strip("[]"), int(port)
+
+
+def _resolve_udp(host: str, port: int) -> tuple:
+    """The first UDP address of ``host:port`` as ``socket.getaddrinfo`` gives it.
+
+    Raises:
+        ValueError: the host name does not resolve (or is no address, like 256.1.1.1).
+    """
+    try:
+        infos = socket.getaddrinfo(host, port, type=socket.SOCK_DGRAM)
+    except socket.gaierror as err:
+        raise ValueError(
+            f"sink udp://{host}:{port}: cannot resolve {host!r} ({err.strerror})"
+        ) from None
+    if not infos:
+        raise ValueError(f"sink udp://{host}:{port}: cannot resolve {host!r}")
+    return infos[0]
 
 
 class UdpSink:
@@ -94,10 +114,7 @@ class UdpSink:
     """
 
     def __init__(self, host: str, port: int) -> None:
-        infos = socket.getaddrinfo(host, port, type=socket.SOCK_DGRAM)
-        if not infos:
-            raise ValueError(f"udp://{host}:{port}: cannot resolve {host!r}")
-        family, kind, proto, _, address = infos[0]
+        family, kind, proto, _, address = _resolve_udp(host, port)
         self.address = address
         self.name = f"udp://{host}:{port}"
         self._socket = socket.socket(family, kind, proto)
@@ -195,6 +212,8 @@ class CsvSink:
 
     Raises:
         FileExistsError: ``path`` exists and ``overwrite`` is off.
+        FileNotFoundError: the folder of ``path`` does not exist (it is never created).
+        OSError: the folder cannot be written (read-only, permission denied).
     """
 
     def __init__(
@@ -208,7 +227,10 @@ class CsvSink:
         self.path = Path(path)
         if self.path.exists() and not overwrite:
             raise FileExistsError(f"{self.path}: exists; choose another file or remove it")
-        self.path.parent.mkdir(parents=True, exist_ok=True)
+        if not self.path.parent.is_dir():
+            raise FileNotFoundError(
+                f"{self.path}: the folder {self.path.parent} does not exist; create it first"
+            )
         self.partial = self.path.with_name(f".{self.path.name}.partial")
         self.name = f"csv:{self.path}"
         self.queue_size = 10_000  # a recorder keeps every row while the disk catches up

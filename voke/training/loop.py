@@ -47,7 +47,7 @@ from voke.preprocess import rig_crops
 from voke.shapes.points import keypoint_errors_m
 from voke.training import recipe
 from voke.training.masks import load_or_compute_masks, unpack_masks
-from voke.training.run import RUN_FORMAT, atomic_torch_save, write_json
+from voke.training.run import RUN_FORMAT, atomic_torch_save, load_checkpoint, write_json
 from voke.training.splits import resolve_split, split_indices
 from voke.training.targets import TargetCodec, raw_targets, target_names, tip_index
 
@@ -157,6 +157,16 @@ def _to_input(
 
 
 def _prepare_run_dir(out: Path, resume: bool) -> None:
+    """Check that ``out`` can be started (empty or new) or resumed (has ``last.pt``); a run
+    killed before its first epoch ended (run files, no ``last.pt``) is neither, and the
+    message says to delete it."""
+    started = (out / "run.yaml").is_file() and not (out / "last.pt").is_file()
+    if started:
+        raise ValueError(
+            f"{out}: this run was stopped before its first epoch ended (it has no last.pt), so "
+            f"it cannot be resumed; delete the folder (rm -r {out}) and train again without "
+            "--resume, or choose a new --out"
+        )
     if resume:
         if not (out / "last.pt").is_file():
             raise FileNotFoundError(
@@ -239,7 +249,8 @@ def _write_run_files(
 def _usable_splits(
     dataset: Dataset, cfg: TrainConfig, targets: np.ndarray
 ) -> dict[str, np.ndarray]:
-    """Split indices, without frames whose targets are incomplete (NaN)."""
+    """Split indices, without frames whose targets are incomplete (missing or not finite);
+    the main process prints how many frames that leaves out."""
     split = resolve_split(
         dataset.time_s,
         dataset.split,
@@ -250,6 +261,13 @@ def _usable_splits(
         seed=cfg.seed,
     )
     complete = np.isfinite(targets).all(axis=1)
+    dropped = int((~complete).sum())
+    if dropped and int(os.environ.get("RANK", "0")) == 0:
+        print(
+            f"note: {dropped} of {len(complete)} frames of {dataset.root} have missing or "
+            "non-finite ground truth and are left out of training, validation and test",
+            flush=True,
+        )
     return {k: v[complete[v]] for k, v in split_indices(split).items()}
 
 
@@ -371,7 +389,7 @@ def train(
     history: list[dict] = []
     elapsed_before = 0.0
     if resume:
-        ckpt = torch.load(out / "last.pt", map_location=d.device, weights_only=True)
+        ckpt = load_checkpoint(out / "last.pt", d.device)
         net.load_state_dict(ckpt["model"])
         optimizer.load_state_dict(ckpt["optimizer"])
         scheduler.load_state_dict(ckpt["scheduler"])

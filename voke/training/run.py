@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import json
 import os
+import pickle
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -59,6 +60,47 @@ def atomic_torch_save(obj: object, path: str | os.PathLike) -> None:
     except BaseException:
         tmp.unlink(missing_ok=True)
         raise
+
+
+class CheckpointError(ValueError):
+    """A checkpoint file that cannot be loaded; the message names the file."""
+
+
+def _checkpoint_problem(err: Exception) -> str:
+    """Why ``torch.load`` refused a file, in the user's terms."""
+    if isinstance(err, pickle.UnpicklingError) and "weights only" in str(err).lower():
+        return "it holds Python objects besides tensors, never loaded (they could run code)"
+    return "the file is truncated, corrupt or not a PyTorch file"
+
+
+def load_checkpoint(path: str | os.PathLike, device: str | torch.device = "cpu") -> dict:
+    """Load a checkpoint written by ``voke train`` (``best.pt``, ``last.pt``).
+
+    Only tensors and plain containers are read (``torch.load(weights_only=True)``): a file cannot
+    run code when it is loaded.
+
+    Returns:
+        The checkpoint dict; it has a ``model`` state dict.
+
+    Raises:
+        FileNotFoundError: no such file.
+        CheckpointError: the file is empty, truncated, corrupt, holds other objects, or is not a
+            checkpoint of ``voke train``.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"{path}: not found (has the run finished an epoch?)")
+    try:
+        checkpoint = torch.load(path, map_location=device, weights_only=True)
+    except OSError:
+        raise
+    except Exception as err:  # torch.load raises many types for a bad file (EOFError, ...)
+        raise CheckpointError(
+            f"{path}: cannot load the checkpoint: {_checkpoint_problem(err)}"
+        ) from None
+    if not isinstance(checkpoint, dict) or not isinstance(checkpoint.get("model"), dict):
+        raise CheckpointError(f"{path}: not a checkpoint of 'voke train' (no model weights)")
+    return checkpoint
 
 
 def read_run_meta(run_dir: str | os.PathLike) -> dict:
@@ -148,10 +190,12 @@ def load_run(run_dir: str | os.PathLike, weights: str = "best", device: str = "c
     if weights not in ("best", "last"):
         raise ValueError(f"weights must be 'best' or 'last', got {weights!r}")
     path = run_dir / f"{weights}.pt"
-    if not path.is_file():
-        raise FileNotFoundError(f"{path}: not found (has the run finished an epoch?)")
-    state = torch.load(path, map_location=device, weights_only=True)
-    net.load_state_dict(state["model"])
+    try:
+        net.load_state_dict(load_checkpoint(path, device)["model"])
+    except RuntimeError as err:  # load_state_dict: other layers or shapes than run.yaml's net
+        raise CheckpointError(
+            f"{path}: the weights do not fit network {meta['net']!r} of {run_dir / 'run.yaml'}"
+        ) from err
     net.to(device).eval()
     cameras = tuple(meta["cameras"])
     return LoadedRun(

@@ -20,6 +20,7 @@ The GUI is viser's server-wide GUI, so every browser tab shows (and controls) th
 
 from __future__ import annotations
 
+import errno
 import math
 import sys
 import threading
@@ -34,7 +35,8 @@ import numpy as np
 import viser
 
 import web_assets
-from voke.config import BoardConfig, ConfigError, LiveConfig, RigConfig, RobotConfig
+from voke.cli import BAD_INPUT_ERRORS, error_line
+from voke.config import BoardConfig, LiveConfig, RigConfig, RobotConfig
 from voke.geometry import Intrinsics, look_at
 from voke.live.sources import FrameSource, SourceBase, StereoFrame
 from voke_align.app.live_view import LivePanel, ViserViewSink
@@ -67,7 +69,7 @@ class AppOptions:
 
     Attributes:
         host: address to bind (127.0.0.1: this machine only).
-        port: port to serve on (0: any free port; a taken port moves to the next free one).
+        port: port to serve on (0: any free port); a taken port is an error.
         ui_rate_hz: status updates sent to the browser per second at most.
         image_rate_hz: camera images sent per second at most.
         save_frames: frames per camera whose median pose a saved reference holds.
@@ -268,6 +270,13 @@ class VokeApp:
         self.server = viser.ViserServer(
             host=self.options.host, port=self.options.port, label="VOKE", verbose=False
         )
+        if self.options.port and self.server.get_port() != self.options.port:
+            self.server.stop()  # viser moved to the next free port: refuse instead
+            raise OSError(
+                errno.EADDRINUSE,
+                f"port {self.options.port} on {self.options.host} is taken (another "
+                "'voke-align serve'?); choose another --port, or --port 0 for any free one",
+            )
         self.server.gui.configure_theme(control_width="large", show_share_button=False)
         self.server.gui.main_panel.dock_right()
         self.server.gui.main_panel.set_width(460)
@@ -321,8 +330,8 @@ class VokeApp:
         def callback(client: viser.ClientHandle | None) -> None:
             try:
                 message = action()
-            except (ConfigError, PoseError, TimeoutError, ValueError, FileNotFoundError) as err:
-                self._notify(client, "Not done", str(err), color="red")
+            except BAD_INPUT_ERRORS as err:  # a read-only folder, an edited reference, ...
+                self._notify(client, "Not done", error_line(err), color="red")
                 return
             if isinstance(message, str) and message:
                 self._notify(client, "Done", message, color="green")

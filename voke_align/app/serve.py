@@ -15,7 +15,7 @@ import signal
 import sys
 from pathlib import Path
 
-from voke.cli import CommandError
+from voke.cli import CommandError, port_number
 from voke.live.backends import BACKENDS
 from voke_align.app.demo import DEMO_FRAMES, DEMO_TRAIN_MINUTES
 
@@ -54,7 +54,12 @@ def add_serve_arguments(p: argparse.ArgumentParser) -> None:
         help="address to listen on (default: %(default)s, this machine only; 0.0.0.0 shows the "
         "camera images to the whole network and prints a warning)",
     )
-    p.add_argument("--port", type=int, default=8080, help="port (default: %(default)s)")
+    p.add_argument(
+        "--port",
+        type=port_number,
+        default=8080,
+        help="port (default: %(default)s; 0: any free port; a taken port is an error)",
+    )
     p.add_argument(
         "--live", action="store_true", help="open in the live view directly (needs --run)"
     )
@@ -230,7 +235,12 @@ def cmd_serve(args: argparse.Namespace) -> int:
     from voke_align.app.app import warn_if_public
 
     warn_if_public(args.host)
-    app = build_app(args).start()
+    app = build_app(args)
+    try:
+        app.start()
+    except BaseException:  # e.g. --live with a run that cannot be loaded: stop its threads
+        app.stop()
+        raise
     signal.signal(signal.SIGTERM, lambda signum, frame: app.request_stop())
     print(f"VOKE web app on {app.url} (Ctrl-C stops it)", flush=True)
     app.serve_forever()
