@@ -1,0 +1,746 @@
+"""Model-based refinement: fit the robot's PCC model to both cameras' masks.
+
+The network's estimate is a start; this module moves it until the outline of the robot's tube,
+projected into each camera with the camera's measured pose, lies on the edge of that camera's
+mask. Inputs are the masks the network saw (``S x S`` crops of the camera images), so the
+refinement costs no extra image processing.
+
+The model. The robot is a tube of radius ``diameter_m / 2`` around its PCC backbone
+(:mod:`voke.shapes.pcc`), ``n_samples`` cross-sections evenly spaced over ``length_m`` (a rigid
+tip cap beyond the sections continues straight along the tip's tangent). For a camera centred
+at ``C``, the tube's outline in the image is the projection of two points per cross-section: on
+the cross-section's circle (centre ``c``, tangent ``t``, radius ``r``) the points whose surface
+normal is perpendicular to the viewing ray, ``c + r (cos a e1 +- sin a e2)`` with ``e1`` the
+unit part of ``c - C`` normal to ``t``, ``e2 = t x e1`` and ``cos a = -r / |(c - C) normal to
+t|``. Each outline point is projected (OpenCV's pinhole and distortion model) and mapped into
+mask pixels through the crop box: ``u_mask = (u - crop.x + 0.5) * S / crop.size - 0.5``
+(INTER_AREA's pixel-centre mapping; OpenCV's convention, pixel centres at integers).
+
+The data. From each outline point the mask is searched along the outline's normal (the
+direction from the projected backbone to the point) within ``search_px``; the nearest crossing
+from inside to outside of the bilinearly interpolated mask (its 0.5 level, so sub-pixel) is the
+point's edge. A point without such a crossing (the robot merged with a tag-board blob, hidden
+behind itself, outside the crop) has no edge and no say.
+
+The fit. Levenberg-Marquardt over the wrap-free bending components ``(kappa cos phi, kappa sin
+phi)`` of every section, plus per camera an edge offset (the mask pipeline's outline lies a
+few pixels outside the robot's: the adaptive threshold's dark rim), minimising a Cauchy loss of
+the signed distances from the outline points to their edges. The edges are searched again at
+every iteration (iterated closest points along the normals), and the loss's scale shrinks from
+``search_px / 2`` to ``loss_scale_px`` over the first iterations, so that a start several
+pixels off is pulled in before far points (blobs, clutter, another part of the tube) lose their
+weight. The kernels are compiled (numba), so one frame pair takes about a millisecond.
+
+Results (:class:`Refinement`): PCC parameters, key points, and per camera the fit's residual
+in image pixels, the share of outline points that found an edge and the fitted edge offset.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import cv2
+import numba
+import numpy as np
+
+from voke.config import CropConfig, RigConfig, RobotConfig
+from voke.geometry import Intrinsics, invert_T, look_at
+from voke.preprocess import resolve_crop
+from voke.shapes.pcc import fit_pcc_points, pcc_from_kxy, pcc_to_kxy
+
+# --------------------------------------------------------------------------------------------
+# Inputs and outputs
+# --------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class CameraGeometry:
+    """What the refinement needs to know about one camera.
+
+    Attributes:
+        intrinsics: the camera's intrinsics (image size, pinhole, OpenCV distortion with at
+            most 8 coefficients).
+        T_base_cam: (4, 4) the camera's pose in the base frame (OpenCV camera axes), metres.
+        crop: the square box of the camera image that the mask was resized from (None: the
+            centred square, as :func:`voke.preprocess.resolve_crop` takes it).
+    """
+
+    intrinsics: Intrinsics
+    T_base_cam: np.ndarray
+    crop: CropConfig | None = None
+
+    def resolved_crop(self) -> CropConfig:
+        return resolve_crop(self.crop, self.intrinsics.width, self.intrinsics.height)
+
+
+@dataclass(frozen=True)
+class RefineConfig:
+    """Settings of :func:`refine_silhouette`.
+
+    Attributes:
+        n_samples: cross-sections of the tube along its length.
+        search_px: how far an outline point looks for its mask edge along its normal, mask
+            pixels (and the start scale of the loss, halved).
+        loss_scale_px: the Cauchy loss's final scale, mask pixels: points whose edge lies
+            several times farther lose their weight.
+        max_iterations: Levenberg-Marquardt iterations at most.
+        fit_edge_offset: fit each camera's offset between the mask's edge and the robot's
+            outline (True for the mask pipeline's masks, whose edge lies outside the robot).
+        step_tol: stop when no bending component moves more than this, 1/m.
+        edge_blur_px: standard deviation of the Gaussian blur applied to the masks before
+            their edges are searched, mask pixels (0: none). The blurred mask's 0.5 level
+            runs through the staircase of a binary edge, which locates it to a fraction of a
+            pixel.
+    """
+
+    n_samples: int = 64
+    search_px: float = 12.0
+    loss_scale_px: float = 1.0
+    max_iterations: int = 30
+    fit_edge_offset: bool = True
+    step_tol: float = 1e-4
+    edge_blur_px: float = 1.5
+
+    def __post_init__(self) -> None:
+        if self.n_samples < 2 or self.max_iterations < 1:
+            raise ValueError(
+                f"need n_samples >= 2 and max_iterations >= 1, got {self.n_samples} and "
+                f"{self.max_iterations}"
+            )
+        if self.edge_blur_px < 0:
+            raise ValueError(f"edge_blur_px must be >= 0, got {self.edge_blur_px}")
+        if not 0 < self.loss_scale_px <= self.search_px:
+            raise ValueError(
+                f"need 0 < loss_scale_px <= search_px, got {self.loss_scale_px} and "
+                f"{self.search_px}"
+            )
+
+
+@dataclass(frozen=True)
+class Refinement:
+    """The outcome of :func:`refine_silhouette`.
+
+    Attributes:
+        kappa, phi: (n,) refined curvature (1/m) and bending-plane angle (rad) per section.
+        keypoints: (K, 3) the robot's key points for the refined parameters, metres, base
+            frame.
+        residual_px: (C,) per camera the root mean square distance from the outline points
+            that found an edge to that edge (after the edge offset), image pixels.
+        matched_fraction: (C,) per camera the share of outline points that found an edge
+            within ``search_px`` and within 3 loss scales of it.
+        edge_offset_px: (C,) per camera the fitted distance of the mask's edge outside the
+            robot's outline, image pixels (0 when not fitted).
+        iterations: Levenberg-Marquardt iterations run.
+        converged: whether the last step was below ``step_tol``.
+    """
+
+    kappa: np.ndarray
+    phi: np.ndarray
+    keypoints: np.ndarray
+    residual_px: np.ndarray
+    matched_fraction: np.ndarray
+    edge_offset_px: np.ndarray
+    iterations: int
+    converged: bool
+
+    @property
+    def kxy(self) -> np.ndarray:
+        """(n, 2) refined wrap-free bending components, 1/m."""
+        return pcc_to_kxy(self.kappa, self.phi)
+
+    @property
+    def pcc(self) -> np.ndarray:
+        """(n, 2) kappa, phi per section (the live pipeline's ``pcc`` layout)."""
+        return np.stack([self.kappa, self.phi], axis=-1)
+
+    def worst_residual_px(self) -> float:
+        """The larger camera residual, image pixels (what marks an estimate as doubtful)."""
+        return float(np.max(self.residual_px))
+
+
+# --------------------------------------------------------------------------------------------
+# Compiled kernels
+# --------------------------------------------------------------------------------------------
+
+
+@numba.njit(cache=True, nogil=True)
+def _sinc(x: float) -> float:
+    """sin(x) / x, exact near 0."""
+    if abs(x) < 1e-4:
+        return 1.0 - x * x / 6.0
+    return math.sin(x) / x
+
+
+@numba.njit(cache=True, nogil=True)
+def _arc(kx, ky, ell, R, p):
+    """Rotation (3, 3) into ``R`` and position (3,) into ``p`` of an arc's end relative to its
+    start (arc length ``ell`` m, bending components kx, ky 1/m); as
+    :func:`voke.shapes.pcc.arc_transforms`."""
+    theta = math.hypot(kx, ky) * ell
+    a = _sinc(theta)  # sin(theta) / theta
+    half = _sinc(0.5 * theta)
+    b = 0.5 * half * half  # (1 - cos theta) / theta^2
+    wx, wy = -ky * ell, kx * ell  # rotation vector (wx, wy, 0)
+    # R = I + a [w]x + b ([w][w]^T - theta^2 I)
+    R[0, 0] = 1.0 + b * (wx * wx - theta * theta)
+    R[0, 1] = b * wx * wy
+    R[0, 2] = a * wy
+    R[1, 0] = b * wx * wy
+    R[1, 1] = 1.0 + b * (wy * wy - theta * theta)
+    R[1, 2] = -a * wx
+    R[2, 0] = -a * wy
+    R[2, 1] = a * wx
+    R[2, 2] = 1.0 - b * theta * theta
+    radial = ell * ell * b
+    p[0] = kx * radial
+    p[1] = ky * radial
+    p[2] = ell * a
+
+
+@numba.njit(cache=True, nogil=True)
+def _backbone(kxy, lengths, s, centres, tangents):
+    """Backbone positions (N, 3) and unit tangents (N, 3), base frame, at arc lengths ``s``
+    (N,) for bending components ``kxy`` (n, 2) and section lengths (n,); beyond the last
+    section the backbone continues straight (a rigid tip cap)."""
+    n = lengths.shape[0]
+    R_starts = np.empty((n + 1, 3, 3))
+    p_starts = np.zeros((n + 1, 3))
+    s_starts = np.zeros(n + 1)
+    R_starts[0] = np.eye(3)
+    R_loc = np.empty((3, 3))
+    p_loc = np.empty(3)
+    for k in range(n):
+        _arc(kxy[k, 0], kxy[k, 1], lengths[k], R_loc, p_loc)
+        R_starts[k + 1] = R_starts[k] @ R_loc
+        p_starts[k + 1] = p_starts[k] + R_starts[k] @ p_loc
+        s_starts[k + 1] = s_starts[k] + lengths[k]
+    for j in range(s.shape[0]):
+        k = 0
+        while k < n - 1 and s[j] > s_starts[k + 1]:
+            k += 1
+        sigma = max(s[j] - s_starts[k], 0.0)
+        beyond = max(sigma - lengths[k], 0.0)
+        _arc(kxy[k, 0], kxy[k, 1], sigma - beyond, R_loc, p_loc)
+        for i in range(3):
+            t = R_starts[k, i, 0] * R_loc[0, 2] + R_starts[k, i, 1] * R_loc[1, 2]
+            t += R_starts[k, i, 2] * R_loc[2, 2]
+            pos = R_starts[k, i, 0] * p_loc[0] + R_starts[k, i, 1] * p_loc[1]
+            pos += R_starts[k, i, 2] * p_loc[2]
+            centres[j, i] = p_starts[k, i] + pos + beyond * t
+            tangents[j, i] = t
+
+
+@numba.njit(cache=True, nogil=True)
+def _project_to_mask(p, cam, uv):
+    """Project a base-frame point (3,) into mask pixels (2,) of the camera packed in ``cam``
+    (see :func:`_pack_camera`); NaN behind the camera."""
+    x = cam[0] * p[0] + cam[1] * p[1] + cam[2] * p[2] + cam[9]
+    y = cam[3] * p[0] + cam[4] * p[1] + cam[5] * p[2] + cam[10]
+    z = cam[6] * p[0] + cam[7] * p[1] + cam[8] * p[2] + cam[11]
+    if z <= 1e-9:
+        uv[0] = np.nan
+        uv[1] = np.nan
+        return
+    x /= z
+    y /= z
+    k1, k2, p1, p2, k3, k4, k5, k6 = (
+        cam[19],
+        cam[20],
+        cam[21],
+        cam[22],
+        cam[23],
+        cam[24],
+        cam[25],
+        cam[26],
+    )
+    r2 = x * x + y * y
+    radial = (1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))) / (1.0 + r2 * (k4 + r2 * (k5 + r2 * k6)))
+    xd = x * radial + 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x)
+    yd = y * radial + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y
+    u = cam[15] * xd + cam[17]
+    v = cam[16] * yd + cam[18]
+    # image pixel -> mask pixel: cam[27], cam[28] crop corner, cam[29] mask size / crop size
+    uv[0] = (u - cam[27] + 0.5) * cam[29] - 0.5
+    uv[1] = (v - cam[28] + 0.5) * cam[29] - 0.5
+
+
+@numba.njit(cache=True, nogil=True)
+def _silhouette_frame(centre, tangent, cam_centre, radius):
+    """For a cross-section (centre (3,), unit tangent (3,)) seen from ``cam_centre`` (3,):
+    e (3,), the unit part of ``centre - cam_centre`` normal to the tangent, f = t x e (3,), and
+    the angle a from e of the two silhouette points ``centre + r (cos a e +- sin a f)``."""
+    w = centre - cam_centre
+    along = w[0] * tangent[0] + w[1] * tangent[1] + w[2] * tangent[2]
+    e = w - along * tangent
+    dist = math.sqrt(e[0] * e[0] + e[1] * e[1] + e[2] * e[2])
+    e = e / dist
+    f = np.empty(3)
+    f[0] = tangent[1] * e[2] - tangent[2] * e[1]
+    f[1] = tangent[2] * e[0] - tangent[0] * e[2]
+    f[2] = tangent[0] * e[1] - tangent[1] * e[0]
+    return e, f, math.acos(max(-1.0, -radius / dist))
+
+
+@numba.njit(cache=True, nogil=True)
+def _outline(kxy, lengths, s, radius, cams, outline, axis):
+    """The tube's outline in every camera's mask, in pixels, for bending components ``kxy``
+    (n, 2): ``outline`` (C, N, 2, 2) (camera, cross-section at arc length ``s[j]``, side, u/v)
+    the two silhouette points of each cross-section, ``axis`` (C, N, 2) its projected centre."""
+    N = s.shape[0]
+    centres = np.empty((N, 3))
+    tangents = np.empty((N, 3))
+    _backbone(kxy, lengths, s, centres, tangents)
+    point = np.empty(3)
+    for c in range(cams.shape[0]):
+        cam = cams[c]
+        cam_centre = cam[12:15]
+        for j in range(N):
+            e, f, a = _silhouette_frame(centres[j], tangents[j], cam_centre, radius)
+            _project_to_mask(centres[j], cam, axis[c, j])
+            for side in range(2):
+                sin_side = math.sin(a) if side == 0 else -math.sin(a)
+                point[:] = centres[j] + radius * (math.cos(a) * e + sin_side * f)
+                _project_to_mask(point, cam, outline[c, j, side])
+
+
+@numba.njit(cache=True, nogil=True)
+def _bilinear(mask, x, y):
+    """The mask (S, S) float32 bilinearly interpolated at (x, y); -1 outside the image."""
+    S = mask.shape[0]
+    if not (0.0 <= x <= S - 1.0 and 0.0 <= y <= S - 1.0):
+        return -1.0
+    x0 = min(int(x), S - 2)
+    y0 = min(int(y), S - 2)
+    fx, fy = x - x0, y - y0
+    top = mask[y0, x0] * (1.0 - fx) + mask[y0, x0 + 1] * fx
+    bottom = mask[y0 + 1, x0] * (1.0 - fx) + mask[y0 + 1, x0 + 1] * fx
+    return top * (1.0 - fy) + bottom * fy
+
+
+@numba.njit(cache=True, nogil=True)
+def _crossing(before, after, tau_after, step):
+    """Where the mask's 0.5 level lies between two samples ``step`` apart along a normal (the
+    later at ``tau_after``), if it goes from inside to outside there; else NaN."""
+    if before >= 0.5 and 0.0 <= after < 0.5:
+        return tau_after - step + step * (before - 0.5) / (before - after)
+    return np.nan
+
+
+@numba.njit(cache=True, nogil=True)
+def _find_edges(masks, outline, axis, search_px, normals, offsets):
+    """For every outline point, its outward normal (C, N, 2, 2) and the signed distance along
+    it to the nearest inside-to-outside crossing of the mask within ``search_px`` (C, N, 2);
+    NaN where there is none. The search walks outwards from the point in both directions at
+    once and stops at the first crossing."""
+    step = 0.5
+    n_steps = int(search_px / step)
+    for c in range(outline.shape[0]):
+        mask = masks[c]
+        for j in range(outline.shape[1]):
+            for side in range(2):
+                qx, qy = outline[c, j, side, 0], outline[c, j, side, 1]
+                nx, ny = qx - axis[c, j, 0], qy - axis[c, j, 1]
+                norm = math.hypot(nx, ny)
+                offsets[c, j, side] = np.nan
+                if not norm > 1e-9:  # also NaN (behind the camera)
+                    normals[c, j, side, 0] = 0.0
+                    normals[c, j, side, 1] = 0.0
+                    continue
+                nx /= norm
+                ny /= norm
+                normals[c, j, side, 0] = nx
+                normals[c, j, side, 1] = ny
+                centre = _bilinear(mask, qx, qy)
+                out_prev, in_prev = centre, centre
+                for i in range(1, n_steps + 1):
+                    tau = i * step
+                    out_value = _bilinear(mask, qx + tau * nx, qy + tau * ny)
+                    in_value = _bilinear(mask, qx - tau * nx, qy - tau * ny)
+                    outward = _crossing(out_prev, out_value, tau, step)
+                    inward = _crossing(in_value, in_prev, -tau + step, step)
+                    if not np.isnan(outward) or not np.isnan(inward):
+                        if np.isnan(inward) or (not np.isnan(outward) and outward < -inward):
+                            offsets[c, j, side] = outward
+                        else:
+                            offsets[c, j, side] = inward
+                        break
+                    out_prev, in_prev = out_value, in_value
+
+
+@numba.njit(cache=True, nogil=True)
+def _residuals(offsets, bias, scale, r, w):
+    """Signed distances ``r`` (C, N, 2) of the outline points outside their edges, plus each
+    camera's edge offset ``bias`` (C,), and their Cauchy weights ``w`` (0 without an edge);
+    returns the robust cost (points without an edge cost as much as one 3 scales off)."""
+    cost = 0.0
+    far = scale * scale * 0.5 * math.log(1.0 + 9.0)
+    for c in range(offsets.shape[0]):
+        for j in range(offsets.shape[1]):
+            for side in range(2):
+                tau = offsets[c, j, side]
+                if np.isnan(tau):
+                    r[c, j, side] = 0.0
+                    w[c, j, side] = 0.0
+                    cost += far
+                    continue
+                res = bias[c] - tau
+                z = (res / scale) ** 2
+                r[c, j, side] = res
+                w[c, j, side] = 1.0 / (1.0 + z)
+                cost += scale * scale * 0.5 * math.log(1.0 + z)
+    return cost
+
+
+@numba.njit(cache=True, nogil=True)
+def _fit(
+    masks,
+    kxy0,
+    lengths,
+    s,
+    radius,
+    cams,
+    search_px,
+    loss_scale_px,
+    max_iterations,
+    fit_bias,
+    step_tol,
+):
+    """Levenberg-Marquardt with iteratively re-searched edges and a shrinking Cauchy scale.
+
+    Returns (kxy (n, 2), bias (C,), residual r (C, N, 2), weights (C, N, 2), offsets (C, N,
+    2), iterations, converged)."""
+    n = kxy0.shape[0]
+    C = cams.shape[0]
+    N = s.shape[0]
+    P = 2 * n + (C if fit_bias else 0)
+    kxy = kxy0.copy()
+    bias = np.zeros(C)
+    outline = np.empty((C, N, 2, 2))
+    axis = np.empty((C, N, 2))
+    moved = np.empty((C, N, 2, 2))
+    moved_axis = np.empty((C, N, 2))
+    normals = np.empty((C, N, 2, 2))
+    offsets = np.empty((C, N, 2))
+    r = np.empty((C, N, 2))
+    w = np.empty((C, N, 2))
+    J = np.zeros((C, N, 2, P))
+    trial_normals = np.empty((C, N, 2, 2))
+    trial_offsets = np.empty((C, N, 2))
+    trial_r = np.empty((C, N, 2))
+    trial_w = np.empty((C, N, 2))
+    h = 1e-6
+    damping = 1e-3
+    converged = False
+    iterations = 0
+    scale = max(0.5 * search_px, loss_scale_px)
+    _outline(kxy, lengths, s, radius, cams, outline, axis)
+    _find_edges(masks, outline, axis, search_px, normals, offsets)
+    for it in range(max_iterations):
+        iterations = it + 1
+        cost = _residuals(offsets, bias, scale, r, w)
+        # Jacobian of the signed distances: outline motion along the (fixed) normals
+        for k in range(2 * n):
+            kxy_h = kxy.copy()
+            kxy_h[k // 2, k % 2] += h
+            _outline(kxy_h, lengths, s, radius, cams, moved, moved_axis)
+            for c in range(C):
+                for j in range(N):
+                    for side in range(2):
+                        du = moved[c, j, side, 0] - outline[c, j, side, 0]
+                        dv = moved[c, j, side, 1] - outline[c, j, side, 1]
+                        d = (normals[c, j, side, 0] * du + normals[c, j, side, 1] * dv) / h
+                        J[c, j, side, k] = d if np.isfinite(d) else 0.0
+        if fit_bias:
+            for c in range(C):
+                J[c, :, :, 2 * n + c] = 1.0
+        A = np.zeros((P, P))
+        g = np.zeros(P)
+        for c in range(C):
+            for j in range(N):
+                for side in range(2):
+                    wi = w[c, j, side]
+                    if wi == 0.0:
+                        continue
+                    for a in range(P):
+                        wJa = wi * J[c, j, side, a]
+                        g[a] += wJa * r[c, j, side]
+                        for b in range(a, P):
+                            A[a, b] += wJa * J[c, j, side, b]
+        for a in range(P):
+            for b in range(a):
+                A[a, b] = A[b, a]
+        accepted = False
+        for _ in range(10):
+            M = A.copy()
+            for k in range(P):
+                M[k, k] += damping * (A[k, k] + 1e-9)
+            delta = -np.linalg.solve(M, g)
+            trial_kxy = kxy + delta[: 2 * n].reshape(n, 2)
+            trial_bias = bias.copy()
+            if fit_bias:
+                trial_bias += delta[2 * n :]
+            _outline(trial_kxy, lengths, s, radius, cams, moved, moved_axis)
+            _find_edges(masks, moved, moved_axis, search_px, trial_normals, trial_offsets)
+            trial_cost = _residuals(trial_offsets, trial_bias, scale, trial_r, trial_w)
+            if trial_cost <= cost:
+                accepted = True
+                kxy, bias = trial_kxy, trial_bias
+                outline[:] = moved
+                axis[:] = moved_axis
+                normals[:] = trial_normals
+                offsets[:] = trial_offsets
+                damping = max(damping / 3.0, 1e-7)
+                break
+            damping *= 4.0
+        step = np.max(np.abs(delta[: 2 * n])) if accepted else 0.0
+        at_final_scale = scale <= loss_scale_px
+        scale = max(0.5 * scale, loss_scale_px)
+        if at_final_scale and (not accepted or step < step_tol):
+            converged = accepted or step < step_tol
+            break
+    _residuals(offsets, bias, scale, r, w)
+    return kxy, bias, r, w, offsets, iterations, converged
+
+
+# --------------------------------------------------------------------------------------------
+# Python interface
+# --------------------------------------------------------------------------------------------
+
+#: Distortion coefficients the compiled projection knows (k1, k2, p1, p2, k3, k4, k5, k6).
+_N_DIST = 8
+
+
+def _pack_camera(camera: CameraGeometry, mask_size: int) -> np.ndarray:
+    """A camera as the compiled kernels read it, (30,): R_cam_base row-major (9),
+    t_cam_base (3), camera centre in the base frame (3), fx, fy, cx, cy, 8 distortion
+    coefficients, crop x, crop y, mask size / crop size."""
+    intr = camera.intrinsics
+    dist = np.zeros(_N_DIST)
+    if len(intr.dist) > _N_DIST or any(intr.dist[_N_DIST:]):
+        raise ValueError(
+            f"refinement projects with at most {_N_DIST} distortion coefficients "
+            f"(k1, k2, p1, p2, k3, k4, k5, k6), got {len(intr.dist)}"
+        )
+    dist[: len(intr.dist)] = intr.dist
+    T_base_cam = np.asarray(camera.T_base_cam, dtype=float)
+    T_cam_base = invert_T(T_base_cam)
+    crop = camera.resolved_crop()
+    return np.concatenate(
+        [
+            T_cam_base[:3, :3].ravel(),
+            T_cam_base[:3, 3],
+            T_base_cam[:3, 3],
+            [intr.fx, intr.fy, intr.cx, intr.cy],
+            dist,
+            [crop.x, crop.y, mask_size / crop.size],
+        ]
+    )
+
+
+def rig_cameras(
+    rig: RigConfig,
+    cameras: Sequence[str],
+    poses: dict[str, np.ndarray] | None = None,
+    base_dir: str | os.PathLike = ".",
+) -> list[CameraGeometry]:
+    """The geometry of the named cameras of ``rig``: intrinsics and crop box from the rig,
+    ``T_base_cam`` from ``poses`` (e.g. a reference saved by ``voke-align save``) or, without
+    them, from the rig's simulated poses.
+
+    Args:
+        rig: the cameras' configs.
+        cameras: the camera names, in mask order.
+        poses: ``{camera: T_base_cam (4, 4)}``, metres.
+        base_dir: folder a camera's relative ``calibration_file`` is resolved against.
+
+    Raises:
+        ValueError: a camera has neither a pose in ``poses`` nor a simulated pose.
+    """
+    out = []
+    for name in cameras:
+        cam = rig.camera(name)
+        if poses is not None and name in poses:
+            T_base_cam = np.asarray(poses[name], dtype=float)
+        elif cam.sim_pose is not None:
+            p = cam.sim_pose
+            T_base_cam = look_at(p.position_m, p.look_at_m, p.up)
+        else:
+            raise ValueError(
+                f"camera {name!r}: no pose to refine with (give a reference saved by "
+                f"'voke-align save', or a rig with simulated poses)"
+            )
+        out.append(CameraGeometry(Intrinsics.from_config(cam, base_dir), T_base_cam, cam.crop))
+    return out
+
+
+def pack_cameras(cameras: Sequence[CameraGeometry], mask_size: int) -> np.ndarray:
+    """(C, 30) packed cameras for the compiled kernels (:func:`_pack_camera`)."""
+    return np.stack([_pack_camera(cam, mask_size) for cam in cameras])
+
+
+def outline_samples(robot: RobotConfig, n_samples: int) -> np.ndarray:
+    """Arc lengths (n_samples,) of the tube's cross-sections, metres: evenly spaced over the
+    robot's whole length (tip cap included), centred in their intervals."""
+    return robot.length_m * (np.arange(n_samples) + 0.5) / n_samples
+
+
+def tube_outline(
+    kxy: np.ndarray,
+    robot: RobotConfig,
+    cameras: Sequence[CameraGeometry],
+    mask_size: int,
+    n_samples: int = 64,
+) -> tuple[np.ndarray, np.ndarray]:
+    """The robot's projected outline in each camera's mask (for drawing and checks).
+
+    Args:
+        kxy: (n, 2) bending components, 1/m.
+        robot: the robot (section lengths, length, diameter).
+        cameras: one geometry per mask.
+        mask_size: the masks' edge S, pixels.
+        n_samples: cross-sections along the tube.
+
+    Returns:
+        outline (C, n_samples, 2, 2): per camera, cross-section and side the outline point
+        (u, v) in mask pixels; axis (C, n_samples, 2): the projected backbone.
+    """
+    C = len(cameras)
+    outline = np.empty((C, n_samples, 2, 2))
+    axis = np.empty((C, n_samples, 2))
+    _outline(
+        np.ascontiguousarray(kxy, dtype=float).reshape(-1, 2),
+        np.asarray(robot.sections_m, dtype=float),
+        outline_samples(robot, n_samples),
+        robot.diameter_m / 2,
+        pack_cameras(cameras, mask_size),
+        outline,
+        axis,
+    )
+    return outline, axis
+
+
+def backbone_points(kxy: np.ndarray, robot: RobotConfig, s: np.ndarray) -> np.ndarray:
+    """Backbone positions (M, 3), metres, base frame, at arc lengths ``s`` (M,) (compiled; as
+    :func:`voke.shapes.pcc.pcc_forward` within the sections, straight beyond them)."""
+    s = np.ascontiguousarray(s, dtype=float).ravel()
+    centres = np.empty((len(s), 3))
+    tangents = np.empty((len(s), 3))
+    _backbone(
+        np.ascontiguousarray(kxy, dtype=float).reshape(-1, 2),
+        np.asarray(robot.sections_m, dtype=float),
+        s,
+        centres,
+        tangents,
+    )
+    return centres
+
+
+def blurred_masks(masks: np.ndarray, sigma_px: float) -> np.ndarray:
+    """(C, S, S) bool masks as float32 in [0, 1], each blurred by a Gaussian of standard
+    deviation ``sigma_px`` pixels (kernel of 2 ceil(2 sigma) + 1 taps; none for 0)."""
+    floats = np.ascontiguousarray(masks, dtype=np.float32)
+    if sigma_px == 0:
+        return floats
+    taps = 2 * math.ceil(2 * sigma_px) + 1
+    return np.stack([cv2.GaussianBlur(m, (taps, taps), sigma_px) for m in floats])
+
+
+def start_from_keypoints(keypoints: np.ndarray, robot: RobotConfig) -> np.ndarray:
+    """A start for :func:`refine_silhouette` from key points: the PCC fit to them
+    (:func:`voke.shapes.pcc.fit_pcc_points` at the key points' arc lengths).
+
+    Args:
+        keypoints: (K, 3) metres, base frame.
+        robot: the robot (section lengths, key point arc lengths).
+
+    Returns:
+        (n, 2) bending components, 1/m.
+    """
+    kappa, phi = fit_pcc_points(
+        keypoints, np.asarray(robot.sections_m), s=np.asarray(robot.keypoint_s_m)
+    )
+    return pcc_to_kxy(kappa, phi)
+
+
+def refine_silhouette(
+    masks: np.ndarray,
+    cameras: Sequence[CameraGeometry],
+    robot: RobotConfig,
+    kxy0: np.ndarray,
+    cfg: RefineConfig | None = None,
+) -> Refinement:
+    """Fit the robot's PCC shape to the masks of its cameras.
+
+    Args:
+        masks: (C, S, S) bool, True on the robot: each camera's mask of its crop box (the
+            network input).
+        cameras: C camera geometries (intrinsics, ``T_base_cam``, crop box), in mask order.
+        robot: the robot (section lengths, length with tip cap, diameter, key points).
+        kxy0: (n, 2) start, bending components ``(kappa cos phi, kappa sin phi)``, 1/m (from a
+            PCC run's output, or :func:`start_from_keypoints`).
+        cfg: the fit's settings.
+
+    Returns:
+        The refined shape, key points and per-camera residuals.
+    """
+    cfg = cfg or RefineConfig()
+    masks = np.asarray(masks)
+    if masks.ndim != 3 or masks.shape[1] != masks.shape[2]:
+        raise ValueError(f"masks must have shape (C, S, S), got {masks.shape}")
+    if len(cameras) != len(masks):
+        raise ValueError(f"expected one camera per mask, got {len(cameras)} and {len(masks)}")
+    kxy0 = np.ascontiguousarray(kxy0, dtype=float).reshape(-1, 2)
+    if len(kxy0) != robot.n_sections:
+        raise ValueError(f"expected kxy0 of shape ({robot.n_sections}, 2), got {kxy0.shape}")
+    size = masks.shape[1]
+    cams = pack_cameras(cameras, size)
+    kxy, bias, r, w, offsets, iterations, converged = _fit(
+        blurred_masks(masks, cfg.edge_blur_px),
+        kxy0,
+        np.asarray(robot.sections_m, dtype=float),
+        outline_samples(robot, cfg.n_samples),
+        robot.diameter_m / 2,
+        cams,
+        float(cfg.search_px),
+        float(cfg.loss_scale_px),
+        int(cfg.max_iterations),
+        bool(cfg.fit_edge_offset),
+        float(cfg.step_tol),
+    )
+    image_px = 1.0 / cams[:, 29]  # image pixels per mask pixel
+    matched = np.isfinite(offsets) & (np.abs(r) < 3 * cfg.loss_scale_px)
+    residual = np.array(
+        [
+            np.sqrt(np.mean(r[c][matched[c]] ** 2)) if matched[c].any() else np.inf
+            for c in range(len(cams))
+        ]
+    )
+    kappa, phi = pcc_from_kxy(kxy)
+    return Refinement(
+        kappa=kappa,
+        phi=phi,
+        keypoints=backbone_points(kxy, robot, np.asarray(robot.keypoint_s_m)),
+        residual_px=residual * image_px,
+        matched_fraction=matched.reshape(len(cams), -1).mean(axis=1),
+        edge_offset_px=bias * image_px,
+        iterations=int(iterations),
+        converged=bool(converged),
+    )
+
+
+__all__ = [
+    "CameraGeometry",
+    "RefineConfig",
+    "Refinement",
+    "backbone_points",
+    "blurred_masks",
+    "outline_samples",
+    "pack_cameras",
+    "refine_silhouette",
+    "rig_cameras",
+    "start_from_keypoints",
+    "tube_outline",
+]
