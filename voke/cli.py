@@ -862,8 +862,40 @@ def _parse_levels(text: str) -> list[float]:
         ) from None
 
 
+def _cmd_camera_offset(args: argparse.Namespace) -> int:
+    from voke.config import load_board
+    from voke.offset_sensitivity import (
+        DEFAULT_ROTATIONS_DEG,
+        DEFAULT_TRANSLATIONS_MM,
+        camera_offset_sweep,
+    )
+    from voke.training.bench import preload_triton
+
+    preload_triton()  # before MuJoCo's EGL context (see voke.training.bench)
+    _, limits, out = camera_offset_sweep(
+        args.run,
+        load_board(args.board),
+        camera=args.camera,
+        dataset_root=args.dataset,
+        frames=args.frames,
+        translations_mm=args.translations or DEFAULT_TRANSLATIONS_MM,
+        rotations_deg=args.rotations or DEFAULT_ROTATIONS_DEG,
+        out_dir=args.out,
+        progress=not args.json,
+    )
+    if args.json:
+        print((out / "camera-offset.json").read_text())
+    else:
+        print((out / "camera-offset.md").read_text())
+        print(f"wrote {out}")
+    return EXIT_OK
+
+
 def _cmd_robustness(args: argparse.Namespace) -> int:
     from voke.robustness import DEFAULT_LEVELS, run_robustness
+
+    if args.camera_offset:
+        return _cmd_camera_offset(args)
 
     levels = {
         name: getattr(args, name) for name in DEFAULT_LEVELS if getattr(args, name) is not None
@@ -896,7 +928,11 @@ def _add_robustness(sub: argparse._SubParsersAction) -> None:
             "(-100..+100 grey levels), Gaussian noise (sigma 0..50) and black strips of growing "
             "height (0..40 px) across a key point's projection, applied to the raw images "
             "before the mask pipeline. Writes a table (robustness.md/.csv/.json) and a plot "
-            "per perturbation."
+            "per perturbation. --camera-offset instead re-renders test frames of a simulated "
+            "dataset with one camera moved (0.25-5 mm along, 0.025-0.5 degrees about each of "
+            "its axes), plots the tip error against the offset and records the offset at "
+            "which the mean tip error grows by 10 %: voke-align check and serve with --run "
+            "take it as their default tolerance."
         ),
     )
     p.add_argument("--run", required=True, help="run folder of 'voke train'")
@@ -924,6 +960,19 @@ def _add_robustness(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--noise", type=_parse_levels, help="sigmas, e.g. 0,10,20")
     p.add_argument("--occlusion", type=_parse_levels, help="strip heights in px, e.g. 0,20,40")
+    p.add_argument(
+        "--camera-offset",
+        action="store_true",
+        help="the camera-offset sweep instead (simulated datasets only)",
+    )
+    p.add_argument("--camera", default="cam0", help="camera the offset sweep moves (default: cam0)")
+    p.add_argument(
+        "--board",
+        default="configs/boards/base.yaml",
+        help="board the offset sweep renders (default: %(default)s)",
+    )
+    p.add_argument("--translations", type=_parse_levels, help="offsets in mm, e.g. 0.5,1,2,5")
+    p.add_argument("--rotations", type=_parse_levels, help="offsets in degrees, e.g. 0.05,0.2")
     p.add_argument("--out", help="output folder (default: RUN/robustness)")
     p.add_argument("--json", action="store_true", help="print JSON")
     p.set_defaults(handler=_cmd_robustness)
