@@ -1,15 +1,15 @@
 # The recipe search behind configs/train/vgg-s-bn-cpu.yaml (voke bench-accuracy --search):
 # each variant is the base recipe with these fields changed, all trained for the same number of
 # epochs on the demo-sized dataset (1200 frame pairs). The README's recipe table is its result.
+# Ordered by what each answers first: the old recipe, the candidate, then one change at a time.
 base: configs/train/vgg-s-bn-cpu-old.yaml
 variants:
   - {name: old-fp32, precision: fp32}
-  - {name: old-bf16}
-  - {name: dropout0, dropout: 0.0}
-  - {name: cosine, dropout: 0.0, lr_schedule: cosine, warmup_epochs: 1}
-  - {name: cosine-mm, dropout: 0.0, lr_schedule: cosine, warmup_epochs: 1, loss: keypoint_mm}
   - {name: cosine-mm-ema, dropout: 0.0, lr_schedule: cosine, warmup_epochs: 1, loss: keypoint_mm, ema_epochs: 1}
+  - {name: dropout0, dropout: 0.0, precision: fp32}
+  - {name: old-bf16}
   - {name: cosine-ema, dropout: 0.0, lr_schedule: cosine, warmup_epochs: 1, ema_epochs: 1}
+  - {name: cosine-mm, dropout: 0.0, lr_schedule: cosine, warmup_epochs: 1, loss: keypoint_mm}
   - {name: cosine-mm-ema-lr2e-3, dropout: 0.0, lr_schedule: cosine, warmup_epochs: 1, loss: keypoint_mm, ema_epochs: 1, lr: 2.0e-3}
   - {name: cosine-mm-ema-lr5e-4, dropout: 0.0, lr_schedule: cosine, warmup_epochs: 1, loss: keypoint_mm, ema_epochs: 1, lr: 5.0e-4}
   - {name: cosine-mm-ema-b16, dropout: 0.0, lr_schedule: cosine, warmup_epochs: 1, loss: keypoint_mm, ema_epochs: 1, batch_size: 16}
