@@ -4,6 +4,12 @@ through the real mask pipeline."""
 
 from __future__ import annotations
 
+import contextlib
+
+with contextlib.suppress(ImportError):
+    # see test_train.py: triton must be loaded before any fixture renders
+    import triton  # noqa: F401
+
 import cv2
 import numpy as np
 import pytest
@@ -273,3 +279,59 @@ def test_checks_its_inputs(robot, rig):
     with pytest.raises(ValueError, match="no pose"):
         rig_cameras(no_pose, [real.name])
     assert rig_cameras(no_pose, [real.name], {real.name: np.eye(4)})[0].T_base_cam[0, 0] == 1
+
+
+# --------------------------------------------------------------------------------------------
+# voke evaluate --refine silhouette
+# --------------------------------------------------------------------------------------------
+
+
+def test_evaluate_scores_raw_and_refined_estimates_side_by_side(
+    tmp_path, tmp_path_factory, sim_dataset, capsys
+):
+    import json
+
+    from test_train import mask_cache_dir, tiny_run
+
+    from voke.cli import main
+    from voke.data.dataset import read_dataset
+    from voke.evaluate import evaluate_run, refine_cameras
+    from voke.training import load_run
+
+    run_dir = tiny_run(tmp_path_factory, sim_dataset)
+    cache = mask_cache_dir(tmp_path_factory)
+    report = evaluate_run(
+        run_dir,
+        split="val",
+        out_dir=tmp_path / "ev",
+        cache_dir=cache,
+        progress=False,
+        refine="silhouette",
+    )
+    raw_tip, refined_tip = report.tip_stats(), report.tip_stats(refined=True)
+    assert refined_tip.n == raw_tip.n == len(report.frames)
+    # the tiny run is a rough network; the refinement pulls its estimates onto the masks
+    assert refined_tip.mean_mm < raw_tip.mean_mm
+    assert report.refine_residual_px.shape == (len(report.frames), 2)
+
+    # one frame by hand: the same masks, start and cameras give the same refined key points
+    run, dataset = load_run(run_dir), read_dataset(sim_dataset)
+    index = int(np.flatnonzero(dataset.frame == report.frames[0])[0])
+    masks = run.masks([dataset.load_image(c, index) for c in run.cameras])
+    start = start_from_keypoints(report.predicted[0], run.robot)
+    by_hand = refine_silhouette(masks, refine_cameras(run, dataset), run.robot, start)
+    np.testing.assert_allclose(report.refined[0], by_hand.keypoints, atol=1e-9)
+
+    out = tmp_path / "ev"
+    assert "refined (silhouette): tip mean" in (out / "report.md").read_text()
+    rows = (out / "report.csv").read_text().splitlines()
+    assert sum(r.startswith("val-refined,") for r in rows) == 3
+    header = (out / "predictions.csv").read_text().splitlines()[0].split(",")
+    assert "p3_z_refined" in header and "residual_px_1" in header
+
+    args = ["evaluate", "--run", str(run_dir), "--split", "val", "--out", str(tmp_path / "cli")]
+    assert main([*args, "--cache-dir", str(cache), "--refine", "silhouette", "--json"]) == 0
+    data = json.loads(capsys.readouterr().out)
+    assert data["refine"] == "silhouette"
+    tip = next(k for k in data["refined_keypoints"] if k["name"] == "p3")
+    assert tip["mean_mm"] == pytest.approx(refined_tip.mean_mm)

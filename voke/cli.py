@@ -818,6 +818,8 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
         out_dir=args.out,
         cache_dir=args.cache_dir,
         progress=not args.json,
+        refine=args.refine,
+        reference=args.reference,
     )
     if args.json:
         print(json.dumps(report.to_dict(), indent=2))
@@ -849,6 +851,18 @@ def _add_evaluate(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--out", help="report folder (default: RUN/eval-SPLIT)")
     p.add_argument("--cache-dir", help="mask cache folder (default: DATASET/.cache)")
+    p.add_argument(
+        "--refine",
+        default="none",
+        choices=("none", "silhouette"),
+        help="also score the estimates refined on the masks with the measured camera poses "
+        "(default: %(default)s)",
+    )
+    p.add_argument(
+        "--reference",
+        help="camera poses for --refine: a reference saved by 'voke-align save' (default: the "
+        "dataset's simulated rig)",
+    )
     p.add_argument("--json", action="store_true", help="print the report as JSON")
     p.set_defaults(handler=_cmd_evaluate)
 

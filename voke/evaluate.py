@@ -5,6 +5,12 @@ For every key point: the mean, standard deviation and maximum of the Euclidean e
 in percent of the robot's length, on the evaluated split and on the run's training split, and
 the overfit ratio (evaluated split's mean tip error over the training split's). PCC runs are
 scored on the key points their forward kinematics give.
+
+With ``refine="silhouette"`` every estimate of the evaluated split is also refined
+(:mod:`voke.refine`: the PCC fit to the predicted key points, moved until the robot's outline
+lies on both masks' edges) and the refined key points are scored beside the raw ones. The
+cameras' poses come from a reference file (``voke-align save``) or, for a simulated dataset,
+from its rig; the crop boxes from the run.
 """
 
 from __future__ import annotations
@@ -22,6 +28,15 @@ import numpy as np
 
 from voke.config import atomic_write_text
 from voke.data.dataset import Dataset, read_dataset
+from voke.refine import (
+    CameraGeometry,
+    RefineConfig,
+    reference_poses,
+    refine_silhouette,
+    rig_cameras,
+    simulated_poses,
+    start_from_keypoints,
+)
 from voke.shapes.points import keypoint_errors_m
 from voke.training.masks import load_or_compute_masks, unpack_masks
 from voke.training.run import LoadedRun, load_run
@@ -29,6 +44,7 @@ from voke.training.splits import resolve_split, split_indices
 from voke.training.targets import tip_index
 
 EVAL_SPLITS = ("test", "val", "train", "all")
+REFINE_METHODS = ("none", "silhouette")
 
 
 @dataclass(frozen=True)
@@ -92,6 +108,11 @@ class EvalReport:
         tip: name of the tip key point.
         overfit_ratio: mean tip error on ``split`` over that on the training split.
         out_dir: where the report files were written (None when not written).
+        refine: the refinement method (``none`` or ``silhouette``).
+        refined: (M, K, 3) refined key points, metres, or None without refinement.
+        refined_stats: per key point statistics of the refined key points on ``split``.
+        refine_residual_px: (M, C) per frame and camera the refinement's residual, image
+            pixels (:class:`voke.refine.Refinement`).
     """
 
     run: Path
@@ -105,9 +126,13 @@ class EvalReport:
     tip: str
     overfit_ratio: float
     out_dir: Path | None = None
+    refine: str = "none"
+    refined: np.ndarray | None = None
+    refined_stats: list[KeypointStats] | None = None
+    refine_residual_px: np.ndarray | None = None
 
-    def tip_stats(self, train: bool = False) -> KeypointStats:
-        rows = self.train_stats if train else self.stats
+    def tip_stats(self, train: bool = False, refined: bool = False) -> KeypointStats:
+        rows = self.train_stats if train else self.refined_stats if refined else self.stats
         return next(s for s in rows if s.name == self.tip)
 
     def to_dict(self) -> dict:
@@ -120,6 +145,18 @@ class EvalReport:
             "keypoints": [asdict(s) for s in self.stats],
             "train_keypoints": [asdict(s) for s in self.train_stats],
             "overfit_ratio": self.overfit_ratio,
+            "refine": self.refine,
+            **(
+                {
+                    "refined_keypoints": [asdict(s) for s in self.refined_stats],
+                    "refine_residual_px": {
+                        "median": float(np.median(self.refine_residual_px)),
+                        "p90": float(np.percentile(self.refine_residual_px, 90)),
+                    },
+                }
+                if self.refined_stats is not None
+                else {}
+            ),
         }
 
 
@@ -168,6 +205,59 @@ def split_of(run: LoadedRun, dataset: Dataset, split: str) -> np.ndarray:
     return split_indices(names)[split]
 
 
+def refine_cameras(
+    run: LoadedRun, dataset: Dataset, reference: str | os.PathLike | None = None
+) -> list[CameraGeometry]:
+    """The run's cameras for refinement: intrinsics and crop boxes from the run's rig, poses
+    from ``reference`` (a file saved by ``voke-align save``) or else from the dataset's
+    simulated rig (where the cameras were when it was recorded), else the run's.
+
+    Raises:
+        ValueError: the run has no rig, or a camera has no pose.
+    """
+    if run.rig is None:
+        raise ValueError(f"{run.path}: the run has no rig.yaml, so no camera to refine with")
+    poses = reference_poses(reference) if reference else simulated_poses(dataset.meta.rig)
+    return rig_cameras(run.rig, run.cameras, poses, base_dir=run.path)
+
+
+def refine_predictions(
+    run: LoadedRun,
+    packed: np.ndarray,
+    indices: np.ndarray,
+    predicted: np.ndarray,
+    cameras: Sequence[CameraGeometry],
+    cfg: RefineConfig | None = None,
+    progress: bool = True,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Refine the predicted key points of the frames ``indices`` on their masks.
+
+    Args:
+        run: the run (robot, mask size).
+        packed: the dataset's packed masks.
+        indices: (M,) frames to refine.
+        predicted: (M, K, 3) the network's key points, metres (the starts, through
+            :func:`voke.refine.start_from_keypoints`).
+        cameras: the run's cameras (:func:`refine_cameras`).
+        cfg: the refinement's settings.
+        progress: a progress bar.
+
+    Returns:
+        refined key points (M, K, 3), metres; residuals (M, C), image pixels.
+    """
+    from tqdm import tqdm
+
+    size = run.preprocess.output_size
+    refined = np.empty_like(predicted)
+    residual = np.empty((len(indices), len(cameras)))
+    for i in tqdm(range(len(indices)), desc="refine", unit="frame", disable=not progress):
+        masks = unpack_masks(packed[indices[i] : indices[i] + 1], size)[0]
+        start = start_from_keypoints(predicted[i], run.robot)
+        result = refine_silhouette(masks, cameras, run.robot, start, cfg)
+        refined[i], residual[i] = result.keypoints, result.residual_px
+    return refined, residual
+
+
 def _check_dataset_matches(run: LoadedRun, dataset: Dataset) -> None:
     if tuple(dataset.meta.cameras) != run.cameras:
         raise ValueError(
@@ -189,6 +279,9 @@ def evaluate_run(
     cache_dir: str | os.PathLike | None = None,
     write: bool = True,
     progress: bool = True,
+    refine: str = "none",
+    reference: str | os.PathLike | None = None,
+    refine_cfg: RefineConfig | None = None,
 ) -> EvalReport:
     """Score a run on a dataset split (and on its training split) and write the report.
 
@@ -201,7 +294,14 @@ def evaluate_run(
         cache_dir: mask cache folder (default: next to each dataset).
         write: write report.md, report.csv, report.json, predictions.csv and the plots.
         progress: progress bars.
+        refine: ``silhouette`` also scores the refined estimates of ``split``
+            (:mod:`voke.refine`); ``none`` does not.
+        reference: camera poses for the refinement, a file saved by ``voke-align save``
+            (default: the dataset's simulated rig).
+        refine_cfg: the refinement's settings.
     """
+    if refine not in REFINE_METHODS:
+        raise ValueError(f"refine must be one of {REFINE_METHODS}, got {refine!r}")
     run = load_run(run_dir)
     dataset = read_dataset(dataset_root or run.meta["dataset"])
     _check_dataset_matches(run, dataset)
@@ -224,6 +324,13 @@ def evaluate_run(
     train_stats = keypoint_stats(
         predict_frames(run, own_packed, train_idx), own.keypoints[train_idx], names, length
     )
+    refined = refined_stats = residual = None
+    if refine == "silhouette":
+        cameras = refine_cameras(run, dataset, reference)
+        refined, residual = refine_predictions(
+            run, packed, indices, predicted, cameras, refine_cfg, progress
+        )
+        refined_stats = keypoint_stats(refined, truth, names, length)
     tip = names[tip_index(run.robot)]
     test_tip = next(s for s in stats if s.name == tip).mean_mm
     train_tip = next(s for s in train_stats if s.name == tip).mean_mm
@@ -238,6 +345,10 @@ def evaluate_run(
         train_stats=train_stats,
         tip=tip,
         overfit_ratio=test_tip / train_tip if train_tip > 0 else float("nan"),
+        refine=refine,
+        refined=refined,
+        refined_stats=refined_stats,
+        refine_residual_px=residual,
     )
     if not write:
         return report
@@ -257,11 +368,14 @@ STAT_COLUMNS = ("n", "mean_mm", "std_mm", "max_mm", "mean_pct", "std_pct", "max_
 
 
 def report_csv(report: EvalReport) -> str:
-    """One row per split and key point."""
+    """One row per split and key point (refined estimates as split ``<split>-refined``)."""
     buf = io.StringIO()
     writer = csv.writer(buf, lineterminator="\n")
     writer.writerow(["split", "keypoint", *STAT_COLUMNS])
-    for split, rows in ((report.split, report.stats), ("train", report.train_stats)):
+    tables = [(report.split, report.stats), ("train", report.train_stats)]
+    if report.refined_stats is not None:
+        tables.insert(1, (f"{report.split}-refined", report.refined_stats))
+    for split, rows in tables:
         for s in rows:
             writer.writerow([split, s.name, *(getattr(s, c) for c in STAT_COLUMNS)])
     return buf.getvalue()
@@ -280,6 +394,31 @@ def _md_table(rows: list[KeypointStats]) -> list[str]:
     return lines
 
 
+def _refined_summary(report: EvalReport) -> list[str]:
+    """The report's summary line of the refined estimates (none without refinement)."""
+    if report.refined_stats is None:
+        return []
+    tip = report.tip_stats(refined=True)
+    residual = report.refine_residual_px
+    return [
+        f"- refined ({report.refine}): tip mean {tip.mean_mm:.2f} mm ({tip.mean_pct:.3f} %), "
+        f"max {tip.max_mm:.2f} mm ({tip.max_pct:.3f} %); fit residual median "
+        f"{np.median(residual):.2f} px, p90 {np.percentile(residual, 90):.2f} px"
+    ]
+
+
+def _refined_section(report: EvalReport) -> list[str]:
+    """The refined estimates' table (none without refinement)."""
+    if report.refined_stats is None:
+        return []
+    return [
+        f"## Split `{report.split}`, refined ({report.refine})",
+        "",
+        *_md_table(report.refined_stats),
+        "",
+    ]
+
+
 def report_markdown(report: EvalReport) -> str:
     """The human-readable report."""
     tip, tip_train = report.tip_stats(), report.tip_stats(train=True)
@@ -291,11 +430,13 @@ def report_markdown(report: EvalReport) -> str:
         f"length), max {tip.max_mm:.2f} mm ({tip.max_pct:.3f} %)",
         f"- training split: mean tip error {tip_train.mean_mm:.2f} mm; overfit ratio "
         f"(split / train) {report.overfit_ratio:.2f}",
+        *_refined_summary(report),
         "",
         f"## Split `{report.split}`",
         "",
         *_md_table(report.stats),
         "",
+        *_refined_section(report),
         "## Training split",
         "",
         *_md_table(report.train_stats),
@@ -309,17 +450,25 @@ def report_markdown(report: EvalReport) -> str:
 
 
 def predictions_csv(report: EvalReport, names: Sequence[str]) -> str:
-    """frame, then predicted and true coordinates of every key point (metres)."""
+    """frame, then predicted and true coordinates of every key point (metres), and the refined
+    ones (``_refined``) and each camera's fit residual in pixels when refined."""
     buf = io.StringIO()
     writer = csv.writer(buf, lineterminator="\n")
     header = ["frame"]
     for n in names:
         header += [f"{n}_{a}_pred" for a in "xyz"] + [f"{n}_{a}_true" for a in "xyz"]
+    refined = report.refined is not None
+    if refined:
+        header += [f"{n}_{a}_refined" for n in names for a in "xyz"]
+        header += [f"residual_px_{c}" for c in range(report.refine_residual_px.shape[1])]
     writer.writerow(header)
-    for f, p, t in zip(report.frames, report.predicted, report.truth):
+    for i, (f, p, t) in enumerate(zip(report.frames, report.predicted, report.truth)):
         row: list = [int(f)]
         for k in range(len(names)):
             row += [repr(float(v)) for v in p[k]] + [repr(float(v)) for v in t[k]]
+        if refined:
+            row += [repr(float(v)) for v in report.refined[i].ravel()]
+            row += [repr(float(v)) for v in report.refine_residual_px[i]]
         writer.writerow(row)
     return buf.getvalue()
 

@@ -540,6 +540,17 @@ def _pack_camera(camera: CameraGeometry, mask_size: int) -> np.ndarray:
     )
 
 
+def simulated_poses(rig: RigConfig | None) -> dict[str, np.ndarray]:
+    """``{camera: T_base_cam (4, 4)}`` of the cameras of ``rig`` that have a simulated pose."""
+    if rig is None:
+        return {}
+    return {
+        cam.name: look_at(cam.sim_pose.position_m, cam.sim_pose.look_at_m, cam.sim_pose.up)
+        for cam in rig.cameras
+        if cam.sim_pose is not None
+    }
+
+
 def rig_cameras(
     rig: RigConfig,
     cameras: Sequence[str],
@@ -547,8 +558,8 @@ def rig_cameras(
     base_dir: str | os.PathLike = ".",
 ) -> list[CameraGeometry]:
     """The geometry of the named cameras of ``rig``: intrinsics and crop box from the rig,
-    ``T_base_cam`` from ``poses`` (e.g. a reference saved by ``voke-align save``) or, without
-    them, from the rig's simulated poses.
+    ``T_base_cam`` from ``poses`` (e.g. a reference saved by ``voke-align save``) or, for the
+    cameras not in it, from the rig's simulated poses.
 
     Args:
         rig: the cameras' configs.
@@ -559,21 +570,25 @@ def rig_cameras(
     Raises:
         ValueError: a camera has neither a pose in ``poses`` nor a simulated pose.
     """
+    known = {**simulated_poses(rig), **(poses or {})}
     out = []
     for name in cameras:
         cam = rig.camera(name)
-        if poses is not None and name in poses:
-            T_base_cam = np.asarray(poses[name], dtype=float)
-        elif cam.sim_pose is not None:
-            p = cam.sim_pose
-            T_base_cam = look_at(p.position_m, p.look_at_m, p.up)
-        else:
+        if name not in known:
             raise ValueError(
                 f"camera {name!r}: no pose to refine with (give a reference saved by "
                 f"'voke-align save', or a rig with simulated poses)"
             )
+        T_base_cam = np.asarray(known[name], dtype=float)
         out.append(CameraGeometry(Intrinsics.from_config(cam, base_dir), T_base_cam, cam.crop))
     return out
+
+
+def reference_poses(path: str | os.PathLike) -> dict[str, np.ndarray]:
+    """``{camera: T_base_cam (4, 4)}`` from a reference file saved by ``voke-align save``."""
+    from voke_align.reference import load_reference
+
+    return {cam.name: cam.pose for cam in load_reference(path).cameras}
 
 
 def pack_cameras(cameras: Sequence[CameraGeometry], mask_size: int) -> np.ndarray:
@@ -739,8 +754,10 @@ __all__ = [
     "blurred_masks",
     "outline_samples",
     "pack_cameras",
+    "reference_poses",
     "refine_silhouette",
     "rig_cameras",
+    "simulated_poses",
     "start_from_keypoints",
     "tube_outline",
 ]
