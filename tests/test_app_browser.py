@@ -2,8 +2,9 @@
 
 One app, started as ``make demo`` starts it (``voke-align serve --demo``, with a tiny first
 start), serves the simulated rig: rendered, tags detected, poses measured and compared for real,
-a reference saved on first start and a model trained on first start. The tests click through it
-as an operator would; each saves a screenshot in its temporary folder.
+a reference saved on first start and a model trained in the background on first start (here
+waited for; tests/test_demo_browser.py follows the page while it trains). The tests click
+through it as an operator would; each saves a screenshot in its temporary folder.
 """
 
 from __future__ import annotations
@@ -54,7 +55,9 @@ def served(tmp_path_factory):
          "--rate", "5", "--image-rate", "2", "--port", "0", "--backend", "torch"]
     )  # fmt: skip
     app = build_app(args).start()
-    assert (cache / "run" / "best.pt").is_file() and (cache / "reference.yaml").is_file()
+    assert (cache / "reference.yaml").is_file()
+    assert app.preparation.wait(WAIT_MS / 1000 * 5) and app.preparation.state.ready
+    assert (cache / "run" / "best.pt").is_file()
     yield app
     app.stop()
 
@@ -224,7 +227,11 @@ def test_serve_live_opens_in_the_live_view(served):
     )  # fmt: skip
     app = build_app(args).start()
     try:
-        assert app.mode == "live" and app.url != served.url
+        assert app.url != served.url
+        deadline = time.monotonic() + WAIT_MS / 1000  # live once the cached model has loaded
+        while app.mode != "live" and time.monotonic() < deadline:
+            time.sleep(0.1)
+        assert app.mode == "live"
         assert app.pipeline.wait_for_estimates(2, timeout=WAIT_MS / 1000)
         assert app.pipeline.stats().estimates >= 2 and not app.pipeline.errors
     finally:

@@ -30,7 +30,7 @@ from voke_align.app.live_view import ViserViewSink, backbone_curve, drift_markdo
 from voke_align.app.monitor import AlignmentMonitor
 from voke_align.app.overlay import CURRENT_RGB, SAVED_RGB, draw_tag_overlay
 from voke_align.app.realign_view import MOVE_OPTIONS, TURN_OPTIONS, nudge_motion, status_line
-from voke_align.app.scene import pose_from_wxyz_position
+from voke_align.app.scene import fit_view, frustum_points, pose_from_wxyz_position
 from voke_align.compare import Tolerances, guidance_steps, pose_delta
 from voke_align.reference import load_reference
 
@@ -103,6 +103,47 @@ def test_backbone_curve_is_the_pcc_arc_or_the_polyline_through_the_key_points(ro
     assert np.allclose(arc[-1], keypoints[-1], atol=1e-9)
     line = backbone_curve(robot, keypoints, None)
     assert np.allclose(line, np.vstack([np.zeros(3), keypoints]))
+
+
+def _view_coordinates(points, eye, look, vfov_rad, aspect):
+    """Points in a browser camera's view (up = +z): (N, 2), the view's edges at -1 and 1."""
+    forward = (look - eye) / np.linalg.norm(look - eye)
+    right = np.cross(forward, (0.0, 0.0, 1.0))
+    right /= np.linalg.norm(right)
+    up = np.cross(right, forward)
+    rel = np.asarray(points) - eye
+    depth = rel @ forward
+    assert np.all(depth > 0), "a point behind the camera"
+    tan_v = math.tan(vfov_rad / 2)
+    return np.column_stack([rel @ right / depth / (tan_v * aspect), rel @ up / depth / tan_v])
+
+
+@pytest.mark.parametrize("aspect", [0.8, 1.0, 1.6])
+def test_fit_view_puts_every_point_inside_the_view_and_fills_it(aspect):
+    rng = np.random.default_rng(4)
+    points = rng.uniform(-1, 1, (40, 3)) * (0.4, 0.3, 0.2) + (0.1, 0.0, 0.2)
+    direction = np.array([1.0, 1.0, 0.8])
+    vfov = math.radians(75)
+    eye, look = fit_view(points, direction, vfov, aspect, margin=1.1)
+    unit = direction / np.linalg.norm(direction)
+    assert np.allclose((eye - look) / np.linalg.norm(eye - look), unit, atol=1e-9)
+    uv = _view_coordinates(points, eye, look, vfov, aspect)
+    assert np.abs(uv).max() == pytest.approx(1 / 1.1, abs=1e-6)  # touches the margin
+    # centred: the extent reaches equally far to both sides along the tighter axis
+    axis = int(np.argmax(np.abs(uv).max(axis=0)))
+    assert uv[:, axis].max() == pytest.approx(-uv[:, axis].min(), abs=0.02)
+
+
+def test_frustum_points_are_the_apex_and_a_far_rectangle_of_the_cameras_shape():
+    T = make_T(Rotation.from_euler("z", 30, degrees=True).as_matrix(), [0.5, 0.1, 0.3])
+    vfov, aspect = math.radians(45), 4 / 3
+    points = frustum_points(T, vfov, aspect, scale=0.1)
+    assert np.allclose(points[0], T[:3, 3])
+    cam = (points[1:] - T[:3, 3]) @ T[:3, :3]  # back into the camera frame
+    assert np.allclose(cam[:, 2], cam[0, 2]) and cam[0, 2] > 0  # one far plane
+    width, height = np.ptp(cam[:, 0]), np.ptp(cam[:, 1])
+    assert width / height == pytest.approx(aspect)
+    assert height / 2 / cam[0, 2] == pytest.approx(math.tan(vfov / 2))
 
 
 def test_network_warning_only_beyond_this_machine(capsys):
@@ -273,6 +314,23 @@ def test_start_live_without_a_run_is_refused_with_a_reason(app):
     with pytest.raises(ValueError, match="--run"):
         app.start_live(override=True)
     assert app.mode == "realign" and app.monitor.running
+    _aligned(app)
+    wait_until(lambda: "Waiting:" in app.realign.start_note.content, what="the start note")
+    assert "--run" in app.realign.start_note.content and app.realign.start_button.disabled
+
+
+def test_the_opening_view_frames_the_board_robot_and_both_frustums(app):
+    """New tabs open on a view (for a square 3D view) that the rig fills."""
+    initial = app.server.initial_camera
+    eye, look = np.asarray(initial.position), np.asarray(initial.look_at)
+    poses = app.framed_camera_poses()
+    assert sorted(poses) == ["cam0", "cam1"]
+    points = app.scene.framing_points(poses)
+    assert len(points) == 4 + 8 + 2 * 5  # board corners, the robot's box, two frustums
+    uv = _view_coordinates(points, eye, look, initial.fov, 1.0)
+    assert np.abs(uv).max() <= 1.0
+    assert np.abs(uv).max() > 0.85  # the rig fills the view, not a fifth of it
+    assert np.ptp(uv[:, 0]) > 1.5 or np.ptp(uv[:, 1]) > 1.5
 
 
 # -- the live view sink -----------------------------------------------------------------------
@@ -303,6 +361,31 @@ def test_live_sink_draws_the_estimated_key_points_and_the_ground_truth(app, robo
         assert np.allclose(curve[-1], truth[-1], atol=1e-5)  # the PCC arc ends at the tip
     assert sink.received == 3 and sink.drawn == 3
     app.scene.show_live(False)
+
+
+def test_live_sink_plots_the_tip_error_against_the_ground_truth(app, robot):
+    from voke.shapes.points import keypoints_from_pcc
+
+    sink = ViserViewSink(app.scene, app.live, robot, ("cam0", "cam1"), max_rate_hz=1000)
+    truth = keypoints_from_pcc(robot, np.array([3.0, 1.0, 2.0]), np.array([0.2, 0.5, -1.0]))
+    offsets_mm = [2.0, 3.0, 4.0, 5.0]
+    t0 = time.time()
+    for i, offset_mm in enumerate(offsets_mm):
+        estimate = truth.copy()
+        estimate[-1, 0] += offset_mm / 1000  # the tip off by offset_mm along x
+        sink.send(
+            Estimate(
+                seq=i, t_capture_s=t0 + 0.25 * i, t_estimate_s=t0 + 0.25 * i + 0.01,
+                keypoints=estimate, truth=GroundTruth(truth, None),
+            )
+        )  # fmt: skip
+        time.sleep(0.21)  # the plots are redrawn at most every 0.2 s
+    plot = app.live.error_plot
+    assert plot.visible
+    t, errors = (np.asarray(series) for series in plot.data)
+    assert np.allclose(errors, offsets_mm[: len(errors)], atol=1e-3) and len(errors) == 4
+    assert np.allclose(t, [-0.75, -0.5, -0.25, 0.0])
+    assert "mean 3.5 mm, max 5.0 mm" in app.live.error.content
 
 
 def test_drift_check_text_names_the_camera_that_moved():

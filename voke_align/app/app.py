@@ -13,7 +13,12 @@
 - the hand-over: "Start live estimation" stops the monitor and starts a
   :class:`voke.live.pipeline.Pipeline` with the run's estimator and a :class:`ViserViewSink`;
   "Back to realign" stops the pipeline and restarts the monitor. While live, a drift check
-  measures the cameras' poses every ``drift_check_s`` on the latest frame.
+  measures the cameras' poses every ``drift_check_s`` on the latest frame;
+- optionally a preparation of the run in the background (the demo's
+  :class:`~voke_align.app.demo.DemoPreparation`): the page shows its progress, "Start live
+  estimation" waits for it (saying why), and a notification tells when the model is ready.
+  Meanwhile the cameras are read at most ``preparing_rate_hz`` times a second, to leave the CPU
+  to the preparation.
 
 The GUI is viser's server-wide GUI, so every browser tab shows (and controls) the same app.
 """
@@ -78,7 +83,8 @@ class AppOptions:
         pose_options: board pose thresholds.
         live: the live pipeline's settings (back-end, threads, queue size).
         start_live: open in the live view (skips the alignment requirement; the drift check
-            still warns).
+            still warns); with a preparation, as soon as the model is ready.
+        preparing_rate_hz: camera frames read per second at most while a preparation runs.
     """
 
     host: str = "127.0.0.1"
@@ -91,6 +97,7 @@ class AppOptions:
     pose_options: PoseOptions = field(default_factory=PoseOptions)
     live: LiveConfig = field(default_factory=LiveConfig)
     start_live: bool = False
+    preparing_rate_hz: float = 4.0
 
 
 def network_warning(host: str) -> str | None:
@@ -110,13 +117,15 @@ class SharedSource(SourceBase):
     contexts belong to the thread that made them, and moving a simulated camera between two
     renders (:meth:`call`) can never meet a render half-way. ``close()`` by a borrower (the
     pipeline closes its source when it stops) does nothing; the app closes the real source with
-    :meth:`close_source`.
+    :meth:`close_source`. :attr:`max_rate_hz` (None: no limit) spaces the reads out.
     """
 
     def __init__(self, source: FrameSource) -> None:
         super().__init__()
         self.source = source
         self.camera_names = tuple(source.camera_names)
+        self.max_rate_hz: float | None = None
+        self._last_read = -math.inf
         self._thread = ThreadPoolExecutor(1, thread_name_prefix="voke-capture")
 
     @property
@@ -128,6 +137,11 @@ class SharedSource(SourceBase):
         return self._thread.submit(fn, *args).result()
 
     def read(self) -> StereoFrame | None:
+        if self.max_rate_hz is not None:
+            wait_s = self._last_read + 1.0 / self.max_rate_hz - time.monotonic()
+            if wait_s > 0:
+                time.sleep(wait_s)
+        self._last_read = time.monotonic()
         return self.call(self.source.read)
 
     def close(self) -> None:
@@ -224,6 +238,9 @@ class VokeApp:
             source closes it, or its owner does).
         options: how the app runs.
         rig_dir: folder of the rig file (relative calibration files).
+        preparation: makes the run in ``run_dir`` in the background, or None (the run exists).
+            It needs ``state`` (a :class:`~voke_align.app.demo.PrepState`), ``markdown()``,
+            ``start()`` and ``stop()``; the app starts and stops it.
     """
 
     def __init__(
@@ -237,8 +254,10 @@ class VokeApp:
         sim=None,
         options: AppOptions | None = None,
         rig_dir: str | Path = ".",
+        preparation=None,
     ) -> None:
         self.rig, self.board, self.robot = rig, board, robot
+        self.preparation = preparation
         self.options = options or AppOptions()
         self.reference_path = Path(reference_path)
         self.run_dir = None if run_dir is None else Path(run_dir)
@@ -280,8 +299,8 @@ class VokeApp:
         self.server.gui.configure_theme(control_width="large", show_share_button=False)
         self.server.gui.main_panel.dock_right()
         self.server.gui.main_panel.set_width(460)
-        self._set_initial_camera()
         self.scene = RigScene(self.server.scene, robot, board, self.intrinsics)
+        self.server.on_client_connect(self._frame_client_view)
         self.server.gui.add_markdown(
             "## VOKE\nRealign the cameras to their saved poses, then estimate the robot's shape."
         )
@@ -306,21 +325,56 @@ class VokeApp:
             self.realign.set_reference_text(
                 f"**Reference**: none yet at `{self.reference_path}`: press **Save reference**."
             )
+        self._set_initial_camera()
+        self._loading_started = False  # the prepared run is being loaded
+        self._model_announced = False  # the "model is ready" notification was sent
+        self._last_prep_state = None
 
     # -- set-up ---------------------------------------------------------------------------
 
+    def framed_camera_poses(self) -> dict[str, np.ndarray]:
+        """The camera poses the opening view shows: the saved ones, else the simulated rig's."""
+        poses = {}
+        for cam in self.rig.cameras:
+            if self.reference is not None and cam.name in self.reference.camera_names:
+                poses[cam.name] = self.reference.camera(cam.name).pose
+            elif cam.sim_pose is not None:
+                p = cam.sim_pose
+                poses[cam.name] = look_at(p.position_m, p.look_at_m, p.up)
+        return poses
+
     def _set_initial_camera(self) -> None:
-        centres = np.array(
-            [
-                c.sim_pose.position_m if c.sim_pose is not None else (0.6, 0.0, 0.4)
-                for c in self.rig.cameras
-            ]
-        )
-        look = np.array([0.0, 0.0, 0.5 * sum(self.robot.sections_m)])
-        eye = look + 1.9 * (centres.mean(axis=0) - look) + np.array([0.0, 0.0, 0.2])
-        self.server.initial_camera.position = tuple(eye)
-        self.server.initial_camera.look_at = tuple(look)
-        self.server.initial_camera.up = (0.0, 0.0, 1.0)
+        """The view a new tab opens with (and returns to on "reset view"), framed on the rig
+        for a square 3D view; :meth:`_frame_client_view` then fits it to the tab's shape."""
+        initial = self.server.initial_camera
+        eye, look = self.scene.opening_view(self.framed_camera_poses(), initial.fov, 1.0)
+        initial.position = tuple(eye)
+        initial.look_at = tuple(look)
+        initial.up = (0.0, 0.0, 1.0)
+
+    def _frame_client_view(self, client: viser.ClientHandle) -> None:
+        """Frame a new tab's view on the rig for its own 3D view's shape, and again when that
+        shape changes (the side panel docking, a resized window) until the operator moves the
+        view."""
+        framed = {"aspect": None, "eye": None}
+
+        def frame(camera: viser.CameraHandle) -> None:
+            if camera.image_height <= 0 or camera.aspect == framed["aspect"]:
+                return
+            moved = framed["eye"] is not None and not np.allclose(
+                camera.position, framed["eye"], atol=1e-3
+            )
+            if moved:  # the operator's view from now on
+                return
+            eye, look = self.scene.opening_view(
+                self.framed_camera_poses(), camera.fov, camera.aspect
+            )
+            framed.update(aspect=camera.aspect, eye=eye)
+            with client.atomic():
+                camera.position = eye  # moves the look-at point along
+                camera.look_at = look
+
+        client.camera.on_update(frame)
 
     def _ui_action(
         self, action: Callable[[], object]
@@ -354,12 +408,16 @@ class VokeApp:
         return f"http://{host}:{self.server.get_port()}"
 
     def start(self) -> VokeApp:
-        """Start measuring and the UI thread (returns at once)."""
-        if self.run_dir is not None:
+        """Start measuring, the preparation and the UI thread (returns at once)."""
+        if self.preparation is not None:
+            self.source.max_rate_hz = self.options.preparing_rate_hz
+            self.preparation.start()
+            self._show_preparation()
+        elif self.run_dir is not None:
             self._start_thread("voke-app-load-run", self._load_estimator)
         self.monitor.start()
         self._start_thread("voke-app-ui", self._ui_loop)
-        if self.options.start_live:
+        if self.options.start_live and self.preparation is None:
             self.start_live(override=True)
         return self
 
@@ -369,8 +427,11 @@ class VokeApp:
         self._threads.append(thread)
 
     def stop(self) -> None:
-        """Stop everything and close the source and the server."""
+        """Stop everything and close the source and the server (a preparation stops after its
+        frame or epoch in progress, or with the process)."""
         self._stop.set()
+        if self.preparation is not None:
+            self.preparation.stop()
         with self._mode_lock:
             if self.pipeline is not None:
                 self.pipeline.stop()
@@ -508,6 +569,8 @@ class VokeApp:
         """
         if self.run_dir is None:
             raise ValueError("no trained run: start the app with --run runs/NAME")
+        if self.preparation is not None and not self.preparation.state.ready:
+            raise ValueError(f"not yet: {self.preparation.state.wait_reason()}")
         statuses = self.monitor.statuses()
         not_aligned = [c for c, s in statuses.items() if s.state != "aligned"]
         if not_aligned and not override:
@@ -566,13 +629,67 @@ class VokeApp:
             self.monitor.start()
         return "Back to realignment."
 
+    # -- the model -----------------------------------------------------------------------
+
+    def model_wait_reason(self) -> str | None:
+        """Why "Start live estimation" waits for the model, or None when the model is ready."""
+        if self.run_dir is None:
+            return "there is no trained run (start the app with --run runs/NAME)"
+        if self.preparation is not None and not self.preparation.state.ready:
+            return self.preparation.state.wait_reason()
+        if not self._estimator_ready.is_set():
+            return f"the model in {self.run_dir} is loading"
+        if self._estimator_error is not None:
+            return f"the run {self.run_dir} cannot be loaded: {self._estimator_error}"
+        return None
+
+    def _follow_model(self) -> None:
+        """Show the preparation's progress, load the run once it is ready, then announce it."""
+        if self.preparation is not None:
+            self._show_preparation()
+            state = self.preparation.state
+            if state.finished:
+                self.source.max_rate_hz = None  # the CPU is free again
+            if state.ready and not self._loading_started:
+                self._loading_started = True
+                self._start_thread("voke-app-load-run", self._load_estimator)
+        self.realign.set_model_wait(self.model_wait_reason())
+        if self._loading_started and self._estimator_ready.is_set() and not self._model_announced:
+            self._model_announced = True
+            self._announce_model()
+
+    def _show_preparation(self) -> None:
+        state = self.preparation.state
+        if state != self._last_prep_state:
+            self._last_prep_state = state
+            self.realign.show_preparation(self.preparation.markdown(), state.percent)
+
+    def _announce_model(self) -> None:
+        """Tell every tab that the prepared model is ready (or why it cannot be loaded); go live
+        when asked to (``start_live``)."""
+        if self._estimator_error is not None:
+            self._notify(None, "Model not loaded", self.model_wait_reason(), color="red")
+            return
+        self._notify(
+            None,
+            "The model is ready",
+            "Live estimation can start: press Start live estimation.",
+            color="green",
+        )
+        if self.options.start_live:
+            self._ui_action(lambda: self.start_live(override=True))(None)
+
     # -- background loops -----------------------------------------------------------------
 
     def _ui_loop(self) -> None:
         period = 1.0 / self.options.ui_rate_hz
         image_period = 1.0 / self.options.image_rate_hz
         last_version, last_image, last_rates = -1, -math.inf, -math.inf
+        last_model = -math.inf
         while not self._stop.is_set():
+            if time.monotonic() - last_model >= 0.25:
+                last_model = time.monotonic()
+                self._follow_model()
             if self.mode == "live":
                 now = time.monotonic()
                 if now - last_rates >= 0.5:

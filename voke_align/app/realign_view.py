@@ -5,9 +5,11 @@ from the monitor's :class:`~voke_align.app.monitor.CameraStatus` es. The element
 every browser tab (viser's server-wide GUI), so all tabs show the same state.
 
 Texts the browser tests look for: each camera's status line is ``"<camera>: <state>"`` in bold
-after an icon (for example ``cam0: not aligned``); the buttons are ``Save reference``, ``Reload reference`` and
-``Start live estimation``; the simulated cameras' practice controls are button groups labelled
-``Move <camera>`` and ``Turn <camera>``.
+after an icon (for example ``cam0: not aligned``); the buttons are ``Save reference``, ``Reload
+reference`` and ``Start live estimation``; while the model is not ready, the note under the
+start button begins with ``Waiting:`` and says why (for example ``Waiting: the demo model is
+training: epoch 5 of about 13, 2 min left.``); the simulated cameras' practice controls are
+button groups labelled ``Move <camera>`` and ``Turn <camera>``.
 """
 
 from __future__ import annotations
@@ -169,6 +171,8 @@ class RealignPanel:
         self._on_save = on_save
         self.folder = gui.add_folder("Realign cameras")
         with self.folder:
+            self.preparation = gui.add_markdown("", visible=False)
+            self.preparation_bar = gui.add_progress_bar(0.0, visible=False, animated=True)
             self.summary = gui.add_markdown("Waiting for the cameras ...")
             self.reference = gui.add_markdown(reference_text)
             with gui.add_folder("Reference and hand-over"):
@@ -217,6 +221,7 @@ class RealignPanel:
         self.reload_button.on_click(lambda event: on_reload(event.client))
         self.start_button.on_click(lambda event: on_start_live(event.client))
         self._all_aligned = False
+        self._model_wait: str | None = None
         self.override.on_update(lambda _: self._update_start())
 
     def _add_nudges(self, name, on_nudge, on_reset_camera) -> None:
@@ -256,10 +261,28 @@ class RealignPanel:
         confirm.on_click(do_save)
         cancel.on_click(lambda _: modal.close())
 
+    def set_model_wait(self, reason: str | None) -> None:
+        """Keep "Start live estimation" disabled, saying why (None: the model is ready)."""
+        if reason != self._model_wait:
+            self._model_wait = reason
+            self._update_start()
+
+    def show_preparation(self, markdown: str | None, percent: float | None = None) -> None:
+        """Show how the model's preparation stands, with a progress bar when ``percent`` (0 to
+        100) is known; None hides both."""
+        self.preparation.visible = markdown is not None
+        if markdown is not None:
+            _set(self.preparation, markdown)
+        self.preparation_bar.visible = percent is not None
+        if percent is not None and self.preparation_bar.value != round(percent, 1):
+            self.preparation_bar.value = round(percent, 1)
+
     def _update_start(self) -> None:
-        allowed = self._all_aligned or self.override.value
+        allowed = self._model_wait is None and (self._all_aligned or self.override.value)
         self.start_button.disabled = not allowed
-        if self._all_aligned:
+        if self._model_wait is not None:
+            note = f"**Waiting:** {self._model_wait}."
+        elif self._all_aligned:
             note = "Every camera is aligned: the network's training poses hold."
         elif self.override.value:
             note = (

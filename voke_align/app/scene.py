@@ -14,6 +14,9 @@
 Viser's frustums use OpenCV camera axes (x right, y down, z forward), like VOKE's ``T_base_cam``,
 so a frustum's pose is ``T_base_cam`` itself. Viser scene updates are shared by every connected
 browser tab.
+
+The opening view (:func:`fit_view`, :meth:`RigScene.framing_points`) is framed on the rig: the
+board, the robot and every camera's frustum fill the browser's 3D view.
 """
 
 from __future__ import annotations
@@ -34,6 +37,10 @@ from voke_align.app.overlay import ALIGNED_RGB, CURRENT_RGB, ESTIMATE_RGB, SAVED
 _BOARD_WXYZ = (0.0, 1.0, 0.0, 0.0)
 #: Arrows shorter than this are hidden (the camera sits on its saved pose), metres.
 _MIN_ARROW_M = 1e-4
+#: The opening view looks down on the rig from this elevation, degrees.
+VIEW_ELEVATION_DEG = 45.0
+#: Room around the rig in the opening view: 1.1 leaves the rig about 90 % of the view.
+VIEW_MARGIN = 1.1
 
 
 def pose_to_wxyz_position(T_base_x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -50,6 +57,85 @@ def pose_from_wxyz_position(wxyz: np.ndarray, position: np.ndarray) -> np.ndarra
     T[:3, :3] = Rotation.from_quat([x, y, z, w]).as_matrix()
     T[:3, 3] = np.asarray(position, dtype=float)
     return T
+
+
+def frustum_points(
+    T_base_cam: np.ndarray, fov_rad: float, aspect: float, scale: float
+) -> np.ndarray:
+    """The apex and the four far corners (5, 3) of a frustum as viser draws it, base frame.
+
+    Viser sizes a frustum to a volume set by ``scale``: its far rectangle has half extents
+    ``(tan(fov / 2) * aspect, tan(fov / 2))`` at depth 1, all divided by the cube root of a
+    third of their product, times ``scale``.
+    """
+    y = np.tan(fov_rad / 2.0)
+    x = y * aspect
+    size = scale / np.cbrt(x * y / 3.0)
+    corners_cam = np.array([[0, 0, 0], [-x, -y, 1], [x, -y, 1], [x, y, 1], [-x, y, 1]]) * size
+    T = np.asarray(T_base_cam, dtype=float)
+    return corners_cam @ T[:3, :3].T + T[:3, 3]
+
+
+def view_direction(
+    camera_centres: np.ndarray | None, elevation_deg: float = VIEW_ELEVATION_DEG
+) -> np.ndarray:
+    """Unit vector (3,) from the rig towards the opening view's eye: above the base plane at
+    ``elevation_deg``, across the robot from the cameras (opposite their mean centre; base +x
+    without cameras), so the robot is nearest and no frustum hides it."""
+    azimuth = np.array([1.0, 0.0])
+    if camera_centres is not None and len(camera_centres):
+        mean = np.asarray(camera_centres, dtype=float).mean(axis=0)[:2]
+        if np.linalg.norm(mean) > 1e-6:
+            azimuth = -mean / np.linalg.norm(mean)
+    elevation = np.radians(elevation_deg)
+    return np.array([*(np.cos(elevation) * azimuth), np.sin(elevation)])
+
+
+def fit_view(
+    points: np.ndarray,
+    direction: np.ndarray,
+    vfov_rad: float,
+    aspect: float,
+    margin: float = VIEW_MARGIN,
+) -> tuple[np.ndarray, np.ndarray]:
+    """The eye and look-at point (3,) of a camera (up = base +z) that sees every point.
+
+    The camera looks along ``-direction`` from as close as the field of view allows: every
+    point lies inside the view shrunk by ``margin``, touching its edges on the tighter axis
+    (left and right, or top and bottom) on both sides.
+
+    Each edge of the view is a plane through the eye; a point is inside when it lies on the
+    inner side of all four, which is linear in the eye's position. Along one axis the two
+    conditions over all points bound the eye's forward coordinate by a wedge whose tip is the
+    closest eye position, centred between the extreme points; the tighter axis's tip wins.
+
+    Args:
+        points: (N, 3) what has to be seen, metres.
+        direction: (3,) from the scene towards the eye (not vertical).
+        vfov_rad: the browser camera's vertical field of view.
+        aspect: its width over height.
+        margin: 1 touches the view's edges; more leaves room.
+    """
+    points = np.asarray(points, dtype=float)
+    forward = -np.asarray(direction, dtype=float) / np.linalg.norm(direction)
+    right = np.cross(forward, (0.0, 0.0, 1.0))
+    right /= np.linalg.norm(right)
+    up = np.cross(right, forward)
+    tan_v = np.tan(vfov_rad / 2.0) / margin
+    depth = points @ forward
+    offsets, tips = [], []
+    for axis, tan_half in ((right, tan_v * aspect), (up, tan_v)):
+        side = points @ axis
+        # inside: |side - eye_side| <= tan_half * (depth - eye_depth) for every point
+        low = np.min(tan_half * depth - side)  # bounds tan_half * eye_depth - eye_side
+        high = np.min(tan_half * depth + side)  # bounds tan_half * eye_depth + eye_side
+        offsets.append((high - low) / 2)
+        tips.append((low + high) / (2 * tan_half))
+    eye_depth = min(tips)
+    eye = offsets[0] * right + offsets[1] * up + eye_depth * forward
+    centre = 0.5 * (points.min(axis=0) + points.max(axis=0))
+    look = eye + forward * float((centre - eye) @ forward)
+    return eye, look
 
 
 def offset_label(translation_mm: float, rotation_deg: float) -> str:
@@ -78,7 +164,9 @@ class RigScene:
     ) -> None:
         self.scene = scene
         self.robot = robot
+        self.board_config = board
         self.intrinsics = dict(intrinsics)
+        self.frustum_scale_m = frustum_scale_m
         scene.set_up_direction("+z")
         width_m, height_m = board.board_size_m
         texture = board_image(board, pixels_per_m=2000, background=225)
@@ -169,6 +257,37 @@ class RigScene:
             color=TRUTH_RGB,
             visible=False,
         )
+
+    # -- the opening view -----------------------------------------------------------------
+
+    def framing_points(self, T_base_cams: Mapping[str, np.ndarray]) -> np.ndarray:
+        """Points (N, 3) the opening view must show: the board's corners, the robot's rest
+        shape (a box around the tube) and the frustums at ``T_base_cams`` (``{camera: (4,
+        4)}``)."""
+        width_m, height_m = self.board_config.board_size_m
+        board = [(sx * width_m / 2, sy * height_m / 2, 0.0) for sx in (-1, 1) for sy in (-1, 1)]
+        radius, length = self.robot.diameter_m / 2, float(sum(self.robot.sections_m))
+        robot = [
+            (sx * radius, sy * radius, z) for sx in (-1, 1) for sy in (-1, 1) for z in (0, length)
+        ]
+        parts = [np.array(board), np.array(robot)]
+        for name, T_base_cam in T_base_cams.items():
+            intr = self.intrinsics[name]
+            parts.append(
+                frustum_points(
+                    T_base_cam, intr.vfov_rad, intr.width / intr.height, self.frustum_scale_m
+                )
+            )
+        return np.vstack(parts)
+
+    def opening_view(
+        self, T_base_cams: Mapping[str, np.ndarray], vfov_rad: float, aspect: float
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Eye and look-at point (3,) of a browser camera (vertical field of view, width over
+        height) that the board, the robot and the frustums at ``T_base_cams`` fill."""
+        centres = np.array([np.asarray(T)[:3, 3] for T in T_base_cams.values()]).reshape(-1, 3)
+        direction = view_direction(centres)
+        return fit_view(self.framing_points(T_base_cams), direction, vfov_rad, aspect)
 
     # -- realign view ---------------------------------------------------------------------
 

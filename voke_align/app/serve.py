@@ -3,7 +3,8 @@
 :func:`add_serve_arguments` defines the command's options (``voke_align.cli`` adds the
 subcommand), :func:`build_app` turns parsed options into a :class:`VokeApp`, and
 :func:`cmd_serve` is the handler. ``--demo`` fills in the simulated rig, a reference saved on
-first start and a model trained on first start (:mod:`voke_align.app.demo`).
+first start and a model prepared in the background on first start while the page is already
+up (:mod:`voke_align.app.demo`).
 """
 
 from __future__ import annotations
@@ -61,7 +62,9 @@ def add_serve_arguments(p: argparse.ArgumentParser) -> None:
         help="port (default: %(default)s; 0: any free port; a taken port is an error)",
     )
     p.add_argument(
-        "--live", action="store_true", help="open in the live view directly (needs --run)"
+        "--live",
+        action="store_true",
+        help="open in the live view directly (needs --run; --demo: once the model is ready)",
     )
     p.add_argument(
         "--tolerance-mm",
@@ -84,8 +87,9 @@ def add_serve_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--demo",
         action="store_true",
-        help="the simulated rig with everything prepared on first start: a reference and a "
-        "small model trained on a simulated dataset (cached under .cache/demo)",
+        help="the simulated rig with everything prepared on first start: a reference, then, "
+        "while the page is up, a small model trained on a simulated dataset (cached under "
+        ".cache/demo)",
     )
     p.add_argument(
         "--cache",
@@ -149,6 +153,39 @@ def open_app_source(spec: str, rig, rig_dir: Path, robot, board, rate_hz: float)
     ), None
 
 
+def _apply_demo(args: argparse.Namespace):
+    """Fill in the demo's rig, board, robot, reference and run (making the reference when it
+    is missing).
+
+    Returns:
+        The preparation of the demo model (not started; the app starts it), or None when
+        ``--run`` names another run. It prints one line per stage, and per epoch when stdout is
+        not a terminal (on a terminal, progress bars).
+    """
+    from voke_align.app.demo import demo_setup, terminal_reporter
+
+    if args.demo_frames < 10 or args.demo_minutes <= 0:
+        raise CommandError("--demo-frames must be >= 10 and --demo-minutes > 0")
+    on_terminal = sys.stdout.isatty()
+    demo, preparation = demo_setup(
+        Path(args.cache),
+        rig_path=Path(args.rig or DEFAULT_RIG),
+        board_path=Path(args.board or DEFAULT_BOARD),
+        robot_path=Path(args.robot) if args.robot else None,
+        frames=args.demo_frames,
+        train_minutes=args.demo_minutes,
+        progress_bars=on_terminal,
+    )
+    args.rig, args.board = str(demo.rig_path), str(demo.board_path)
+    args.reference = args.reference or str(demo.reference_path)
+    args.robot = args.robot or str(demo.robot_path)
+    if args.run is not None:
+        return None
+    args.run = str(demo.run_dir)
+    preparation.add_listener(terminal_reporter(detailed=not on_terminal))
+    return preparation
+
+
 def build_app(args: argparse.Namespace):
     """A :class:`~voke_align.app.app.VokeApp` from parsed ``serve`` options (not started)."""
     from voke.training.bench import preload_triton
@@ -165,23 +202,7 @@ def build_app(args: argparse.Namespace):
     from voke_align.app.app import AppOptions, VokeApp
     from voke_align.compare import Tolerances
 
-    if args.demo:
-        from voke_align.app.demo import prepare_demo
-
-        if args.demo_frames < 10 or args.demo_minutes <= 0:
-            raise CommandError("--demo-frames must be >= 10 and --demo-minutes > 0")
-        demo = prepare_demo(
-            Path(args.cache),
-            rig_path=Path(args.rig or DEFAULT_RIG),
-            board_path=Path(args.board or DEFAULT_BOARD),
-            robot_path=Path(args.robot) if args.robot else None,
-            frames=args.demo_frames,
-            train_minutes=args.demo_minutes,
-        )
-        args.rig, args.board = str(demo.rig_path), str(demo.board_path)
-        args.reference = args.reference or str(demo.reference_path)
-        args.run = args.run or str(demo.run_dir)
-        args.robot = args.robot or str(demo.robot_path)
+    preparation = _apply_demo(args) if args.demo else None
     if args.rig is None or args.board is None:
         raise CommandError("give --rig and --board (or --demo for the simulated rig)")
     if args.live and args.run is None:
@@ -223,7 +244,7 @@ def build_app(args: argparse.Namespace):
     try:
         return VokeApp(
             rig, board, robot, source, reference, args.run, sim=sim, options=options,
-            rig_dir=rig_path.parent,
+            rig_dir=rig_path.parent, preparation=preparation,
         )  # fmt: skip
     except BaseException:
         source.close()
