@@ -670,6 +670,7 @@ class VokeApp:
         if self._estimator_error is not None:
             self._notify(None, "Model not loaded", self.model_wait_reason(), color="red")
             return
+        print(f"the model is ready: live estimation can start on {self.url}", flush=True)
         self._notify(
             None,
             "The model is ready",
