@@ -153,3 +153,40 @@ def test_bench_train_times_every_precision_and_layout(tmp_path, capsys):
     for v in variants.values():
         t = v["ms_per_sample"]
         assert 0 < t["min"] <= t["median"] <= t["p90"] and t["repeats"] >= 2
+
+
+def test_mask_augmentation_shifts_within_bounds_and_keeps_binary_masks():
+    size = 64
+    x = torch.zeros(8, 2, size, size)
+    x[:, :, 20:40, 28:36] = 1.0  # a bar in each camera's mask
+    cfg = TrainConfig(augment_shift_px=4)
+    assert recipe.augments(cfg) and not recipe.augments(TrainConfig())
+    torch.manual_seed(0)
+    out = recipe.augment_masks(x, cfg)
+    assert out.shape == x.shape and set(out.unique().tolist()) <= {0.0, 1.0}
+    assert torch.equal(out.sum(dim=(2, 3)), x.sum(dim=(2, 3)))  # moved, not cut or grown
+    for b in range(8):
+        for c in range(2):
+            rows, cols = torch.nonzero(out[b, c], as_tuple=True)
+            assert 16 <= rows.min() <= 24 and 24 <= cols.min() <= 32
+    # each camera's mask moves on its own
+    assert not torch.equal(out[:, 0], out[:, 1])
+    torch.manual_seed(0)
+    assert torch.equal(recipe.augment_masks(x, cfg), out)  # seeded: repeatable
+
+
+def test_mask_augmentation_rotates_scales_and_erases():
+    size = 64
+    x = torch.zeros(16, 2, size, size)
+    x[:, :, 8:56, 30:34] = 1.0  # a vertical bar through the centre
+    torch.manual_seed(1)
+    turned = recipe.augment_masks(x, TrainConfig(augment_rotate_deg=30, augment_scale=0.2))
+    # a turned bar has its ends in other columns; its area changes by at most the scale squared
+    assert (turned[:, :, 8, 30:34].sum(dim=-1) < 4).any()
+    area = turned.sum(dim=(2, 3)) / x.sum(dim=(2, 3))
+    assert ((0.6 < area) & (area < 1.5)).all()
+    erased = recipe.augment_masks(torch.ones(4, 2, size, size), TrainConfig(augment_erase=1.0))
+    holes = (erased == 0).sum(dim=(2, 3))
+    assert (holes > 0).all() and (holes <= (size // 4 + 1) ** 2).all()
+    with pytest.raises(ConfigError, match="augment"):
+        TrainConfig(augment_scale=1.0)

@@ -215,7 +215,8 @@ def _state(path: Path) -> dict:
     return torch.load(path, weights_only=True)
 
 
-#: The CPU recipe's parts: warm-up and cosine schedule, weight average, metric loss, bf16.
+#: The CPU recipe's parts: warm-up and cosine schedule, weight average, metric loss, bf16,
+#: mask-space augmentation.
 CPU_RECIPE = {
     "lr_schedule": "cosine",
     "warmup_epochs": 0.5,
@@ -223,6 +224,8 @@ CPU_RECIPE = {
     "loss": "keypoint_mm",
     "precision": "bf16",
     "dropout": 0.0,
+    "augment_shift_px": 2.0,
+    "augment_erase": 0.2,
 }
 
 

@@ -364,6 +364,12 @@ class TrainConfig:
         precision: ``auto`` (bf16 autocast on CPUs with bf16 hardware, mixed precision on
             GPUs, fp32 elsewhere), ``fp32``, ``bf16`` or ``amp`` (GPU only); the resolved
             choice is recorded in run.yaml.
+        augment_shift_px: mask-space augmentation of the training batches: each camera's
+            mask is shifted by up to this many mask pixels in x and y (0: off).
+        augment_rotate_deg: ... and rotated about its centre by up to this many degrees.
+        augment_scale: ... and scaled by a factor within ``1 +- augment_scale``.
+        augment_erase: probability that a random rectangle (up to a quarter of the mask's
+            edge on each side) of each camera's mask is erased (an occlusion).
         max_epochs: most epochs (with ``cosine``, the schedule ends here).
         early_stopping_patience: stop after this many epochs without a lower validation loss
             (0: never stop early).
@@ -392,6 +398,10 @@ class TrainConfig:
     dropout: float = 0.5
     ema_epochs: float = 0.0
     precision: Literal["auto", "fp32", "bf16", "amp"] = "auto"
+    augment_shift_px: float = 0.0
+    augment_rotate_deg: float = 0.0
+    augment_scale: float = 0.0
+    augment_erase: float = 0.0
     max_epochs: int = 450
     early_stopping_patience: int = 50
     split: Literal["blocks", "shuffled"] = "blocks"
@@ -423,6 +433,12 @@ class TrainConfig:
             )
         if self.time_budget_min is not None and self.time_budget_min <= 0:
             raise ConfigError(f"time_budget_min must be > 0 or null, got {self.time_budget_min}")
+        augment = (self.augment_shift_px, self.augment_rotate_deg, self.augment_scale)
+        if min(augment) < 0 or not 0 <= self.augment_erase <= 1 or self.augment_scale >= 1:
+            raise ConfigError(
+                "expected augment_shift_px, augment_rotate_deg >= 0, 0 <= augment_scale < 1 "
+                f"and 0 <= augment_erase <= 1, got {augment} and {self.augment_erase}"
+            )
         if self.warmup_epochs < 0 or self.ema_epochs < 0:
             raise ConfigError(
                 f"expected warmup_epochs >= 0 and ema_epochs >= 0, got {self.warmup_epochs} "

@@ -408,6 +408,7 @@ def train(
     model = nn.parallel.DistributedDataParallel(net) if d.world > 1 else net
 
     loss_fn = recipe.make_loss(cfg, torch.from_numpy(codec.std))
+    augment = recipe.augments(cfg)
     size = cfg.preprocess.output_size
     start_time = time.perf_counter()
     stop_reason = "max_epochs"
@@ -438,6 +439,8 @@ def train(
         lr = optimizer.param_groups[0]["lr"]  # at the epoch's first step
         for idx in bar:
             x = _to_input(packed[idx], size, d.device, layout)
+            if augment:
+                x = recipe.augment_masks(x, cfg).contiguous(memory_format=layout)
             y = torch.from_numpy(encoded[idx]).to(d.device)
             with recipe.autocast(precision, d.device):
                 loss = loss_fn(model(x), y)

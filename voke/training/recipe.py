@@ -12,6 +12,9 @@
 - Precision (:func:`resolve_precision`): bf16 autocast on CPUs with bf16 hardware (AMX or
   AVX512-BF16), automatic mixed precision on GPUs, fp32 elsewhere. bf16 pays on the CPU only in
   NCHW layout, fp32 in channels-last (:func:`memory_format`).
+- Mask-space augmentation (:func:`augment_masks`): small random shifts, rotations and scalings
+  of each camera's mask (as a camera moved a little would give; the targets stay, so the network
+  learns to ignore such motion at some cost in accuracy) and random erasing (occlusions).
 """
 
 from __future__ import annotations
@@ -22,6 +25,7 @@ from collections.abc import Callable
 
 import torch
 from torch import nn
+from torch.nn import functional
 from torch.optim.swa_utils import AveragedModel
 
 from voke.config import TrainConfig
@@ -169,3 +173,54 @@ def grad_scaler(precision: Precision, device: torch.device) -> torch.amp.GradSca
     """Gradient scaling for fp16 on a GPU; disabled (a pass-through) otherwise."""
     enabled = precision == "amp" and device.type == "cuda" and not torch.cuda.is_bf16_supported()
     return torch.amp.GradScaler(device.type, enabled=enabled)
+
+
+def augments(cfg: TrainConfig) -> bool:
+    """Whether the recipe asks for any mask-space augmentation."""
+    return any((cfg.augment_shift_px, cfg.augment_rotate_deg, cfg.augment_scale, cfg.augment_erase))
+
+
+def augment_masks(x: torch.Tensor, cfg: TrainConfig) -> torch.Tensor:
+    """Randomly shift, rotate, scale and erase each camera's mask of a batch.
+
+    Draws from torch's default generator (which the training loop seeds per epoch, so runs
+    stay deterministic and resumable).
+
+    Args:
+        x: (B, C, S, S) float masks (0/1), any memory format.
+        cfg: the recipe's ``augment_*`` fields.
+
+    Returns:
+        (B, C, S, S) augmented masks (still 0/1: nearest-neighbour sampling), contiguous.
+    """
+    b, c, size, _ = x.shape
+    flat = x.reshape(b * c, 1, size, size)
+    n = b * c
+    if cfg.augment_shift_px or cfg.augment_rotate_deg or cfg.augment_scale:
+        angle = torch.deg2rad((torch.rand(n) * 2 - 1) * cfg.augment_rotate_deg)
+        scale = 1 + (torch.rand(n) * 2 - 1) * cfg.augment_scale
+        shift = (torch.rand(n, 2) * 2 - 1) * cfg.augment_shift_px * 2 / size  # in [-1, 1] units
+        cos, sin = torch.cos(angle) / scale, torch.sin(angle) / scale
+        theta = torch.stack(
+            [
+                torch.stack([cos, -sin, shift[:, 0]], dim=1),
+                torch.stack([sin, cos, shift[:, 1]], dim=1),
+            ],
+            dim=1,
+        ).to(x.device, x.dtype)
+        grid = functional.affine_grid(theta, [n, 1, size, size], align_corners=False)
+        flat = functional.grid_sample(
+            flat, grid, mode="nearest", padding_mode="zeros", align_corners=False
+        )
+    if cfg.augment_erase:
+        erase = torch.rand(n) < cfg.augment_erase
+        h = (torch.rand(n) * size / 4).long() + 1
+        w = (torch.rand(n) * size / 4).long() + 1
+        top = (torch.rand(n) * (size - h + 1)).long()
+        left = (torch.rand(n) * (size - w + 1)).long()
+        rows = torch.arange(size)
+        inside_r = (rows[None, :] >= top[:, None]) & (rows[None, :] < (top + h)[:, None])
+        inside_c = (rows[None, :] >= left[:, None]) & (rows[None, :] < (left + w)[:, None])
+        box = (inside_r[:, :, None] & inside_c[:, None, :]) & erase[:, None, None]
+        flat = flat.masked_fill(box[:, None].to(x.device), 0.0)
+    return flat.reshape(b, c, size, size)
