@@ -135,3 +135,21 @@ def test_aligned_state_has_hysteresis(points):
 def test_tolerances_must_be_positive():
     with pytest.raises(ValueError, match="tolerances must be > 0"):
         Tolerances(translation_m=0)
+
+
+def test_tolerances_come_from_the_flags_then_the_runs_offset_sweep_then_the_defaults(tmp_path):
+    import json
+
+    from voke_align.compare import resolve_tolerances
+
+    mm, deg, said = resolve_tolerances(None, None, None)
+    assert (mm, deg) == (0.5, 0.05) and "the default" in said
+    mm, deg, said = resolve_tolerances(None, None, str(tmp_path))
+    assert (mm, deg) == (0.5, 0.05) and "--camera-offset" in said  # says how to get better ones
+    (tmp_path / "robustness").mkdir()
+    sweep = tmp_path / "robustness" / "camera-offset.json"
+    sweep.write_text(json.dumps({"tolerance_mm": 1.7, "tolerance_deg": 0.12}))
+    mm, deg, said = resolve_tolerances(None, None, str(tmp_path))
+    assert (mm, deg) == (1.7, 0.12) and str(sweep) in said
+    mm, deg, said = resolve_tolerances(0.3, None, str(tmp_path))
+    assert (mm, deg) == (0.3, 0.12) and "--tolerance-mm" in said and str(sweep) in said

@@ -67,6 +67,56 @@ class Tolerances:
             )
 
 
+#: Tolerances when neither the command line nor a run's camera-offset sweep gives one.
+DEFAULT_TOLERANCE_MM = 0.5
+DEFAULT_TOLERANCE_DEG = 0.05
+
+
+def resolve_tolerances(
+    tolerance_mm: float | None, tolerance_deg: float | None, run_dir: str | None = None
+) -> tuple[float, float, str]:
+    """The alignment tolerances to use, and where they came from.
+
+    A value given on the command line wins; otherwise a run's camera-offset sweep
+    (``voke robustness --camera-offset``: the offset at which its mean tip error grows by 10 %);
+    otherwise :data:`DEFAULT_TOLERANCE_MM` and :data:`DEFAULT_TOLERANCE_DEG`.
+
+    Args:
+        tolerance_mm: ``--tolerance-mm``, or None.
+        tolerance_deg: ``--tolerance-deg``, or None.
+        run_dir: the trained run (``--run``), or None.
+
+    Returns:
+        (millimetres, degrees, a sentence naming the source of each).
+    """
+    from voke.offset_sensitivity import read_offset_tolerance
+
+    swept = read_offset_tolerance(run_dir) if run_dir else None
+    sources = []
+    if tolerance_mm is not None:
+        mm, src_mm = tolerance_mm, "--tolerance-mm"
+    elif swept is not None:
+        mm, src_mm = swept[0], f"the camera-offset sweep {swept[2]}"
+    else:
+        mm, src_mm = DEFAULT_TOLERANCE_MM, "the default"
+    if tolerance_deg is not None:
+        deg, src_deg = tolerance_deg, "--tolerance-deg"
+    elif swept is not None:
+        deg, src_deg = swept[1], f"the camera-offset sweep {swept[2]}"
+    else:
+        deg, src_deg = DEFAULT_TOLERANCE_DEG, "the default"
+    if src_mm == src_deg:
+        sources.append(f"tolerance {mm:.3g} mm / {deg:.3g} degrees from {src_mm}")
+    else:
+        sources.append(f"tolerance {mm:.3g} mm from {src_mm}, {deg:.3g} degrees from {src_deg}")
+    if swept is None and run_dir and (tolerance_mm is None or tolerance_deg is None):
+        sources.append(
+            f"(run 'voke robustness --run {run_dir} --camera-offset' to derive them from the "
+            f"network's sensitivity)"
+        )
+    return mm, deg, " ".join(sources)
+
+
 @dataclass(frozen=True)
 class PoseDelta:
     """The difference between a camera's saved and current pose.
