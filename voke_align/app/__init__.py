@@ -11,5 +11,6 @@ The only code in VOKE that imports viser. Modules:
 - :mod:`~voke_align.app.realign_view`, :mod:`~voke_align.app.live_view`: the two control panels,
   and the live pipeline's viser sink;
 - :mod:`~voke_align.app.overlay`: the images the panels show (pure numpy/OpenCV);
-- :mod:`~voke_align.app.demo`: what ``--demo`` prepares on first start.
+- :mod:`~voke_align.app.demo`: what ``--demo`` serves with, and the demo model it prepares in
+  the background on first start.
 """
