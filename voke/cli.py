@@ -49,19 +49,105 @@ def error_line(err: BaseException) -> str:
 # --------------------------------------------------------------------------------------------
 
 
+def _scene_options(args: argparse.Namespace, **changes):
+    """The SimOptions of ``voke sim dataset`` / ``voke sim frame``: the scene flags plus
+    ``changes``."""
+    from voke.sim.rig import SimOptions
+
+    return SimOptions(
+        seed=args.seed,
+        background=args.background,
+        clutter_objects=args.clutter,
+        robot_color_rgb=args.robot_color,
+        light_color_rgb=args.light_color,
+        light_orbit_period_s=args.light_orbit,
+        exposure_jitter_stops=args.exposure_jitter,
+        motion_blur_s=args.motion_blur,
+        defocus_blur_px=args.defocus,
+        **changes,
+    )
+
+
+def _rgb(text: str) -> tuple[float, float, float]:
+    """``R,G,B`` with each channel in 0..1 -> a tuple (argparse type)."""
+    try:
+        rgb = tuple(float(c) for c in text.split(","))
+    except ValueError:
+        rgb = ()
+    if len(rgb) != 3 or not all(0 <= c <= 1 for c in rgb):
+        raise argparse.ArgumentTypeError(f"expected R,G,B with each channel in 0..1, got {text!r}")
+    return rgb
+
+
+def _non_negative_int(text: str) -> int:
+    """An argparse type: an integer >= 0."""
+    try:
+        value = int(text)
+    except ValueError:
+        value = -1
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 0, got {text!r}")
+    return value
+
+
+def _non_negative_float(text: str) -> float:
+    """An argparse type: a finite number >= 0."""
+    try:
+        value = float(text)
+    except ValueError:
+        value = -1.0
+    if not 0 <= value < float("inf"):
+        raise argparse.ArgumentTypeError(f"expected a number >= 0, got {text!r}")
+    return value
+
+
+def _add_scene_arguments(p: argparse.ArgumentParser) -> None:
+    """The harder-scene flags (README, "Harder scenes"); all off by default."""
+    p.add_argument(
+        "--background",
+        choices=("plain", "textured"),
+        default="plain",
+        help="plain: black void around the board; textured: a textured floor and walls",
+    )
+    p.add_argument(
+        "--clutter", type=_non_negative_int, default=0, help="objects behind the robot"
+    )
+    p.add_argument("--robot-color", type=_rgb, help="robot body colour R,G,B (0..1)")
+    p.add_argument(
+        "--light-color", type=_rgb, default=(1.0, 1.0, 1.0), help="key light colour R,G,B (0..1)"
+    )
+    p.add_argument(
+        "--light-orbit",
+        type=_non_negative_float,
+        default=0.0,
+        help="the key light circles once in this many seconds (0: fixed)",
+    )
+    p.add_argument(
+        "--exposure-jitter",
+        type=_non_negative_float,
+        default=0.0,
+        help="per-frame exposure change, +- stops",
+    )
+    p.add_argument(
+        "--motion-blur", type=_non_negative_float, default=0.0, help="shutter time, seconds"
+    )
+    p.add_argument(
+        "--defocus", type=_non_negative_float, default=0.0, help="defocus blur radius, pixels"
+    )
+
+
 def _cmd_sim_dataset(args: argparse.Namespace) -> int:
     import time
 
     from voke.config import load_board, load_rig, load_robot
     from voke.sim.dataset import write_sim_dataset
     from voke.sim.motion import BackboneOptions
-    from voke.sim.rig import SimOptions
 
-    options = SimOptions(
+    options = _scene_options(
+        args,
         backbone=BackboneOptions(args.curvature_variation, args.gravity_sag),
         light_jitter=args.light_jitter,
         noise_sigma=args.noise,
-        seed=args.seed,
     )
     start = time.perf_counter()
     out = write_sim_dataset(
@@ -82,12 +168,12 @@ def _cmd_sim_frame(args: argparse.Namespace) -> int:
 
     from voke.config import atomic_write_bytes, load_board, load_rig, load_robot
     from voke.sim.preview import annotate_frame
-    from voke.sim.rig import SimOptions, SimRig
+    from voke.sim.rig import SimRig
 
     if not args.out.lower().endswith((".png", ".jpg", ".jpeg")):
         raise CommandError(f"--out must end in .png or .jpg, got {args.out!r}")
     robot, rig, board = load_robot(args.robot), load_rig(args.rig), load_board(args.board)
-    with SimRig(robot, rig, board, SimOptions(seed=args.seed)) as sim:
+    with SimRig(robot, rig, board, _scene_options(args)) as sim:
         picture = annotate_frame(sim, sim.render(args.time))
     ok, encoded = cv2.imencode(
         args.out[args.out.rfind(".") :], cv2.cvtColor(picture, cv2.COLOR_RGB2BGR)
@@ -140,6 +226,7 @@ def _add_sim(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--gravity-sag", type=float, default=0.0, help="gravity sag, 1/m per m of overhang"
     )
+    _add_scene_arguments(p)
     p.add_argument("--out", required=True, help="new dataset folder (must not exist or be empty)")
     p.set_defaults(handler=_cmd_sim_dataset)
     p = simsub.add_parser(
@@ -165,6 +252,7 @@ def _add_sim(sub: argparse._SubParsersAction) -> None:
         "--time", type=float, default=0.0, help="simulated time in seconds (default: %(default)s)"
     )
     p.add_argument("--seed", type=int, default=0, help="motion seed (default: %(default)s)")
+    _add_scene_arguments(p)
     p.add_argument("--out", required=True, help="picture to write (.png or .jpg)")
     p.set_defaults(handler=_cmd_sim_frame)
 
@@ -621,6 +709,30 @@ def _cmd_preprocess_preview(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def _cmd_preprocess_compare_methods(args: argparse.Namespace) -> int:
+    import time
+
+    from voke.config import load_board, load_rig, load_robot
+    from voke.sim.scenes import SCENES, compare_mask_methods, format_iou_table
+
+    scenes = args.scene or list(SCENES)
+    unknown = [s for s in scenes if s not in SCENES]
+    if unknown:
+        raise CommandError(f"unknown --scene {unknown[0]!r}; expected one of {list(SCENES)}")
+    robot, rig, board = load_robot(args.robot), load_rig(args.rig), load_board(args.board)
+    start = time.perf_counter()
+    results = compare_mask_methods(
+        robot, rig, board, scenes=scenes, n_frames=args.frames, seed=args.seed
+    )
+    print(format_iou_table(results))
+    print(
+        f"mean IoU with the exact silhouettes (worst in brackets) over {args.frames} frames x "
+        f"{len(rig.cameras)} cameras per scene, seed {args.seed}; "
+        f"{time.perf_counter() - start:.1f} s"
+    )
+    return EXIT_OK
+
+
 def _add_preprocess(sub: argparse._SubParsersAction) -> None:
     pre = sub.add_parser(
         "preprocess",
@@ -673,6 +785,35 @@ def _add_preprocess(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--rig", help="rig config with crop boxes (default: the dataset's rig)")
     p.add_argument("--out", required=True, help="picture to write (.png)")
     p.set_defaults(handler=_cmd_preprocess_preview)
+    p = presub.add_parser(
+        "compare-methods",
+        help="mask quality of each mask method on harder simulated scenes",
+        description=(
+            "Render a few frames of each simulated scene type (plain, textured, cluttered, "
+            "coloured moving light, exposure changes, blur, another robot colour) and print a "
+            "table of each mask method's intersection over union with the simulator's exact "
+            "robot silhouettes, cropped and resized like the masks."
+        ),
+    )
+    p.add_argument(
+        "--robot",
+        default="configs/robots/waxcast-stripes.yaml",
+        help="robot config (default: %(default)s)",
+    )
+    p.add_argument(
+        "--rig", default="configs/rigs/sim.yaml", help="rig config (default: %(default)s)"
+    )
+    p.add_argument(
+        "--board", default="configs/boards/base.yaml", help="board config (default: %(default)s)"
+    )
+    p.add_argument(
+        "--frames", type=_positive_int, default=4, help="frames per scene, at most 8 (default: 4)"
+    )
+    p.add_argument("--seed", type=int, default=0, help="scene seed (default: %(default)s)")
+    p.add_argument(
+        "--scene", action="append", help="scene type to include (repeat; default: all)"
+    )
+    p.set_defaults(handler=_cmd_preprocess_compare_methods)
 
 
 def _cmd_nets(args: argparse.Namespace) -> int:

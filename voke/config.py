@@ -295,31 +295,42 @@ class PreprocessConfig:
     """The paper's mask pipeline (voke.preprocess); every step can be changed.
 
     Defaults are the paper's values: 256x256 output, 7x7 median, adaptive threshold, erosion and
-    dilation with a 7x7 kernel three times each.
+    dilation with a 7x7 kernel three times each. For textured or cluttered scenes, ``otsu`` or
+    ``color_key`` with ``largest_component`` (README, "Harder scenes").
 
     Attributes:
         output_size: edge of the square mask, pixels.
         median_ksize: median filter size (odd; 1 switches it off).
         threshold_method: adaptive threshold over the local ``mean`` or a ``gaussian``-weighted
-            mean.
+            mean (the paper's); ``otsu``: one global threshold per image (Otsu's), bright
+            pixels count as the robot; ``color_key``: pixels whose chromaticity lies within
+            ``key_tolerance`` of ``key_color_rgb`` count as the robot.
         threshold_block_size: neighbourhood of the adaptive threshold (odd, >= 3), pixels.
         threshold_c: constant subtracted from the local mean, grey levels.
+        key_color_rgb: the robot's colour for ``color_key`` (each channel 0..1).
+        key_tolerance: largest chromaticity distance from the key colour that counts as the
+            robot (chromaticity: RGB over R + G + B, so brightness and exposure drop out).
         morph_ksize: edge of the square erosion/dilation kernel, pixels.
         erode_iterations: erosions (first).
         dilate_iterations: dilations (after the erosions).
         invert: the mask is True where the morphology leaves black (the robot, for a bright
             robot on a dark background); False keeps the white pixels.
+        largest_component: keep only the mask's largest 8-connected region (drops blobs of
+            background that passed the threshold).
     """
 
     output_size: int = 256
     median_ksize: int = 7
-    threshold_method: Literal["mean", "gaussian"] = "mean"
+    threshold_method: Literal["mean", "gaussian", "otsu", "color_key"] = "mean"
     threshold_block_size: int = 11
     threshold_c: float = 2.0
+    key_color_rgb: tuple[float, float, float] | None = None
+    key_tolerance: float = 0.06
     morph_ksize: int = 7
     erode_iterations: int = 3
     dilate_iterations: int = 3
     invert: bool = True
+    largest_component: bool = False
 
     def __post_init__(self) -> None:
         if self.output_size < 8:
@@ -330,6 +341,16 @@ class PreprocessConfig:
             raise ConfigError(
                 f"threshold_block_size must be odd and >= 3, got {self.threshold_block_size}"
             )
+        if self.threshold_method == "color_key" and self.key_color_rgb is None:
+            raise ConfigError("threshold_method color_key needs key_color_rgb")
+        if self.key_color_rgb is not None and (
+            not all(0 <= c <= 1 for c in self.key_color_rgb) or sum(self.key_color_rgb) == 0
+        ):
+            raise ConfigError(
+                f"key_color_rgb channels must lie in 0..1, not all 0, got {self.key_color_rgb}"
+            )
+        if not 0 < self.key_tolerance < 1:
+            raise ConfigError(f"key_tolerance must lie in (0, 1), got {self.key_tolerance}")
         if self.morph_ksize < 1:
             raise ConfigError(f"morph_ksize must be >= 1, got {self.morph_ksize}")
         if self.erode_iterations < 0 or self.dilate_iterations < 0:

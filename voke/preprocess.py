@@ -2,13 +2,16 @@
 
 Steps, each a :class:`~voke.config.PreprocessConfig` parameter (defaults: the paper's values):
 
-1. grayscale (``cv2.COLOR_RGB2GRAY``),
+1. grayscale (``cv2.COLOR_RGB2GRAY``; with ``color_key``: the similarity of each pixel's
+   chromaticity to the robot's colour, :func:`key_similarity`),
 2. square crop around the robot (the camera's ``crop`` in the rig config, else the centred
    square of edge ``min(W, H)``),
 3. resize to ``output_size`` x ``output_size`` (``INTER_AREA``),
 4. median filter ``median_ksize`` x ``median_ksize``,
-5. adaptive threshold (local mean or Gaussian-weighted mean over ``threshold_block_size``
-   pixels, minus ``threshold_c``),
+5. threshold (:func:`threshold_image`): the paper's adaptive threshold (local mean or
+   Gaussian-weighted mean over ``threshold_block_size`` pixels, minus ``threshold_c``), or for
+   textured and cluttered scenes one global threshold (``otsu``: Otsu's on the grey levels;
+   ``color_key``: half the key similarity),
 6. erosion, then dilation, with a ``morph_ksize`` square kernel, ``erode_iterations`` and
    ``dilate_iterations`` times.
 
@@ -16,6 +19,12 @@ On a bright robot in front of a dark background the adaptive threshold leaves ev
 except a dark rim just outside the robot's outline and its dark stripes; the erosion merges rim
 and stripes into one black blob and the dilation shrinks it back to the robot's outline. With
 ``invert`` (the default) the mask is True on that blob, i.e. on the robot.
+
+The global thresholds (``otsu``, ``color_key``) mark robot-like pixels black instead (bright
+ones, or those near the key colour), so that the same erosion closes the stripes and the same
+dilation shrinks the robot back to its outline, and ``invert`` keeps its meaning. Background
+that passes a global threshold stays as separate blobs; ``largest_component`` keeps only the
+largest region, the robot.
 
 The two cameras' masks stack into the network input, (2, S, S) bool (:func:`preprocess_pair`).
 All functions are pure.
@@ -31,10 +40,15 @@ import numpy as np
 
 from voke.config import CropConfig, PreprocessConfig, RigConfig
 
-_THRESHOLD_METHODS = {
+_ADAPTIVE_METHODS = {
     "mean": cv2.ADAPTIVE_THRESH_MEAN_C,
     "gaussian": cv2.ADAPTIVE_THRESH_GAUSSIAN_C,
 }
+#: every threshold method :func:`threshold_image` knows
+THRESHOLD_METHODS = ("mean", "gaussian", "otsu", "color_key")
+#: pixels whose brightest channel is darker than this (grey levels) have no reliable colour:
+#: their key similarity is 0
+KEY_MIN_VALUE = 40
 
 
 def default_crop(width: int, height: int) -> CropConfig:
@@ -73,6 +87,94 @@ def to_gray(image: np.ndarray) -> np.ndarray:
     raise ValueError(f"expected an (H, W, 3) RGB or (H, W) gray image, got shape {image.shape}")
 
 
+def key_similarity(image: np.ndarray, key_rgb: Sequence[float], tolerance: float) -> np.ndarray:
+    """How close each pixel's colour is to the key colour, independent of brightness.
+
+    Chromaticity is RGB over R + G + B. The similarity is 255 at the key's chromaticity and
+    falls linearly with the Euclidean chromaticity distance, through 127.5 at ``tolerance``, to 0
+    at twice the tolerance; pixels with no channel above :data:`KEY_MIN_VALUE` get 0. Pure per
+    pixel, so converting a crop equals cropping the converted image.
+
+    Args:
+        image: (H, W, 3) uint8 RGB.
+        key_rgb: the robot's colour, 3 channels 0..1 (only its chromaticity matters).
+        tolerance: chromaticity distance at which the similarity crosses the middle.
+
+    Returns:
+        (H, W) uint8.
+    """
+    image = np.asarray(image)
+    if image.dtype != np.uint8 or image.ndim != 3 or image.shape[2] != 3:
+        raise ValueError(
+            f"the colour key needs an (H, W, 3) uint8 RGB image, got {image.shape} {image.dtype}"
+        )
+    rgb = image.astype(np.float32)
+    total = np.maximum(rgb[..., 0] + rgb[..., 1] + rgb[..., 2], np.float32(1))
+    key = np.asarray(key_rgb, np.float32)
+    key_chroma = key / (key[0] + key[1] + key[2])
+    squared = np.zeros(image.shape[:2], np.float32)
+    for c in range(3):
+        d = rgb[..., c] / total - key_chroma[c]
+        squared += d * d
+    similarity = np.float32(255) * (np.float32(1) - np.sqrt(squared) / np.float32(2 * tolerance))
+    similarity[image.max(axis=2) < KEY_MIN_VALUE] = 0
+    return np.clip(similarity, 0, 255).round().astype(np.uint8)
+
+
+def to_channel(image: np.ndarray, cfg: PreprocessConfig) -> np.ndarray:
+    """Step 1: the one channel the pipeline thresholds, (H, W) uint8: the grayscale image, or
+    with ``color_key`` the key similarity (:func:`key_similarity`)."""
+    if cfg.threshold_method == "color_key":
+        return key_similarity(image, cfg.key_color_rgb, cfg.key_tolerance)
+    return to_gray(image)
+
+
+def threshold_image(median: np.ndarray, cfg: PreprocessConfig) -> np.ndarray:
+    """Step 5 on the (S, S) uint8 median-filtered channel -> (S, S) uint8, 0 or 255.
+
+    ``mean``/``gaussian``: the paper's adaptive threshold (white above the local mean minus
+    ``threshold_c``). ``otsu``: black above Otsu's global threshold (the bright robot);
+    ``color_key``: black where the key similarity exceeds 127 (within ``key_tolerance``).
+    """
+    method = cfg.threshold_method
+    if method in _ADAPTIVE_METHODS:
+        return cv2.adaptiveThreshold(
+            median,
+            255,
+            _ADAPTIVE_METHODS[method],
+            cv2.THRESH_BINARY,
+            cfg.threshold_block_size,
+            cfg.threshold_c,
+        )
+    if method == "otsu":
+        return cv2.threshold(median, 0, 255, cv2.THRESH_BINARY_INV | cv2.THRESH_OTSU)[1]
+    if method == "color_key":
+        return cv2.threshold(median, 127, 255, cv2.THRESH_BINARY_INV)[1]
+    raise ValueError(f"unknown threshold_method {method!r}; expected one of {THRESHOLD_METHODS}")
+
+
+def largest_component(mask: np.ndarray) -> np.ndarray:
+    """The largest 8-connected region of True pixels of (S, S) bool ``mask`` (all False when
+    there is none; the first label of equal-sized regions wins)."""
+    n, labels, stats, _ = cv2.connectedComponentsWithStats(mask.astype(np.uint8), connectivity=8)
+    if n <= 1:
+        return np.zeros_like(mask, dtype=bool)
+    return labels == 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
+
+
+def mask_from_median(median: np.ndarray, cfg: PreprocessConfig) -> tuple[np.ndarray, ...]:
+    """Steps 5-6 and the output on the (S, S) uint8 median-filtered channel; returns
+    (threshold, eroded, dilated, mask), the mask (S, S) bool."""
+    thr = threshold_image(median, cfg)
+    kernel = np.ones((cfg.morph_ksize, cfg.morph_ksize), np.uint8)
+    eroded = cv2.erode(thr, kernel, iterations=cfg.erode_iterations)
+    dilated = cv2.dilate(eroded, kernel, iterations=cfg.dilate_iterations)
+    mask = dilated == 0 if cfg.invert else dilated > 0
+    if cfg.largest_component:
+        mask = largest_component(mask)
+    return thr, eroded, dilated, mask
+
+
 def crop_and_resize(gray: np.ndarray, crop: CropConfig | None, output_size: int) -> np.ndarray:
     """Cut the square ``crop`` (None: the centred square) and resize it with INTER_AREA.
 
@@ -96,11 +198,11 @@ class PreprocessSteps:
     """Every intermediate image of the pipeline for one camera (for previews and tests).
 
     Attributes:
-        gray: (H, W) uint8, the whole grayscale image.
+        gray: (H, W) uint8, the whole grayscale image (the key similarity with ``color_key``).
         crop: the crop box used.
         resized: (S, S) uint8 after crop and resize.
         median: (S, S) uint8 after the median filter.
-        threshold: (S, S) uint8 (0 or 255) after the adaptive threshold.
+        threshold: (S, S) uint8 (0 or 255) after the threshold.
         eroded: (S, S) uint8 after the erosion.
         dilated: (S, S) uint8 after the dilation.
         mask: (S, S) bool, the output.
@@ -120,19 +222,7 @@ def _mask_from_resized(resized: np.ndarray, cfg: PreprocessConfig) -> tuple[np.n
     """Steps 4-6 and the output on an (S, S) uint8 image; returns (median, thr, eroded,
     dilated, mask)."""
     median = cv2.medianBlur(resized, cfg.median_ksize) if cfg.median_ksize > 1 else resized
-    thr = cv2.adaptiveThreshold(
-        median,
-        255,
-        _THRESHOLD_METHODS[cfg.threshold_method],
-        cv2.THRESH_BINARY,
-        cfg.threshold_block_size,
-        cfg.threshold_c,
-    )
-    kernel = np.ones((cfg.morph_ksize, cfg.morph_ksize), np.uint8)
-    eroded = cv2.erode(thr, kernel, iterations=cfg.erode_iterations)
-    dilated = cv2.dilate(eroded, kernel, iterations=cfg.dilate_iterations)
-    mask = dilated == 0 if cfg.invert else dilated > 0
-    return median, thr, eroded, dilated, mask
+    return (median, *mask_from_median(median, cfg))
 
 
 def preprocess_steps(
@@ -145,7 +235,7 @@ def preprocess_steps(
         crop: the camera's square crop box, or None for the centred square.
         cfg: the pipeline's parameters.
     """
-    gray = to_gray(image)
+    gray = to_channel(image, cfg)
     box = resolve_crop(crop, gray.shape[1], gray.shape[0])
     resized = crop_and_resize(gray, box, cfg.output_size)
     median, thr, eroded, dilated, mask = _mask_from_resized(resized, cfg)
@@ -165,7 +255,7 @@ def preprocess_image(
     Returns:
         (S, S) bool, S = ``cfg.output_size``; True on the robot (with ``cfg.invert``).
     """
-    resized = crop_and_resize(to_gray(image), crop, cfg.output_size)
+    resized = crop_and_resize(to_channel(image, cfg), crop, cfg.output_size)
     return _mask_from_resized(resized, cfg)[-1]
 
 
@@ -309,7 +399,8 @@ def preview_image(
                 steps.mask.astype(np.uint8) * 255,
             )
         ]
-        labels = [f"{name} raw", "gray crop", f"median {cfg.median_ksize}", "threshold", "mask"]
+        channel = "key crop" if cfg.threshold_method == "color_key" else "gray crop"
+        labels = [f"{name} raw", channel, f"median {cfg.median_ksize}", "threshold", "mask"]
         for panel, label in zip(panels, labels):
             cv2.putText(
                 panel, label, (4, 16), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (255, 64, 64), 1, cv2.LINE_AA

@@ -5,8 +5,8 @@ bit for bit, in less time.
 ``tests/test_live_fast_preprocess.py``, which compares both on rendered frames for several
 configs). What differs here:
 
-1. Grayscale conversion of the crop box only (``cv2.cvtColor`` is per pixel, so converting the
-   crop equals cropping the converted image).
+1. Grayscale conversion (or the colour key's similarity) of the crop box only (both are per
+   pixel, so converting the crop equals cropping the converted image).
 2. The INTER_AREA resize of a non-integer shrink (480 -> 256 px) by a compiled kernel with
    OpenCV's arithmetic (:class:`voke.live.kernels.AreaResize`); integer shrinks and
    enlargements stay with OpenCV, whose paths for them are fast.
@@ -23,7 +23,9 @@ configs). What differs here:
 4. The cameras run in parallel threads (:class:`PairMasker`; the kernels and OpenCV release the
    GIL).
 
-Every other step calls the same OpenCV function with the same arguments as the reference.
+Every other step calls the same OpenCV function with the same arguments as the reference, or
+the reference's own function (the threshold of every method, the morphology and
+``largest_component``: :func:`voke.preprocess.mask_from_median`).
 """
 
 from __future__ import annotations
@@ -37,12 +39,7 @@ import numpy as np
 
 from voke.config import CropConfig, PreprocessConfig
 from voke.live.kernels import AreaResize, run_min_max_network
-from voke.preprocess import resolve_crop
-
-_THRESHOLD_METHODS = {
-    "mean": cv2.ADAPTIVE_THRESH_MEAN_C,
-    "gaussian": cv2.ADAPTIVE_THRESH_GAUSSIAN_C,
-}
+from voke.preprocess import THRESHOLD_METHODS, mask_from_median, resolve_crop, to_channel
 
 #: An optimal 16-comparator sorting network for 7 inputs (checked by the 0-1 principle in the
 #: tests).
@@ -256,19 +253,19 @@ class FastMasker:
     """
 
     def __init__(self, crop: CropConfig | None, cfg: PreprocessConfig) -> None:
-        if cfg.threshold_method not in _THRESHOLD_METHODS:
+        if cfg.threshold_method not in THRESHOLD_METHODS:
             raise ValueError(
                 f"unknown threshold_method {cfg.threshold_method!r}; expected one of "
-                f"{sorted(_THRESHOLD_METHODS)}"
+                f"{THRESHOLD_METHODS}"
             )
         self.crop = crop
         self.cfg = cfg
-        self._kernel = np.ones((cfg.morph_ksize, cfg.morph_ksize), np.uint8)
         self._median = Median7(cfg.output_size, cfg.output_size) if cfg.median_ksize == 7 else None
         self._resizers: dict[int, AreaResize] = {}  # by crop edge
 
     def resized(self, image: np.ndarray) -> np.ndarray:
-        """Steps 1-3: (H, W, 3) uint8 RGB (or (H, W) gray) -> (S, S) uint8 gray crop."""
+        """Steps 1-3: (H, W, 3) uint8 RGB (or (H, W) gray) -> (S, S) uint8 crop of the channel
+        the pipeline thresholds (grayscale, or the colour key's similarity)."""
         image = np.asarray(image)
         if image.dtype != np.uint8 or image.ndim not in (2, 3):
             raise ValueError(
@@ -276,12 +273,11 @@ class FastMasker:
             )
         box = resolve_crop(self.crop, image.shape[1], image.shape[0])
         square = image[box.y : box.y + box.size, box.x : box.x + box.size]
-        if square.ndim == 3:
-            if square.shape[2] != 3:
-                raise ValueError(f"expected 3 colour channels, got shape {image.shape}")
-            gray = cv2.cvtColor(square, cv2.COLOR_RGB2GRAY)
-        else:
-            gray = np.ascontiguousarray(square)
+        if square.ndim == 3 and square.shape[2] != 3:
+            raise ValueError(f"expected 3 colour channels, got shape {image.shape}")
+        gray = to_channel(square, self.cfg)
+        if square.ndim == 2:
+            gray = np.ascontiguousarray(gray)
         size = self.cfg.output_size
         if box.size == size:
             return gray
@@ -300,19 +296,9 @@ class FastMasker:
         return resized
 
     def finish(self, median: np.ndarray) -> np.ndarray:
-        """Steps 5-6: adaptive threshold, erosion, dilation -> (S, S) bool mask."""
-        cfg = self.cfg
-        thr = cv2.adaptiveThreshold(
-            median,
-            255,
-            _THRESHOLD_METHODS[cfg.threshold_method],
-            cv2.THRESH_BINARY,
-            cfg.threshold_block_size,
-            cfg.threshold_c,
-        )
-        eroded = cv2.erode(thr, self._kernel, iterations=cfg.erode_iterations)
-        dilated = cv2.dilate(eroded, self._kernel, iterations=cfg.dilate_iterations)
-        return dilated == 0 if cfg.invert else dilated > 0
+        """Steps 5-6: threshold, erosion, dilation (and ``largest_component``) -> (S, S) bool
+        mask, by the reference's own function."""
+        return mask_from_median(median, self.cfg)[-1]
 
     def __call__(self, image: np.ndarray) -> np.ndarray:
         """(H, W, 3) uint8 RGB (or (H, W) uint8 gray) -> (S, S) bool mask."""

@@ -11,7 +11,7 @@ from tqdm import tqdm
 
 from voke.config import BoardConfig, RigConfig, RobotConfig
 from voke.data.dataset import DatasetMeta, DatasetWriter
-from voke.sim.rig import SimOptions, SimRig
+from voke.sim.rig import SimOptions, SimRig, scene_description
 
 
 def write_sim_dataset(
@@ -52,7 +52,7 @@ def write_sim_dataset(
         image_size=sizes.pop(),
         keypoints=robot.keypoint_names,
         rate_hz=float(rate_hz),
-        source=f"voke sim (seed {options.seed})",
+        source=scene_description(options),
         rig=rig,
     )
     with (

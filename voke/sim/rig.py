@@ -9,12 +9,20 @@ off unless asked for.
 Every rendered frame carries its exact ground truth: key points, PCC parameters (fitted to the
 simulated backbone's section ends when it is not exactly PCC), camera poses and each tag's
 projected corners.
+
+Harder scenes (:class:`SimOptions`; all off by default, and the default scene is the plain one:
+the arm on the board in front of a black void): a textured floor and walls around the board,
+clutter objects behind the robot, a coloured and orbiting key light, per-frame exposure changes,
+another robot colour, motion blur over a shutter time and defocus blur. Every random choice is
+drawn from the seed (scene layout) or from the seed and the frame's time (exposure), so a frame
+renders the same whenever it is rendered.
 """
 
 from __future__ import annotations
 
 import os
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
+from typing import Literal
 
 import cv2
 import numpy as np
@@ -42,6 +50,24 @@ TUBE_OVERLAP_M = 5e-4
 STRIPE_RADIUS_SCALE = 1.004
 TIP_CAP_COLOR = (0.75, 0.75, 0.72)
 
+#: the textured room: floor half-size, distance of the three walls from the robot's axis and
+#: wall half-height, metres; texture tile edge (metres) and pixels
+ROOM_HALF_SIZE_M = 1.2
+ROOM_WALL_DISTANCE_M = 0.7
+ROOM_WALL_HALF_HEIGHT_M = 0.6
+TEXTURE_TILE_M = 0.5
+TEXTURE_PIXELS = 512
+#: clutter objects stand on the floor this far from the robot's axis (metres), at azimuths
+#: behind the robot as both cameras see it (the cameras sit at +-45 degrees, x > 0)
+CLUTTER_RADIUS_M = (0.24, 0.55)
+CLUTTER_AZIMUTH_DEG = (105.0, 255.0)
+#: the orbiting key light comes from this angle off the vertical
+ORBIT_LIGHT_TILT_DEG = 40.0
+#: renders averaged over the shutter time for motion blur
+MOTION_BLUR_SAMPLES = 5
+#: separate random streams (added to the seed) of the scene's random choices
+_TEXTURE_STREAM, _CLUTTER_STREAM, _EXPOSURE_STREAM = 1, 2, 3
+
 
 @dataclass(frozen=True)
 class SimOptions:
@@ -54,7 +80,21 @@ class SimOptions:
         noise_sigma: standard deviation of Gaussian image noise, grey levels.
         shadows: render shadows (slow on a software renderer).
         multisampling: render with 4x multisampling (slow on a software renderer).
-        seed: seed of the motion and of the noise.
+        seed: seed of the motion, the noise and the scene's random choices.
+        background: ``plain`` (a black void around the board) or ``textured`` (a floor and
+            three walls around the board with a random multi-scale colour texture).
+        clutter_objects: random boxes, cylinders, spheres and capsules standing on the floor
+            behind the robot (never between it and a camera), some as light as the robot.
+        robot_color_rgb: body colour instead of the robot config's (each channel 0..1; the
+            stripes stay black).
+        light_color_rgb: colour of the key light (each channel 0..1, times its intensity).
+        light_orbit_period_s: the key light comes from 40 degrees off the vertical and circles
+            the vertical once in this time, seconds (0: the fixed default light).
+        exposure_jitter_stops: per-frame, per-camera exposure change, uniform in +-this many
+            stops (a gain of 2**stops), drawn from the seed and the frame time.
+        motion_blur_s: shutter time, seconds: each image is the mean of renders over
+            [t - motion_blur_s, t] (the ground truth and silhouettes are at t).
+        defocus_blur_px: radius of the defocus disc, pixels (0: sharp).
     """
 
     backbone: BackboneOptions = field(default_factory=BackboneOptions)
@@ -64,6 +104,140 @@ class SimOptions:
     shadows: bool = False
     multisampling: bool = False
     seed: int = 0
+    background: Literal["plain", "textured"] = "plain"
+    clutter_objects: int = 0
+    robot_color_rgb: tuple[float, float, float] | None = None
+    light_color_rgb: tuple[float, float, float] = (1.0, 1.0, 1.0)
+    light_orbit_period_s: float = 0.0
+    exposure_jitter_stops: float = 0.0
+    motion_blur_s: float = 0.0
+    defocus_blur_px: float = 0.0
+
+    def __post_init__(self) -> None:
+        if self.background not in ("plain", "textured"):
+            raise ValueError(f"background must be plain or textured, got {self.background!r}")
+        for name in (
+            "clutter_objects",
+            "light_orbit_period_s",
+            "exposure_jitter_stops",
+            "motion_blur_s",
+            "defocus_blur_px",
+        ):
+            if getattr(self, name) < 0:
+                raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
+        for name in ("robot_color_rgb", "light_color_rgb"):
+            rgb = getattr(self, name)
+            if rgb is not None and (len(rgb) != 3 or not all(0 <= c <= 1 for c in rgb)):
+                raise ValueError(f"{name} needs three channels in 0..1, got {rgb}")
+
+
+def scene_description(options: SimOptions) -> str:
+    """A dataset's ``source`` line: the seed and every option that differs from its default.
+
+    ``voke sim (seed 0)`` for the default scene, e.g. ``voke sim (seed 3; background=textured,
+    clutter_objects=12)`` otherwise.
+    """
+    defaults = SimOptions()
+    changed = [
+        f"{f.name}={getattr(options, f.name)}"
+        for f in fields(SimOptions)
+        if f.name != "seed" and getattr(options, f.name) != getattr(defaults, f.name)
+    ]
+    return f"voke sim (seed {options.seed}{'; ' + ', '.join(changed) if changed else ''})"
+
+
+def background_texture(seed: int, pixels: int = TEXTURE_PIXELS) -> np.ndarray:
+    """A random multi-scale colour texture for the textured room: (pixels, pixels, 3) uint8 RGB.
+
+    Four octaves of smooth value noise (4, 16, 64 and 256 cells across) in muted colours, with a
+    few straight dark and light lines (cables, table edges); the same for the same seed. Its
+    reflectance spans 0.15..0.6 (grey levels 38..153), like lab benches and walls: darker than
+    the white robot (0.92) on average but overlapping its shaded side.
+    """
+    rng = np.random.default_rng([seed, _TEXTURE_STREAM])
+    texture = np.zeros((pixels, pixels, 3))
+    for cells, weight in ((4, 0.35), (16, 0.3), (64, 0.2), (256, 0.15)):
+        grid = rng.uniform(0, 1, (cells, cells, 3)).astype(np.float32)
+        texture += weight * cv2.resize(grid, (pixels, pixels), interpolation=cv2.INTER_CUBIC)
+    grey = texture.mean(axis=2, keepdims=True)
+    texture = 255 * (0.15 + 0.45 * np.clip(0.5 + 1.6 * (grey - 0.5) + 0.5 * (texture - grey), 0, 1))
+    for _ in range(12):
+        p0, p1 = rng.integers(0, pixels, (2, 2))
+        level = float(rng.choice([20.0, 153.0]))
+        cv2.line(texture, tuple(map(int, p0)), tuple(map(int, p1)), (level,) * 3,
+                 int(rng.integers(2, 7)))  # fmt: skip
+    return texture.round().astype(np.uint8)
+
+
+def _room_xml() -> str:
+    """The textured floor (just below the board) and three walls behind the robot."""
+    d, h, size = ROOM_WALL_DISTANCE_M, ROOM_WALL_HALF_HEIGHT_M, ROOM_HALF_SIZE_M
+    geoms = [f'<geom name="floor" type="plane" pos="0 0 -0.001" size="{size} {size} 0.01"']
+    for name, pos, axis in (
+        ("wall_back", f"{-d} 0 {h}", "1 0 0"),
+        ("wall_left", f"0 {d} {h}", "0 -1 0"),
+        ("wall_right", f"0 {-d} {h}", "0 1 0"),
+    ):
+        geoms.append(
+            f'<geom name="{name}" type="plane" pos="{pos}" zaxis="{axis}" size="{size} {h} 0.01"'
+        )
+    return "".join(f'{g} material="room" contype="0" conaffinity="0"/>' for g in geoms)
+
+
+def _clutter_xml(n_objects: int, seed: int) -> str:
+    """``n_objects`` random primitives standing on the floor behind the robot."""
+    rng = np.random.default_rng([seed, _CLUTTER_STREAM])
+    geoms = []
+    for k in range(n_objects):
+        radius = rng.uniform(*CLUTTER_RADIUS_M)
+        azimuth = np.radians(rng.uniform(*CLUTTER_AZIMUTH_DEG))
+        x, y = radius * np.cos(azimuth), radius * np.sin(azimuth)
+        kind = str(rng.choice(["box", "cylinder", "sphere", "capsule"]))
+        width = rng.uniform(0.015, 0.05)
+        half_height = rng.uniform(0.02, 0.16)
+        if kind == "box":
+            size, z = f"{width} {rng.uniform(0.015, 0.05)} {half_height}", half_height
+        elif kind == "cylinder":
+            size, z = f"{width} {half_height}", half_height
+        elif kind == "sphere":
+            size, z = f"{width}", width
+        else:
+            size, z = f"{width} {half_height}", half_height + width
+        # a third as light as the robot, the rest random colours
+        rgb = rng.uniform(0.85, 0.95, 3) if rng.uniform() < 1 / 3 else rng.uniform(0.05, 0.9, 3)
+        yaw = rng.uniform(0, 180)
+        geoms.append(
+            f'<geom name="clutter{k}" type="{kind}" pos="{x:.4f} {y:.4f} {z:.4f}" '
+            f'size="{size}" euler="0 0 {yaw:.1f}" rgba="{rgb[0]:.3f} {rgb[1]:.3f} '
+            f'{rgb[2]:.3f} 1" contype="0" conaffinity="0"/>'
+        )
+    return "".join(geoms)
+
+
+def _disc_kernel(radius_px: float) -> np.ndarray:
+    """A normalised disc of ``radius_px`` pixels: (2R+1, 2R+1) float32, R = ceil(radius_px)."""
+    half = int(np.ceil(radius_px))
+    yy, xx = np.mgrid[-half : half + 1, -half : half + 1]
+    disc = (xx**2 + yy**2 <= radius_px**2).astype(np.float32)
+    return disc / disc.sum()
+
+
+def exposure_gain(options: SimOptions, t_s: float, camera_index: int) -> float:
+    """The exposure gain (2**stops) of one camera's frame at time ``t_s``; 1 without jitter."""
+    if not options.exposure_jitter_stops:
+        return 1.0
+    frame_key = round(t_s * 1e6)  # microseconds: the same time gives the same draw
+    rng = np.random.default_rng([options.seed, _EXPOSURE_STREAM, frame_key, camera_index])
+    return float(2.0 ** (options.exposure_jitter_stops * rng.uniform(-1, 1)))
+
+
+def key_light_direction(options: SimOptions, t_s: float) -> np.ndarray:
+    """The key light's direction (3,) at time ``t_s`` (unit length only when orbiting)."""
+    if not options.light_orbit_period_s:
+        return np.array([-0.25, 0.15, -1.0])
+    tilt = np.radians(ORBIT_LIGHT_TILT_DEG)
+    azimuth = 2 * np.pi * t_s / options.light_orbit_period_s
+    return np.array([np.sin(tilt) * np.cos(azimuth), np.sin(tilt) * np.sin(azimuth), -np.cos(tilt)])
 
 
 @dataclass
@@ -114,7 +288,8 @@ def _is_stripe(robot: RobotConfig, s_mid: np.ndarray) -> np.ndarray:
 
 def _scene_xml(robot, rig, board, options, tube_breaks, stripe) -> str:
     r = robot.diameter_m / 2
-    rgb = " ".join(f"{c:.3f}" for c in robot.color_rgb)
+    body_rgb = robot.color_rgb if options.robot_color_rgb is None else options.robot_color_rgb
+    rgb = " ".join(f"{c:.3f}" for c in body_rgb)
     width = max(c.image_size[0] for c in rig.cameras)
     height = max(c.image_size[1] for c in rig.cameras)
     pieces = []
@@ -147,7 +322,18 @@ def _scene_xml(robot, rig, board, options, tube_breaks, stripe) -> str:
     bw, bh = board.board_size_m
     shadow = 4096 if options.shadows else 0
     samples = 4 if options.multisampling else 0
-    li = options.light_intensity
+    key_rgb = " ".join(f"{options.light_intensity * c}" for c in options.light_color_rgb)
+    key_dir = " ".join(f"{c}" for c in key_light_direction(options, 0.0))
+    room, room_asset = "", ""
+    if options.background == "textured":
+        room = _room_xml()
+        repeat = 1 / TEXTURE_TILE_M
+        room_asset = (
+            '<texture name="room" type="2d" file="room.png"/>'
+            f'<material name="room" texture="room" texrepeat="{repeat} {repeat}" '
+            'texuniform="true" specular="0" shininess="0" reflectance="0"/>'
+        )
+    clutter = _clutter_xml(options.clutter_objects, options.seed)
     return f"""
 <mujoco model="voke-sim">
   <visual>
@@ -160,16 +346,19 @@ def _scene_xml(robot, rig, board, options, tube_breaks, stripe) -> str:
     <texture name="board" type="2d" file="board.png"/>
     <material name="board" texture="board" texrepeat="1 1" texuniform="false" specular="0"
               shininess="0" reflectance="0"/>
+    {room_asset}
   </asset>
   <worldbody>
-    <light name="key" pos="0.3 -0.2 1.2" dir="-0.25 0.15 -1" directional="true"
-           diffuse="{li} {li} {li}" specular="0.1 0.1 0.1" castshadow="{str(options.shadows).lower()}"/>
+    <light name="key" pos="0.3 -0.2 1.2" dir="{key_dir}" directional="true"
+           diffuse="{key_rgb}" specular="0.1 0.1 0.1" castshadow="{str(options.shadows).lower()}"/>
     <light name="fill" pos="-0.4 0.4 0.8" dir="0.4 -0.4 -0.8" directional="true"
            diffuse="0.25 0.25 0.25" specular="0 0 0" castshadow="false"/>
     <geom name="board" type="plane" size="{bw / 2} {bh / 2} 0.01" material="board"
           contype="0" conaffinity="0"/>
     <geom name="mount" type="cylinder" pos="0 0 0.002" size="{r * 1.15} 0.002"
           rgba="0.2 0.2 0.2 1" contype="0" conaffinity="0"/>
+    {room}
+    {clutter}
     {"".join(cams)}
     {"".join(pieces)}
   </worldbody>
@@ -225,7 +414,13 @@ class SimRig:
         ok, png = cv2.imencode(".png", texture)
         assert ok
         xml = _scene_xml(robot, rig, board, self.options, self._breaks, stripe)
-        self.model = mujoco.MjModel.from_xml_string(xml, assets={"board.png": png.tobytes()})
+        assets = {"board.png": png.tobytes()}
+        if self.options.background == "textured":
+            room = cv2.cvtColor(background_texture(self.options.seed), cv2.COLOR_RGB2BGR)
+            ok, room_png = cv2.imencode(".png", room)
+            assert ok
+            assets["room.png"] = room_png.tobytes()
+        self.model = mujoco.MjModel.from_xml_string(xml, assets=assets)
         self.data = mujoco.MjData(self.model)
         self._n_pieces = len(self._breaks) - 1
         self._has_cap = robot.length_m - float(sum(robot.sections_m)) > 1e-6
@@ -349,16 +544,26 @@ class SimRig:
             silhouettes: also render each camera's robot silhouette (an extra pass per camera).
             kxy: explicit bending components instead of the motion's state at ``t_s``.
         """
+        moving = kxy is None
         kxy = self.state_at(t_s) if kxy is None else np.asarray(kxy, dtype=float)
+        options = self.options
+        if options.light_orbit_period_s:
+            self.model.light_dir[self._light_id] = key_light_direction(options, t_s)
+        if options.light_jitter:
+            scale = 1 + options.light_jitter * self._rng.uniform(-1, 1)
+            self.model.light_diffuse[self._light_id] = (
+                options.light_intensity * scale * np.asarray(options.light_color_rgb)
+            )
+        shutter = self._shutter_renders(t_s) if moving and options.motion_blur_s else None
         keypoints, kappa, phi = self._pose_robot(kxy)
-        if self.options.light_jitter:
-            scale = 1 + self.options.light_jitter * self._rng.uniform(-1, 1)
-            self.model.light_diffuse[self._light_id] = self.options.light_intensity * scale
         images, masks, corners = {}, {}, {}
-        for name in self.camera_names:
+        for index, name in enumerate(self.camera_names):
             renderer = self._renderer(name)
             renderer.update_scene(self.data, camera=name)
             img = renderer.render()
+            if shutter is not None:
+                img = (shutter[name] + img) / MOTION_BLUR_SAMPLES
+            img = self._apply_optics(img, exposure_gain(options, t_s, index))
             if self.options.noise_sigma > 0:
                 noise = self._rng.normal(0, self.options.noise_sigma, img.shape)
                 img = np.clip(img + noise, 0, 255).round().astype(np.uint8)
@@ -380,6 +585,33 @@ class SimRig:
             tag_corners_px=corners,
             silhouettes=masks if silhouettes else None,
         )
+
+    def _shutter_renders(self, t_s: float) -> dict[str, np.ndarray]:
+        """Sums (H, W, 3) float64 per camera of the renders at the shutter's earlier instants,
+        t - motion_blur_s .. t (exclusive), for motion blur; leaves the robot posed there."""
+        sums: dict[str, np.ndarray] = {}
+        for k in range(MOTION_BLUR_SAMPLES - 1):
+            t_k = t_s - self.options.motion_blur_s * (1 - k / (MOTION_BLUR_SAMPLES - 1))
+            self._pose_robot(self.state_at(t_k))
+            for name in self.camera_names:
+                renderer = self._renderer(name)
+                renderer.update_scene(self.data, camera=name)
+                sums[name] = sums.get(name, 0.0) + renderer.render().astype(np.float64)
+        return sums
+
+    def _apply_optics(self, image: np.ndarray, gain: float) -> np.ndarray:
+        """Defocus blur and exposure gain of one camera's image -> (H, W, 3) uint8.
+
+        ``image`` is the rendered uint8 image (returned unchanged when neither applies) or the
+        float mean of the motion-blur renders.
+        """
+        radius = self.options.defocus_blur_px
+        if image.dtype == np.uint8 and not radius and gain == 1.0:
+            return image
+        image = image.astype(np.float32)
+        if radius:
+            image = cv2.filter2D(image, -1, _disc_kernel(radius), borderType=cv2.BORDER_REFLECT)
+        return np.clip(image * gain, 0, 255).round().astype(np.uint8)
 
     def project_tag_corners(self, name: str) -> dict[int, np.ndarray]:
         """Ground-truth pixel corners ``{id: (4, 2)}`` of the tags fully inside camera ``name``'s
