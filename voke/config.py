@@ -295,8 +295,8 @@ class PreprocessConfig:
     """The paper's mask pipeline (voke.preprocess); every step can be changed.
 
     Defaults are the paper's values: 256x256 output, 7x7 median, adaptive threshold, erosion and
-    dilation with a 7x7 kernel three times each. For textured or cluttered scenes, ``otsu`` or
-    ``color_key`` with ``largest_component`` (README, "Harder scenes").
+    dilation with a 7x7 kernel three times each. For a coloured robot in a textured or cluttered
+    scene: ``color_key`` with ``largest_component`` (README, "Harder scenes").
 
     Attributes:
         output_size: edge of the square mask, pixels.
