@@ -42,6 +42,9 @@ from voke.training.run import read_run_meta
 
 GOAL_MEAN_PCT = 0.5
 GOAL_MAX_PCT = 3.0
+#: issue 16's goals for the refined estimates (percent of the robot length)
+REFINED_GOAL_MEAN_PCT = 0.3
+REFINED_GOAL_MAX_PCT = 1.5
 
 
 @dataclass(frozen=True)
@@ -173,9 +176,10 @@ def bench_accuracy(
     session_cpu_s = time.process_time() - cpu_start
     load_end = os.getloadavg()[0]
     plot_learning_curve(run_dir / "metrics.csv", run_dir / "learning_curve.png")
-    report = evaluate_run(run_dir, split="test", progress=progress)
+    report = evaluate_run(run_dir, split="test", progress=progress, refine="silhouette")
     tip = report.tip_stats()
     passed = tip.mean_pct <= GOAL_MEAN_PCT and tip.max_pct < GOAL_MAX_PCT
+    refined_tip = report.tip_stats(refined=True)
     summary = {
         "dataset": str(dataset_path),
         "frames": frames,
@@ -200,6 +204,15 @@ def bench_accuracy(
         "goal_mean_pct": GOAL_MEAN_PCT,
         "goal_max_pct": GOAL_MAX_PCT,
         "passed": passed,
+        # the same estimates refined on the masks (voke.refine), and issue 16's goals for them
+        "refined_tip_mean_mm": refined_tip.mean_mm,
+        "refined_tip_mean_pct": refined_tip.mean_pct,
+        "refined_tip_max_mm": refined_tip.max_mm,
+        "refined_tip_max_pct": refined_tip.max_pct,
+        "refined_goal_mean_pct": REFINED_GOAL_MEAN_PCT,
+        "refined_goal_max_pct": REFINED_GOAL_MAX_PCT,
+        "refined_passed": refined_tip.mean_pct <= REFINED_GOAL_MEAN_PCT
+        and refined_tip.max_pct < REFINED_GOAL_MAX_PCT,
         "machine": f"{platform.machine()}, {os.cpu_count()} CPUs, torch {torch.__version__} "
         f"({torch.get_num_threads()} threads)",
         "learning_curve": str(run_dir / "learning_curve.png"),
@@ -234,6 +247,11 @@ def summary_markdown(s: dict) -> str:
         f"= {s['test_tip_mean_pct']:.3f} % of the robot length, max {s['test_tip_max_mm']:.2f} mm "
         f"= {s['test_tip_max_pct']:.3f} %; overfit ratio {s['overfit_ratio']:.2f}\n"
         f"- goals (mean <= {s['goal_mean_pct']} %, max < {s['goal_max_pct']} %): {verdict}\n"
+        f"- refined on the masks (`voke evaluate --refine silhouette`): mean tip error "
+        f"{s['refined_tip_mean_mm']:.2f} mm = {s['refined_tip_mean_pct']:.3f} %, max "
+        f"{s['refined_tip_max_mm']:.2f} mm = {s['refined_tip_max_pct']:.3f} %; goals (mean <= "
+        f"{s['refined_goal_mean_pct']} %, max < {s['refined_goal_max_pct']} %): "
+        f"{'met' if s['refined_passed'] else 'NOT met'}\n"
         f"- learning curve: `{s['learning_curve']}`; report: `{s['report']}`\n"
     )
 
