@@ -25,7 +25,7 @@ from voke.refine import (
     start_from_keypoints,
     tube_outline,
 )
-from voke.shapes.pcc import pcc_forward, pcc_from_kxy, pcc_to_kxy
+from voke.shapes.pcc import fit_pcc_points, pcc_forward, pcc_from_kxy, pcc_to_kxy
 
 # --------------------------------------------------------------------------------------------
 # Synthetic masks: the tube rasterised independently of voke.refine (OpenCV's projection of
@@ -169,10 +169,18 @@ def test_outline_lies_on_the_edge_of_an_independently_rasterised_tube(robot, rig
         assert np.all(mask[inside[:, 1], inside[:, 0]] == 1)
 
 
-def test_start_from_keypoints_recovers_the_shape(robot):
-    kxy = pcc_to_kxy(np.array([2.0, 4.5, 1.0]), np.array([-2.0, 0.3, 1.7]))
-    keypoints = backbone_points(kxy, robot, np.asarray(robot.keypoint_s_m))
-    np.testing.assert_allclose(start_from_keypoints(keypoints, robot), kxy, atol=1e-6)
+def test_start_from_keypoints_is_close_to_the_least_squares_pcc_fit(robot):
+    rng = np.random.default_rng(8)
+    s, lengths = np.asarray(robot.keypoint_s_m), np.asarray(robot.sections_m)
+    for _ in range(5):
+        kxy = pcc_to_kxy(rng.uniform(0.0, 5.0, 3), rng.uniform(-np.pi, np.pi, 3))
+        exact = backbone_points(kxy, robot, s)
+        np.testing.assert_allclose(start_from_keypoints(exact, robot), kxy, atol=1e-6)
+        noisy = exact + rng.normal(0, 0.010, exact.shape)  # a network's error
+        least_squares = pcc_to_kxy(*fit_pcc_points(noisy, lengths, s=s))
+        start = start_from_keypoints(noisy, robot)
+        difference = backbone_points(start, robot, s) - backbone_points(least_squares, robot, s)
+        assert np.max(np.abs(difference)) < 1e-3
 
 
 # --------------------------------------------------------------------------------------------
@@ -335,3 +343,113 @@ def test_evaluate_scores_raw_and_refined_estimates_side_by_side(
     assert data["refine"] == "silhouette"
     tip = next(k for k in data["refined_keypoints"] if k["name"] == "p3")
     assert tip["mean_mm"] == pytest.approx(refined_tip.mean_mm)
+
+
+# --------------------------------------------------------------------------------------------
+# The live path: voke live --refine silhouette
+# --------------------------------------------------------------------------------------------
+
+
+class ListSource:
+    """A frame source handing out prepared frame pairs, then None."""
+
+    camera_names = ("cam0", "cam1")
+
+    def __init__(self, frames) -> None:
+        self.frames = list(frames)
+
+    def read(self):
+        return self.frames.pop(0) if self.frames else None
+
+    def close(self) -> None:
+        """Nothing to release."""
+
+
+def test_live_pipeline_carries_raw_and_refined_estimates_and_flags_doubtful_ones(
+    robot, synthetic_cases, tmp_path
+):
+    import csv
+
+    from voke.live.pipeline import Pipeline, SilhouetteRefiner
+    from voke.live.sinks import CsvSink, estimate_message
+    from voke.live.sources import GroundTruth, StereoFrame
+
+    kxy, cameras, _, cluttered, start = synthetic_cases[1]
+    s = np.asarray(robot.keypoint_s_m)
+    truth = backbone_points(kxy, robot, s)
+    network = backbone_points(start, robot, s)  # the "network" is 10 mm off at the tip
+    masks_by_seq = {0: cluttered, 1: cluttered, 2: np.zeros_like(cluttered)}  # 2: robot gone
+    frames = [StereoFrame(seq, {}, {}, 0.0, truth=GroundTruth(keypoints=truth)) for seq in range(3)]
+    collected = []
+
+    class Collect:
+        name = "collect"
+
+        def send(self, estimate):
+            collected.append(estimate)
+
+        def close(self):
+            """Nothing to release."""
+
+    refiner = SilhouetteRefiner(cameras, robot, max_residual_px=3.0, min_matched=0.5)
+    recorder = CsvSink(tmp_path / "live.csv", robot.keypoint_names)
+    pipeline = Pipeline(
+        ListSource(frames),
+        lambda frame: masks_by_seq[frame.seq],
+        lambda masks: (network, None),
+        sinks=[Collect(), recorder],
+        refine=refiner,
+        lossless=True,
+    )
+    stats = pipeline.run()
+    assert [e.seq for e in collected] == [0, 1, 2]
+    good, lost = collected[0], collected[2]
+    np.testing.assert_array_equal(good.raw_keypoints, network)
+    assert np.linalg.norm(good.keypoints[-1] - truth[-1]) < 0.5e-3  # from 10 mm
+    assert not good.doubtful and lost.doubtful
+    assert good.stage_ms["refine"] > 0 and stats.stage_ms["refine"] > 0
+
+    message = estimate_message(good)
+    assert message["raw_keypoints"] == network.tolist()
+    assert len(message["residual_px"]) == 2 and message["doubtful"] is False
+    assert estimate_message(lost)["doubtful"] is True
+    with open(tmp_path / "live.csv", newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    assert [r["doubtful"] for r in rows] == ["0", "0", "1"]
+    assert float(rows[0]["raw_p3_z"]) == network[-1, 2]
+    assert float(rows[0]["p3_z"]) == pytest.approx(good.keypoints[-1, 2], abs=1e-12)
+    assert float(rows[0]["error_p3_mm"]) < 0.5
+
+
+def test_live_refiner_takes_poses_from_a_reference_file(tmp_path, robot, rig, board):
+    """A saved reference's poses win over the rig's simulated ones."""
+    from types import SimpleNamespace
+
+    from voke.config import LiveConfig
+    from voke.live.session import live_refiner
+    from voke_align.reference import (
+        Reference,
+        ReferenceBoard,
+        make_camera_reference,
+        now_iso,
+        save_reference,
+    )
+
+    simulated = rig_cameras(rig, rig.camera_names)
+    moved = simulated[0].T_base_cam.copy()
+    moved[:3, 3] += [0.002, 0.0, 0.0]
+    cams = tuple(
+        make_camera_reference(
+            name, T, 0.1, {0: np.zeros((4, 2))}, (640, 480), 1, now_iso(), f"{name}.png"
+        )
+        for name, T in (("cam0", moved), ("cam1", simulated[1].T_base_cam))
+    )
+    path = tmp_path / "reference.yaml"
+    save_reference(path, Reference("voke-reference/1", rig.name, ReferenceBoard.of(board), cams))
+    run = SimpleNamespace(rig=rig, cameras=rig.camera_names, robot=robot, path=tmp_path)
+    live = LiveConfig(refine="silhouette", refine_max_residual_px=2.5)
+    refiner = live_refiner(run, live, rig, path)
+    np.testing.assert_allclose(refiner.cameras[0].T_base_cam, moved, atol=1e-12)
+    assert refiner.max_residual_px == 2.5
+    from_sim = live_refiner(run, live, rig, None)
+    np.testing.assert_allclose(from_sim.cameras[0].T_base_cam, simulated[0].T_base_cam)

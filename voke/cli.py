@@ -1246,6 +1246,7 @@ def _add_bench_accuracy(sub: argparse._SubParsersAction) -> None:
 
 
 def _cmd_live(args: argparse.Namespace) -> int:
+    import dataclasses
     import json
     import sys
 
@@ -1253,6 +1254,8 @@ def _cmd_live(args: argparse.Namespace) -> int:
     from voke.live.session import format_report, open_session
 
     live = load_config(args.config, LiveConfig) if args.config else LiveConfig()
+    if args.refine is not None:
+        live = dataclasses.replace(live, refine=args.refine)
     try:
         session = open_session(
             args.run,
@@ -1267,6 +1270,7 @@ def _cmd_live(args: argparse.Namespace) -> int:
             frames=args.frames,
             lossless=args.lossless,
             overwrite=args.overwrite,
+            reference=args.reference,
         )
     except FileExistsError as err:
         raise CommandError(f"{err} (or pass --overwrite)") from None
@@ -1333,6 +1337,17 @@ def _add_live(sub: argparse._SubParsersAction) -> None:
         "--lossless", action="store_true", help="block instead of dropping frames (replays)"
     )
     p.add_argument("--overwrite", action="store_true", help="let csv: sinks replace files")
+    p.add_argument(
+        "--refine",
+        choices=("none", "silhouette"),
+        help="refine every estimate on its masks with the cameras' measured poses (default: "
+        "the live config's, none)",
+    )
+    p.add_argument(
+        "--reference",
+        help="camera poses for --refine: a reference saved by 'voke-align save' (default: the "
+        "simulated rig's poses)",
+    )
     p.add_argument("--quiet", action="store_true", help="no status line")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
     p.set_defaults(handler=_cmd_live)

@@ -488,6 +488,12 @@ class LiveConfig:
             ``torch`` (eager, channels-last), ``torch-int8`` (int8 fully connected layers),
             ``torchscript``, ``onnx`` (ONNX Runtime) or ``onnx-int8``.
         threads: intra-op threads of the back-end.
+        refine: ``silhouette`` refines every estimate on its masks with the cameras' measured
+            poses (``voke.refine``); ``none`` keeps the network's.
+        refine_max_residual_px: a refined estimate whose fit residual in some camera exceeds
+            this (image pixels) is marked doubtful.
+        refine_min_matched: ... or whose share of outline points that found the mask's edge
+            falls below this in some camera.
     """
 
     queue_size: int = 2
@@ -498,8 +504,16 @@ class LiveConfig:
         "compiled"
     )
     threads: int = 2
+    refine: Literal["none", "silhouette"] = "none"
+    refine_max_residual_px: float = 3.0
+    refine_min_matched: float = 0.5
 
     def __post_init__(self) -> None:
+        if self.refine_max_residual_px <= 0 or not 0 <= self.refine_min_matched <= 1:
+            raise ConfigError(
+                f"expected refine_max_residual_px > 0 and 0 <= refine_min_matched <= 1, got "
+                f"{self.refine_max_residual_px} and {self.refine_min_matched}"
+            )
         if self.queue_size < 1 or self.threads < 1:
             raise ConfigError(
                 f"queue_size and threads must be >= 1, got {self.queue_size} and {self.threads}"

@@ -49,7 +49,7 @@ import numpy as np
 from voke.config import CropConfig, RigConfig, RobotConfig
 from voke.geometry import Intrinsics, invert_T, look_at
 from voke.preprocess import resolve_crop
-from voke.shapes.pcc import fit_pcc_points, pcc_from_kxy, pcc_to_kxy
+from voke.shapes.pcc import pcc_from_kxy, pcc_to_kxy
 
 # --------------------------------------------------------------------------------------------
 # Inputs and outputs
@@ -505,6 +505,80 @@ def _fit(
     return kxy, bias, r, w, offsets, iterations, converged
 
 
+@numba.njit(cache=True, nogil=True)
+def _circle_start(ends, lengths):
+    """Bending components (n, 2) from the section ends (n, 3): section by section the arc
+    tangent to its start frame through its measured end (as
+    :func:`voke.shapes.pcc.fit_pcc_points` starts)."""
+    n = lengths.shape[0]
+    kxy = np.zeros((n, 2))
+    R = np.eye(3)
+    p = np.zeros(3)
+    R_arc = np.empty((3, 3))
+    p_arc = np.empty(3)
+    for k in range(n):
+        local = R.T @ (ends[k] - p)
+        radial, z = math.hypot(local[0], local[1]), local[2]
+        if radial > 1e-12:
+            kappa = 2.0 * radial / (radial * radial + z * z)
+            kxy[k, 0] = kappa * local[0] / radial
+            kxy[k, 1] = kappa * local[1] / radial
+        _arc(kxy[k, 0], kxy[k, 1], lengths[k], R_arc, p_arc)
+        p = p + R @ p_arc
+        R = R @ R_arc
+    return kxy
+
+
+@numba.njit(cache=True, nogil=True)
+def _fit_keypoints(points, lengths, s, kxy0, max_iterations):
+    """Bending components (n, 2) whose backbone passes closest to ``points`` (K, 3) at arc
+    lengths ``s`` (K,): Levenberg-Marquardt from ``kxy0`` (least squares, as
+    :func:`voke.shapes.pcc.fit_pcc_points`)."""
+    n = lengths.shape[0]
+    K = s.shape[0]
+    P = 2 * n
+    kxy = kxy0.copy()
+    centres = np.empty((K, 3))
+    tangents = np.empty((K, 3))
+    moved = np.empty((K, 3))
+    J = np.empty((3 * K, P))
+    h = 1e-7
+    damping = 1e-3
+
+    def cost_of(c):
+        return np.sum((c - points) ** 2)
+
+    _backbone(kxy, lengths, s, centres, tangents)
+    cost = cost_of(centres)
+    for _ in range(max_iterations):
+        for k in range(P):
+            kxy_h = kxy.copy()
+            kxy_h[k // 2, k % 2] += h
+            _backbone(kxy_h, lengths, s, moved, tangents)
+            J[:, k] = ((moved - centres) / h).ravel()
+        r = (centres - points).ravel()
+        A = J.T @ J
+        g = J.T @ r
+        improved = False
+        for _ in range(10):
+            M = A.copy()
+            for k in range(P):
+                M[k, k] += damping * (A[k, k] + 1e-12)
+            delta = -np.linalg.solve(M, g)
+            trial = kxy + delta.reshape(n, 2)
+            _backbone(trial, lengths, s, moved, tangents)
+            trial_cost = cost_of(moved)
+            if trial_cost <= cost:
+                kxy, cost, improved = trial, trial_cost, True
+                centres[:] = moved
+                damping = max(damping / 3.0, 1e-9)
+                break
+            damping *= 4.0
+        if not improved or np.max(np.abs(delta)) < 1e-10:
+            break
+    return kxy
+
+
 # --------------------------------------------------------------------------------------------
 # Python interface
 # --------------------------------------------------------------------------------------------
@@ -664,8 +738,11 @@ def blurred_masks(masks: np.ndarray, sigma_px: float) -> np.ndarray:
 
 
 def start_from_keypoints(keypoints: np.ndarray, robot: RobotConfig) -> np.ndarray:
-    """A start for :func:`refine_silhouette` from key points: the PCC fit to them
-    (:func:`voke.shapes.pcc.fit_pcc_points` at the key points' arc lengths).
+    """A start for :func:`refine_silhouette` from key points: the PCC shape whose key points
+    lie closest to them, by least squares as :func:`voke.shapes.pcc.fit_pcc_points` at the key
+    points' arc lengths, but compiled and stopped after 5 iterations: with noisy key points the
+    least-squares valley is so flat that further iterations move the key points by less than
+    a millimetre (tested), far less than the network's error that the refinement removes.
 
     Args:
         keypoints: (K, 3) metres, base frame.
@@ -674,10 +751,12 @@ def start_from_keypoints(keypoints: np.ndarray, robot: RobotConfig) -> np.ndarra
     Returns:
         (n, 2) bending components, 1/m.
     """
-    kappa, phi = fit_pcc_points(
-        keypoints, np.asarray(robot.sections_m), s=np.asarray(robot.keypoint_s_m)
-    )
-    return pcc_to_kxy(kappa, phi)
+    points = np.ascontiguousarray(keypoints, dtype=float).reshape(-1, 3)
+    lengths = np.asarray(robot.sections_m, dtype=float)
+    s = np.asarray(robot.keypoint_s_m, dtype=float)
+    at_section_ends = len(s) == len(lengths) and np.allclose(s, np.cumsum(lengths))
+    start = _circle_start(points, lengths) if at_section_ends else np.zeros((len(lengths), 2))
+    return _fit_keypoints(points, lengths, s, start, 5)
 
 
 def refine_silhouette(

@@ -6,3 +6,6 @@ camera_timeout_s: 2.0    # a camera silent this long has stopped (error, or reop
 reconnect: false         # reopen a stopped camera instead of ending with an error
 backend: compiled        # compiled | torch | torch-int8 | torchscript | onnx | onnx-int8 (voke bench compares them)
 threads: 2               # intra-op threads of the back-end
+refine: none             # none | silhouette: refine each estimate on its masks with the cameras' measured poses
+refine_max_residual_px: 3.0  # a refined estimate is doubtful when a camera's fit residual exceeds this (pixels) ...
+refine_min_matched: 0.5  # ... or when a camera's share of outline points that found the mask's edge falls below this

@@ -15,7 +15,11 @@ every frame must be estimated.) Every sink has its own thread and bounded queue,
 The pipeline takes the work as callables, so it runs without a trained network in tests:
 
 * ``preprocess(frame: StereoFrame) -> (C, S, S) bool`` masks,
-* ``infer(masks) -> (keypoints (K, 3) metres base frame, pcc (n, 2) or None)``.
+* ``infer(masks) -> (keypoints (K, 3) metres base frame, pcc (n, 2) or None)``,
+* optionally ``refine(masks, keypoints, pcc) -> voke.refine.Refinement`` (a
+  :class:`SilhouetteRefiner`), run in the inference thread after ``infer`` and timed as its own
+  stage: the estimate then carries the refined key points, the network's as ``raw_keypoints``,
+  the fit and whether it is doubtful.
 
 :class:`Estimator` bundles both for a trained run (:meth:`Estimator.from_run`) and also gives
 the synchronous path ``estimate(images)`` that ``voke bench`` times.
@@ -38,9 +42,18 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from voke.live.sources import FrameSource, GroundTruth, StereoFrame
+from voke.refine import (
+    CameraGeometry,
+    RefineConfig,
+    Refinement,
+    refine_silhouette,
+    start_from_keypoints,
+)
+from voke.shapes.pcc import pcc_to_kxy
 
 PreprocessFn = Callable[[StereoFrame], np.ndarray]
 InferFn = Callable[[np.ndarray], tuple[np.ndarray, np.ndarray | None]]
+RefineFn = Callable[[np.ndarray, np.ndarray, np.ndarray | None], Refinement]
 
 
 # --------------------------------------------------------------------------------------------
@@ -59,12 +72,16 @@ class Estimate:
         keypoints: (K, 3) key points, metres, base frame.
         pcc: (n, 2) kappa (1/m), phi (rad) per section for PCC runs, else None.
         stage_ms: milliseconds per stage: ``capture`` (inside ``source.read``), ``preprocess``,
-            ``inference``, ``queued`` (waiting between stages).
+            ``inference``, ``refine`` (when refined), ``queued`` (waiting between stages).
         truth: the source's ground truth, when it has one.
         index: position in a recording, or None.
         time_s: simulated or recorded time of the frame, or None.
         images: ``{camera: (H, W, 3) uint8 RGB}`` when the pipeline keeps images, else None.
         masks: (C, S, S) bool network input when the pipeline keeps images, else None.
+        raw_keypoints: (K, 3) the network's key points when the estimate was refined (then
+            ``keypoints`` and ``pcc`` are the refined ones), else None.
+        refinement: the refinement's fit (per-camera residuals, matched share), or None.
+        doubtful: the refinement's residual says the estimate should not be trusted.
     """
 
     seq: int
@@ -78,6 +95,9 @@ class Estimate:
     time_s: float | None = None
     images: dict[str, np.ndarray] | None = None
     masks: np.ndarray | None = None
+    raw_keypoints: np.ndarray | None = None
+    refinement: Refinement | None = None
+    doubtful: bool = False
 
     @property
     def latency_s(self) -> float:
@@ -277,6 +297,8 @@ class Pipeline:
         source: the frame source (closed when the pipeline ends).
         preprocess: ``StereoFrame -> (C, S, S)`` masks.
         infer: masks -> ``(keypoints (K, 3), pcc (n, 2) or None)``.
+        refine: optional ``(masks, keypoints, pcc) -> Refinement`` after ``infer`` (a
+            :class:`SilhouetteRefiner`; its ``doubtful`` method marks estimates).
         sinks: receivers of every estimate (each gets its own thread).
         queue_size: capacity of each queue between stages (drop-oldest).
         lossless: block instead of dropping (offline replay).
@@ -296,6 +318,7 @@ class Pipeline:
         infer: InferFn,
         sinks: Sequence = (),
         queue_size: int = 2,
+        refine: RefineFn | None = None,
         lossless: bool = False,
         keep_images: bool = False,
         window: int = 120,
@@ -305,6 +328,7 @@ class Pipeline:
         self.source = source
         self.preprocess = preprocess
         self.infer = infer
+        self.refine = refine
         self._sinks = list(sinks)
         self.sink_queue_size = sink_queue_size
         self.keep_images = keep_images
@@ -394,8 +418,15 @@ class Pipeline:
                     return
                 start = time.perf_counter()
                 keypoints, pcc = self.infer(item.masks)
-                t_done = time.time()
                 inference_ms = (time.perf_counter() - start) * 1e3
+                raw_keypoints, refinement, refine_ms = None, None, 0.0
+                if self.refine is not None:
+                    start = time.perf_counter()
+                    refinement = self.refine(item.masks, keypoints, pcc)
+                    refine_ms = (time.perf_counter() - start) * 1e3
+                    raw_keypoints, keypoints = keypoints, refinement.keypoints
+                    pcc = None if pcc is None else refinement.pcc
+                t_done = time.time()
                 frame = item.frame
                 latency_ms = (t_done - frame.t_capture_s) * 1e3
                 stage_ms = {
@@ -403,11 +434,14 @@ class Pipeline:
                     "preprocess": item.preprocess_ms,
                     "inference": inference_ms,
                 }
+                if self.refine is not None:
+                    stage_ms["refine"] = refine_ms
                 stage_ms["queued"] = max(
                     0.0,
                     latency_ms
                     - item.preprocess_ms
                     - inference_ms
+                    - refine_ms
                     - (item.t_read_s - frame.t_capture_s) * 1e3,
                 )
                 estimate = Estimate(
@@ -422,6 +456,9 @@ class Pipeline:
                     time_s=frame.time_s,
                     images=frame.images if self.keep_images else None,
                     masks=item.masks if self.keep_images else None,
+                    raw_keypoints=raw_keypoints,
+                    refinement=refinement,
+                    doubtful=refinement is not None and self.refine.doubtful(refinement),
                 )
                 self._publish(estimate)
                 if self.max_estimates is not None and self._estimates >= self.max_estimates:
@@ -544,7 +581,8 @@ class Pipeline:
         if len(recent) >= 2:
             span = recent[-1][0] - recent[0][0]
             fps = (len(recent) - 1) / span if span > 0 else 0.0
-        stages = ("capture", "preprocess", "inference", "queued")
+        stages = ("capture", "preprocess", "inference")
+        stages += ("refine", "queued") if self.refine is not None else ("queued",)
         matcher = getattr(self.source, "matcher", None)
         return PipelineStats(
             captured=captured,
@@ -589,14 +627,63 @@ def output_decoder(codec, robot) -> Callable[[np.ndarray], tuple[np.ndarray, np.
     return decode
 
 
+class SilhouetteRefiner:
+    """The live refinement step: a network estimate moved onto its masks (:mod:`voke.refine`).
+
+    Args:
+        cameras: the cameras' geometry in mask order (intrinsics, measured ``T_base_cam``,
+            crop boxes), e.g. :func:`voke.refine.rig_cameras`.
+        robot: the run's robot.
+        cfg: the fit's settings.
+        max_residual_px: an estimate whose residual exceeds this in some camera (image
+            pixels) is doubtful.
+        min_matched: ... or whose share of outline points that found the mask's edge falls
+            below this in some camera.
+    """
+
+    def __init__(
+        self,
+        cameras: Sequence[CameraGeometry],
+        robot,
+        cfg: RefineConfig | None = None,
+        max_residual_px: float = 3.0,
+        min_matched: float = 0.5,
+    ) -> None:
+        self.cameras = list(cameras)
+        self.robot = robot
+        self.cfg = cfg or RefineConfig()
+        self.max_residual_px = max_residual_px
+        self.min_matched = min_matched
+
+    def __call__(
+        self, masks: np.ndarray, keypoints: np.ndarray, pcc: np.ndarray | None
+    ) -> Refinement:
+        """Refine from the network's PCC parameters (n, 2) kappa, phi when it gives them, else
+        from the PCC fit to its key points (K, 3)."""
+        if pcc is not None:
+            start = pcc_to_kxy(pcc[:, 0], pcc[:, 1])
+        else:
+            start = start_from_keypoints(keypoints, self.robot)
+        return refine_silhouette(masks, self.cameras, self.robot, start, self.cfg)
+
+    def doubtful(self, refinement: Refinement) -> bool:
+        """Whether the fit is too poor to trust the estimate."""
+        return bool(
+            refinement.worst_residual_px() > self.max_residual_px
+            or np.min(refinement.matched_fraction) < self.min_matched
+        )
+
+
 class Estimator:
-    """Two frames to key points with a trained run: masks, forward pass, decoding.
+    """Two frames to key points with a trained run: masks, forward pass, decoding, and
+    optionally the refinement on the masks.
 
     Args:
         mask_fn: ``(images in camera order) -> (C, S, S) bool`` masks.
         backend: forward pass ``(B, C, S, S) bool or float32 masks -> (B, D)``.
         decode: ``(B, D) outputs -> ((B, K, 3) key points, (B, n, 2) pcc or None)``.
         cameras: camera names in input-channel order.
+        refiner: refines every estimate (:class:`SilhouetteRefiner`), or None.
     """
 
     def __init__(
@@ -605,11 +692,13 @@ class Estimator:
         backend: Callable[[np.ndarray], np.ndarray],
         decode: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray | None]],
         cameras: Sequence[str],
+        refiner: SilhouetteRefiner | None = None,
     ) -> None:
         self.mask_fn = mask_fn
         self.backend = backend
         self.decode = decode
         self.cameras = tuple(cameras)
+        self.refiner = refiner
 
     @classmethod
     def from_run(
@@ -619,6 +708,7 @@ class Estimator:
         threads: int | None = None,
         parallel: bool = True,
         model_file=None,
+        refiner: SilhouetteRefiner | None = None,
     ) -> Estimator:
         """The estimator of a loaded run (``voke.training.load_run``).
 
@@ -628,6 +718,7 @@ class Estimator:
             threads: intra-op threads of the back-end.
             parallel: preprocess the cameras in parallel threads.
             model_file: an exported model for the ``torchscript``/``onnx`` back-ends.
+            refiner: refines every estimate, or None.
         """
         from voke.live.backends import make_backend
         from voke.live.fast_preprocess import PairMasker
@@ -636,7 +727,8 @@ class Estimator:
         shape = (1, len(run.cameras), size, size)
         forward = make_backend(backend, run.net, shape, threads, model_file)
         masker = PairMasker(run.crops, run.preprocess, parallel=parallel)
-        return cls(masker, forward, output_decoder(run.codec, run.robot), run.cameras)
+        decode = output_decoder(run.codec, run.robot)
+        return cls(masker, forward, decode, run.cameras, refiner)
 
     def masks(self, images: dict[str, np.ndarray] | Sequence[np.ndarray]) -> np.ndarray:
         """(C, S, S) bool masks from ``{camera: image}`` or images in camera order."""
@@ -658,8 +750,14 @@ class Estimator:
     def estimate(
         self, images: dict[str, np.ndarray] | Sequence[np.ndarray]
     ) -> tuple[np.ndarray, np.ndarray | None]:
-        """The whole path: images -> (key points (K, 3), pcc (n, 2) or None)."""
-        return self.predict(self.masks(images))
+        """The whole path: images -> (key points (K, 3), pcc (n, 2) or None), refined when
+        the estimator has a refiner."""
+        masks = self.masks(images)
+        keypoints, pcc = self.predict(masks)
+        if self.refiner is None:
+            return keypoints, pcc
+        refinement = self.refiner(masks, keypoints, pcc)
+        return refinement.keypoints, None if pcc is None else refinement.pcc
 
     def preprocess_frame(self, frame: StereoFrame) -> np.ndarray:
         """The pipeline's preprocess callable."""
@@ -673,7 +771,7 @@ class Estimator:
                 f"the run expects cameras {list(self.cameras)}, the source has "
                 f"{list(source.camera_names)}"
             )
-        return Pipeline(source, self.preprocess_frame, self.predict, **kwargs)
+        return Pipeline(source, self.preprocess_frame, self.predict, refine=self.refiner, **kwargs)
 
 
 __all__ = [
@@ -683,6 +781,7 @@ __all__ = [
     "Estimator",
     "Pipeline",
     "PipelineStats",
+    "SilhouetteRefiner",
     "SinkWorker",
     "output_decoder",
 ]

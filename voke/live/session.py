@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from voke.config import BoardConfig, LiveConfig, RigConfig, RobotConfig
-from voke.live.pipeline import Estimate, Estimator, Pipeline, PipelineStats
+from voke.live.pipeline import Estimate, Estimator, Pipeline, PipelineStats, SilhouetteRefiner
 
 
 def _simulated(rig: RigConfig | None) -> RigConfig | None:
@@ -27,7 +27,9 @@ def _simulated(rig: RigConfig | None) -> RigConfig | None:
 
 
 class SummarySink:
-    """Keeps per-estimate latency and (with ground truth) tip error for the end summary."""
+    """Keeps per-estimate latency and (with ground truth) tip error for the end summary; for
+    refined estimates also the network's own tip error, the fit residuals and the doubtful
+    count."""
 
     name = "summary"
 
@@ -35,16 +37,25 @@ class SummarySink:
         self.tip_index = tip_index
         self.latency_ms: list[float] = []
         self.tip_error_mm: list[float] = []
+        self.raw_tip_error_mm: list[float] = []
+        self.residual_px: list[float] = []
+        self.doubtful = 0
         self._lock = threading.Lock()
 
     def send(self, estimate: Estimate) -> None:
         with self._lock:
             self.latency_ms.append(estimate.latency_s * 1e3)
+            if estimate.refinement is not None:
+                self.residual_px.append(estimate.refinement.worst_residual_px())
+                self.doubtful += int(estimate.doubtful)
             if estimate.truth is not None:
                 truth = np.asarray(estimate.truth.keypoints, dtype=float)[self.tip_index]
                 if np.all(np.isfinite(truth)):
                     error = np.linalg.norm(estimate.keypoints[self.tip_index] - truth)
                     self.tip_error_mm.append(float(error * 1e3))
+                    if estimate.raw_keypoints is not None:
+                        raw = np.linalg.norm(estimate.raw_keypoints[self.tip_index] - truth)
+                        self.raw_tip_error_mm.append(float(raw * 1e3))
 
     def close(self) -> None:
         """Nothing to release."""
@@ -118,6 +129,16 @@ class LiveSession:
         if self.summary and self.summary.tip_error_mm:
             errors = np.asarray(self.summary.tip_error_mm)
             report["tip_error_mm"] = {"mean": float(errors.mean()), "max": float(errors.max())}
+        if self.summary and self.summary.raw_tip_error_mm:
+            errors = np.asarray(self.summary.raw_tip_error_mm)
+            report["raw_tip_error_mm"] = {"mean": float(errors.mean()), "max": float(errors.max())}
+        if self.summary and self.summary.residual_px:
+            residual = np.asarray(self.summary.residual_px)
+            report["refine"] = {
+                "residual_px_median": float(np.median(residual)),
+                "residual_px_p90": float(np.percentile(residual, 90)),
+                "doubtful": self.summary.doubtful,
+            }
         return report
 
 
@@ -137,6 +158,7 @@ def open_session(
     keep_images: bool = False,
     overwrite: bool = False,
     extra_sinks: Sequence = (),
+    reference: str | os.PathLike | None = None,
 ) -> LiveSession:
     """Load a run, open the source and the sinks, and build the pipeline.
 
@@ -155,6 +177,8 @@ def open_session(
         keep_images: keep the latest images and masks (for views).
         overwrite: let CSV sinks replace existing files.
         extra_sinks: sink objects to add (e.g. the web app's ``ViserViewSink``).
+        reference: the cameras' poses for ``live.refine = silhouette``, a file saved by
+            ``voke-align save`` (default: the source rig's simulated poses).
     """
     from voke.live.sinks import open_sink
     from voke.live.sources import open_source
@@ -167,7 +191,6 @@ def open_session(
     backend = backend or live.backend
     run_dir = Path(run_dir)
     run = load_run(run_dir)
-    estimator = Estimator.from_run(run, backend, live.threads)
     is_sim = source.split(":", 1)[0] == "sim"
     source_rig = rig or (_simulated(run.rig) if is_sim else run.rig)
     if is_sim and source_rig is None:
@@ -175,6 +198,8 @@ def open_session(
             f"{run_dir}: the run's rig has no simulated camera poses; pass a simulated rig "
             f"(--rig configs/rigs/sim.yaml)"
         )
+    refiner = live_refiner(run, live, source_rig, reference) if live.refine != "none" else None
+    estimator = Estimator.from_run(run, backend, live.threads, refiner=refiner)
     pcc_sections = run.robot.n_sections if run.kind == "pcc" else 0
     opened = []
     try:
@@ -207,6 +232,27 @@ def open_session(
     return LiveSession(pipeline, estimator, backend, opened, summary)
 
 
+def live_refiner(
+    run, live: LiveConfig, source_rig: RigConfig | None, reference: str | os.PathLike | None
+) -> SilhouetteRefiner:
+    """The refinement step of a live session: the run's cameras (intrinsics, crop boxes) at
+    the poses of ``reference`` (``voke-align save``) or, without one, the source rig's
+    simulated poses.
+
+    Raises:
+        ValueError: the run has no rig, or a camera has no pose.
+    """
+    from voke.refine import reference_poses, rig_cameras, simulated_poses
+
+    if run.rig is None:
+        raise ValueError(f"{run.path}: the run has no rig.yaml, so no camera to refine with")
+    poses = reference_poses(reference) if reference else simulated_poses(source_rig)
+    cameras = rig_cameras(run.rig, run.cameras, poses, base_dir=run.path)
+    return SilhouetteRefiner(
+        cameras, run.robot, None, live.refine_max_residual_px, live.refine_min_matched
+    )
+
+
 def format_report(report: dict) -> str:
     """The summary ``voke live`` prints at the end."""
     lat = report["latency_ms"]
@@ -229,7 +275,19 @@ def format_report(report: dict) -> str:
         lines.append(
             f"tip error vs ground truth: mean {err['mean']:.2f} mm, max {err['max']:.2f} mm"
         )
+    if "raw_tip_error_mm" in report:
+        err = report["raw_tip_error_mm"]
+        lines.append(
+            f"the network's own tip error (before refinement): mean {err['mean']:.2f} mm, max "
+            f"{err['max']:.2f} mm"
+        )
+    if "refine" in report:
+        fit = report["refine"]
+        lines.append(
+            f"refinement residual: median {fit['residual_px_median']:.2f} px, p90 "
+            f"{fit['residual_px_p90']:.2f} px; {fit['doubtful']} estimates doubtful"
+        )
     return "\n".join(lines)
 
 
-__all__ = ["LiveSession", "SummarySink", "format_report", "open_session"]
+__all__ = ["LiveSession", "SummarySink", "format_report", "live_refiner", "open_session"]

@@ -58,8 +58,10 @@ def estimate_message(estimate: Estimate) -> dict:
 
     Returns:
         ``{"seq": int, "t_capture": float, "t_estimate": float, "keypoints": [[x, y, z], ...]}``
-        plus ``"pcc": [[kappa, phi], ...]`` when the estimate has PCC parameters. Metres, base
-        frame; seconds of Unix time.
+        plus ``"pcc": [[kappa, phi], ...]`` when the estimate has PCC parameters, and for a
+        refined estimate (``voke live --refine silhouette``) the network's ``"raw_keypoints"``,
+        each camera's fit ``"residual_px"`` and ``"doubtful"`` (true when the fit is too poor
+        to trust). Metres, base frame; seconds of Unix time.
     """
     message = {
         "seq": int(estimate.seq),
@@ -69,6 +71,10 @@ def estimate_message(estimate: Estimate) -> dict:
     }
     if estimate.pcc is not None:
         message["pcc"] = np.asarray(estimate.pcc, dtype=float).tolist()
+    if estimate.refinement is not None:
+        message["raw_keypoints"] = np.asarray(estimate.raw_keypoints, dtype=float).tolist()
+        message["residual_px"] = np.asarray(estimate.refinement.residual_px, float).tolist()
+        message["doubtful"] = bool(estimate.doubtful)
     return message
 
 
@@ -170,13 +176,18 @@ class ZmqSink:
 
 
 def csv_header(
-    keypoint_names: Sequence[str], pcc_sections: int = 0, with_truth: bool = False
+    keypoint_names: Sequence[str],
+    pcc_sections: int = 0,
+    with_truth: bool = False,
+    refined: bool = False,
 ) -> list[str]:
     """Columns of the CSV recorder.
 
     ``seq, t_capture, t_estimate, latency_ms, preprocess_ms, inference_ms, index, time_s``, then
     ``<kp>_x, <kp>_y, <kp>_z`` per key point (metres, base frame), ``s<i>_kappa, s<i>_phi`` per
-    section for PCC runs, and, with ground truth, ``true_<kp>_x, ...`` and ``error_<kp>_mm``.
+    section for PCC runs, with ground truth ``true_<kp>_x, ...`` and ``error_<kp>_mm``, and for
+    refined estimates the network's ``raw_<kp>_x, ...``, the worst camera's fit residual
+    ``residual_px`` and ``doubtful`` (0 or 1).
     """
     header = [
         "seq", "t_capture", "t_estimate", "latency_ms", "preprocess_ms", "inference_ms",
@@ -187,6 +198,9 @@ def csv_header(
     if with_truth:
         header += [f"true_{n}_{a}" for n in keypoint_names for a in "xyz"]
         header += [f"error_{n}_mm" for n in keypoint_names]
+    if refined:
+        header += [f"raw_{n}_{a}" for n in keypoint_names for a in "xyz"]
+        header += ["residual_px", "doubtful"]
     return header
 
 
@@ -249,7 +263,10 @@ class CsvSink:
             self.pcc_sections = 0 if estimate.pcc is None else len(estimate.pcc)
         if self.with_truth is None:
             self.with_truth = estimate.truth is not None
-        self._header = csv_header(self.keypoint_names, self.pcc_sections, self.with_truth)
+        self.refined = estimate.refinement is not None
+        self._header = csv_header(
+            self.keypoint_names, self.pcc_sections, self.with_truth, self.refined
+        )
         self._writer.writerow(self._header)
 
     def send(self, estimate: Estimate) -> None:
@@ -282,6 +299,9 @@ class CsvSink:
                 truth = np.asarray(estimate.truth.keypoints, dtype=float)
             row += [_cell(v) for v in truth.ravel()]
             row += [_cell(v) for v in np.linalg.norm(keypoints - truth, axis=1) * 1e3]
+        if self.refined:
+            row += [_cell(v) for v in np.asarray(estimate.raw_keypoints, dtype=float).ravel()]
+            row += [_cell(estimate.refinement.worst_residual_px()), int(estimate.doubtful)]
         self._writer.writerow(row)
         self._fh.flush()
         self.rows += 1
