@@ -10,6 +10,9 @@ Times (median and 90th percentile over many repeats, after a warm-up):
 * the whole path from two 640x480 RGB frames to 3D key points with the default back-end
   (:meth:`voke.live.pipeline.Estimator.estimate`), and the same path done the straightforward
   way (reference preprocessing, one camera after the other, eager PyTorch) for comparison;
+* the silhouette refinement (:mod:`voke.refine`) of a frame pair's masks alone, from the
+  true shape moved 10 mm at the tip (rendered frames only), and the whole path with it
+  (:class:`voke.live.pipeline.SilhouetteRefiner` after the network);
 * with ``archs``: the forward rate of every network of the registry (the paper's Table 2).
 
 Frames are rendered by the simulated rig (real images of the robot), or read from a dataset.
@@ -98,6 +101,10 @@ class BenchSetup:
         preprocess: the preprocessing config.
         decode: (B, D) outputs -> (B, K, 3) key points.
         run: the loaded run, or None.
+        robot: the robot in the frames (for the refinement), or None.
+        rig: the rig that rendered them (camera poses for the refinement), or None.
+        truth_kxy: per pair the robot's true bending components (n, 2) when rendered, else
+            None.
     """
 
     pairs: list[list[np.ndarray]]
@@ -107,17 +114,26 @@ class BenchSetup:
     preprocess: PreprocessConfig
     decode: Callable[[np.ndarray], np.ndarray]
     run: object = None
+    robot: RobotConfig | None = None
+    rig: object = None
+    truth_kxy: list[np.ndarray] | None = None
 
 
-def render_pairs(robot: RobotConfig, rig, board, count: int) -> list[list[np.ndarray]]:
-    """``count`` frame pairs of the simulated robot, spread over its motion."""
+def render_pairs(
+    robot: RobotConfig, rig, board, count: int
+) -> tuple[list[list[np.ndarray]], list[np.ndarray]]:
+    """``count`` frame pairs of the simulated robot, spread over its motion, and each pair's
+    true bending components (n, 2)."""
+    from voke.shapes.pcc import pcc_to_kxy
     from voke.sim.rig import SimRig
 
+    pairs, kxy = [], []
     with SimRig(robot, rig, board) as sim:
-        return [
-            [sim.render(t).images[c] for c in sim.camera_names]
-            for t in np.linspace(0.5, 6.0, count)
-        ]
+        for t in np.linspace(0.5, 6.0, count):
+            frame = sim.render(t)
+            pairs.append([frame.images[c] for c in sim.camera_names])
+            kxy.append(pcc_to_kxy(frame.kappa, frame.phi))
+    return pairs, kxy
 
 
 def dataset_pairs(root, count: int) -> list[list[np.ndarray]]:
@@ -159,13 +175,14 @@ def make_setup(
         def decode(outputs: np.ndarray) -> np.ndarray:
             return outputs.reshape(len(outputs), -1, 3).astype(float)
 
+    truth_kxy = None
     if dataset is not None:
         pairs = dataset_pairs(dataset, frames)
     else:
         if robot is None or rig is None or board is None:
             raise ValueError("rendering frames needs a robot, a rig and a board (or a dataset)")
-        pairs = render_pairs(robot, rig, board, frames)
-    return BenchSetup(pairs, net, arch, crops, cfg, decode, run)
+        pairs, truth_kxy = render_pairs(robot, rig, board, frames)
+    return BenchSetup(pairs, net, arch, crops, cfg, decode, run, robot, rig, truth_kxy)
 
 
 def _reference_path(setup: BenchSetup, forward) -> Callable[[int], object]:
@@ -294,7 +311,7 @@ def _step_functions(frames: Sequence[np.ndarray], crop, cfg: PreprocessConfig) -
 
     from voke.live.fast_preprocess import Median7
     from voke.live.kernels import AreaResize
-    from voke.preprocess import resolve_crop
+    from voke.preprocess import mask_from_median, resolve_crop
 
     box = resolve_crop(crop, frames[0].shape[1], frames[0].shape[0])
     size = cfg.output_size
@@ -303,19 +320,10 @@ def _step_functions(frames: Sequence[np.ndarray], crop, cfg: PreprocessConfig) -
     small = [cv2.resize(g, (size, size), interpolation=cv2.INTER_AREA) for g in grays]
     median = Median7(size, size)
     medians = [median(s) for s in small]
-    kernel = np.ones((cfg.morph_ksize, cfg.morph_ksize), np.uint8)
-    method = cv2.ADAPTIVE_THRESH_MEAN_C if cfg.threshold_method == "mean" else (
-        cv2.ADAPTIVE_THRESH_GAUSSIAN_C
-    )  # fmt: skip
     n = len(frames)
 
     def threshold_morphology(i: int):
-        thr = cv2.adaptiveThreshold(
-            medians[i % n], 255, method, cv2.THRESH_BINARY, cfg.threshold_block_size,
-            cfg.threshold_c,
-        )  # fmt: skip
-        eroded = cv2.erode(thr, kernel, iterations=cfg.erode_iterations)
-        return cv2.dilate(eroded, kernel, iterations=cfg.dilate_iterations) == 0
+        return mask_from_median(medians[i % n], cfg)[-1]
 
     steps = {"gray_of_crop": lambda i: cv2.cvtColor(squares[i % n], cv2.COLOR_RGB2GRAY)}
     if box.size > size and box.size % size:  # the live path's own resize
@@ -328,6 +336,33 @@ def _step_functions(frames: Sequence[np.ndarray], crop, cfg: PreprocessConfig) -
         "median7_sorting_network": lambda i: median(small[i % n]),
         "median7_opencv": lambda i: cv2.medianBlur(small[i % n], 7),
         "threshold_and_morphology": threshold_morphology,
+    }
+
+
+def _refine_functions(setup: BenchSetup, pair_masker, forward, decode) -> dict:
+    """Timed calls of the refinement: ``refine_ms`` (a pair's masks, from the true shape moved
+    10 mm at the tip) and ``end_to_end_refined_ms`` (the whole path, refined from the
+    network's estimate)."""
+    import dataclasses
+
+    from voke.live.pipeline import Estimator, SilhouetteRefiner
+    from voke.refine import refine_silhouette, rig_cameras, start_off_by
+
+    cameras = [
+        dataclasses.replace(cam, crop=crop)
+        for cam, crop in zip(rig_cameras(setup.rig, setup.rig.camera_names), setup.crops)
+    ]
+    rng = np.random.default_rng(0)
+    starts = [start_off_by(kxy, setup.robot, 0.010, rng) for kxy in setup.truth_kxy]
+    pair_masks = [pair_masker(pair) for pair in setup.pairs]
+    n = len(pair_masks)
+    refiner = SilhouetteRefiner(cameras, setup.robot)
+    estimator = Estimator(pair_masker, forward, decode, range(len(cameras)), refiner)
+    return {
+        "refine_ms": lambda i: refine_silhouette(
+            pair_masks[i % n], cameras, setup.robot, starts[i % n]
+        ),
+        "end_to_end_refined_ms": lambda i: estimator.estimate(setup.pairs[i % n]),
     }
 
 
@@ -394,6 +429,8 @@ def run_bench(
         "end_to_end_ms": lambda i: estimator.estimate(pairs[i % npairs]),
         "end_to_end_reference_ms": _reference_path(setup, reference_net),
     }
+    if setup.truth_kxy is not None:
+        fns.update(_refine_functions(setup, pair_masker, forwards[default_backend], decode))
     for name, forward in forwards.items():
         fns[f"forward:{name}"] = lambda i, f=forward: f(masks[i % len(masks)])
     if cfg.median_ksize == 7:
@@ -468,6 +505,13 @@ def format_bench(result: dict) -> str:
         f"target: median <= {result['target_ms']:.1f} ms: "
         + ("met" if result["meets_target"] else "NOT met"),
     ]
+    if "refine_ms" in result:
+        lines += [
+            "",
+            f"refinement of a pair's masks (start 10 mm off at the tip) {q(result['refine_ms'])}",
+            f"end to end with the refinement (from the network's estimate) "
+            f"{q(result['end_to_end_refined_ms'])}",
+        ]
     if "archs" in result:
         lines += ["", "forward rate per network (eager PyTorch, channels-last, batch 1):"]
         for a in result["archs"].values():
