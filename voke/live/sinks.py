@@ -83,13 +83,14 @@ def encode_message(estimate: Estimate) -> bytes:
     return json.dumps(estimate_message(estimate), separators=(",", ":")).encode()
 
 
-def _host_port(text: str, spec: str) -> tuple[str, int]:
-    """``HOST:PORT`` (``[::1]:PORT`` for IPv6) -> (host, port), the port within 1..65535."""
+def _host_port(text: str, spec: str, lowest_port: int = 1) -> tuple[str, int]:
+    """``HOST:PORT`` (``[::1]:PORT`` for IPv6) -> (host, port), the port within
+    ``lowest_port``..65535 (0 lets a bound socket take any free port)."""
     host, sep, port = text.rpartition(":")
     if not sep or not host or not port.isdigit():
         raise ValueError(f"sink {spec!r}: expected HOST:PORT, got {text!r}")
-    if not 1 <= int(port) <= 65535:
-        raise ValueError(f"sink {spec!r}: the port must be 1..65535, got {port}")
+    if not lowest_port <= int(port) <= 65535:
+        raise ValueError(f"sink {spec!r}: the port must be {lowest_port}..65535, got {port}")
     return host.strip("[]"), int(port)
 
 
@@ -335,7 +336,7 @@ def open_sink(
     if spec.startswith("udp://"):
         return UdpSink(*_host_port(spec[len("udp://") :], spec))
     if spec.startswith("zmq://"):
-        host, port = _host_port(spec[len("zmq://") :], spec)
+        host, port = _host_port(spec[len("zmq://") :], spec, lowest_port=0)
         return ZmqSink(f"tcp://{host}:{port}")
     if spec.startswith("zmq:"):
         return ZmqSink(spec[len("zmq:") :])
