@@ -23,6 +23,7 @@ from voke.refine import (
     refine_silhouette,
     rig_cameras,
     start_from_keypoints,
+    start_off_by,
     tube_outline,
 )
 from voke.shapes.pcc import fit_pcc_points, pcc_forward, pcc_from_kxy, pcc_to_kxy
@@ -114,18 +115,6 @@ def cameras_holding(kxy: np.ndarray, robot, rig, margin: float = 0.15):
         # the tube's radius: grow the backbone's bounding box by a margin that covers it
         out.append(CameraGeometry(intr, cam.T_base_cam, crop_around(region, margin + 0.1)))
     return out
-
-
-def start_off_by(kxy: np.ndarray, robot, tip_offset_m: float, rng) -> np.ndarray:
-    """A start: ``kxy`` moved in a random direction until the tip is ``tip_offset_m`` away."""
-    s = np.asarray(robot.keypoint_s_m)
-    tip = backbone_points(kxy, robot, s)[-1]
-    direction = rng.normal(size=kxy.shape)
-    for scale in np.linspace(0.001, 5, 5000):
-        start = kxy + scale * direction
-        if np.linalg.norm(backbone_points(start, robot, s)[-1] - tip) >= tip_offset_m:
-            return start
-    raise AssertionError("could not move the tip far enough")
 
 
 def tip_error_mm(refined, truth_keypoints: np.ndarray) -> float:
@@ -453,3 +442,69 @@ def test_live_refiner_takes_poses_from_a_reference_file(tmp_path, robot, rig, bo
     assert refiner.max_residual_px == 2.5
     from_sim = live_refiner(run, live, rig, None)
     np.testing.assert_allclose(from_sim.cameras[0].T_base_cam, simulated[0].T_base_cam)
+
+
+def test_voke_bench_times_the_refinement_alone_and_end_to_end(capsys):
+    import json
+
+    from voke.bench import format_bench
+    from voke.cli import main
+
+    assert main(["bench", "--json", "--repeats", "5", "--backends", "torch"]) == 0
+    result = json.loads(capsys.readouterr().out)
+    for name in ("refine_ms", "end_to_end_refined_ms"):
+        assert 0 < result[name]["median"] <= result[name]["p90"]
+    text = format_bench(result)
+    assert "refinement of a pair's masks" in text and "end to end with the refinement" in text
+
+
+# --------------------------------------------------------------------------------------------
+# The web app's live view
+# --------------------------------------------------------------------------------------------
+
+
+def test_live_view_draws_the_refined_estimate_with_the_raw_one_on_a_toggle(robot, rig, board):
+    import time
+
+    import viser
+
+    from voke.live.pipeline import Estimate
+    from voke.refine import Refinement
+    from voke_align.app.live_view import LivePanel, ViserViewSink
+    from voke_align.app.scene import RigScene
+
+    server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
+    try:
+        cameras = rig_cameras(rig, rig.camera_names)
+        intrinsics = {name: c.intrinsics for name, c in zip(rig.camera_names, cameras)}
+        scene = RigScene(server.scene, robot, board, intrinsics)
+        panel = LivePanel(server.gui, rig.camera_names, on_back=lambda client: None)
+        sink = ViserViewSink(scene, panel, robot, rig.camera_names, max_rate_hz=1000)
+        kxy = pcc_to_kxy(np.array([2.0, 3.0, 1.0]), np.array([0.2, 1.0, -2.0]))
+        refined = backbone_points(kxy, robot, np.asarray(robot.keypoint_s_m))
+        raw = refined + 0.01
+
+        def estimate(seq, doubtful):
+            fit = Refinement(
+                *pcc_from_kxy(kxy), refined, np.array([0.8, 1.3]), np.array([0.9, 0.75]),
+                np.array([9.0, 8.0]), 7, True,
+            )  # fmt: skip
+            now = time.time()
+            return Estimate(seq, now - 0.01, now, refined, None, raw_keypoints=raw,
+                            refinement=fit, doubtful=doubtful)  # fmt: skip
+
+        sink.send(estimate(0, doubtful=False))
+        assert np.allclose(scene.estimate_points.points, refined, atol=1e-6)  # refined: red
+        assert panel.show_raw.visible and not sink.raw_points.visible  # raw: off by default
+        text = panel.refinement.content
+        assert "cam0 0.80 px (90% of the outline matched)" in text and "Doubtful" not in text
+        panel.show_raw.value = True
+        time.sleep(0.002)
+        sink.send(estimate(1, doubtful=True))
+        assert sink.raw_points.visible
+        assert np.allclose(sink.raw_points.points, raw, atol=1e-6)
+        assert "Doubtful estimate" in panel.refinement.content
+        sink.close()
+        assert not sink.raw_points.visible
+    finally:
+        server.stop()

@@ -759,6 +759,22 @@ def start_from_keypoints(keypoints: np.ndarray, robot: RobotConfig) -> np.ndarra
     return _fit_keypoints(points, lengths, s, start, 5)
 
 
+def start_off_by(
+    kxy: np.ndarray, robot: RobotConfig, tip_offset_m: float, rng: np.random.Generator
+) -> np.ndarray:
+    """A perturbed start for measurements: ``kxy`` (n, 2) moved along a random direction of
+    the bending components until the tip is ``tip_offset_m`` (metres) away from its true
+    position; returns (n, 2), 1/m."""
+    s = np.asarray(robot.keypoint_s_m)
+    tip = backbone_points(kxy, robot, s)[-1]
+    while True:  # a direction along which the tip never gets that far is drawn again
+        direction = rng.normal(size=np.shape(kxy))
+        for scale in np.linspace(0.001, 20.0, 20000):
+            start = kxy + scale * direction
+            if np.linalg.norm(backbone_points(start, robot, s)[-1] - tip) >= tip_offset_m:
+                return start
+
+
 def refine_silhouette(
     masks: np.ndarray,
     cameras: Sequence[CameraGeometry],
@@ -838,5 +854,6 @@ __all__ = [
     "rig_cameras",
     "simulated_poses",
     "start_from_keypoints",
+    "start_off_by",
     "tube_outline",
 ]

@@ -544,11 +544,18 @@ class VokeApp:
                     f"{list(self.camera_names)}"
                 )
             live = self.options.live
+            refiner = None
+            if live.refine != "none":  # the reference's poses, else the simulated rig's
+                from voke.live.session import live_refiner
+
+                saved = self.reference_path if self.reference_path.is_file() else None
+                refiner = live_refiner(run, live, self.rig, saved)
             self._estimator = Estimator.from_run(
                 run,
                 live.backend,
                 live.threads,
                 model_file=exported_model(self.run_dir, live.backend),
+                refiner=refiner,
             )
             self._run_robot = run.robot
             self._run_kind = run.kind

@@ -1,4 +1,6 @@
-"""The live view: estimated key points in 3D, camera images with masks, rates, tip plots, drift.
+"""The live view: estimated key points in 3D, camera images with masks, rates, tip plots, drift,
+and for refined estimates (``voke-align serve --refine silhouette``) the fit's residual and, on a
+toggle, the network's raw estimate beside the refined one.
 
 :class:`LivePanel` holds the live view's GUI elements; :class:`ViserViewSink` is the live
 pipeline's sink (:class:`voke.live.pipeline.Pipeline` calls ``send(estimate)`` from its own sink
@@ -25,6 +27,7 @@ from voke.shapes.pcc import pcc_points
 from voke_align.app.monitor import CameraStatus
 from voke_align.app.overlay import image_with_mask
 from voke_align.app.scene import RigScene
+from voke_align.app.scene import _show_points as show_points
 
 #: Image width in the panel, pixels (image and mask side by side).
 PANEL_IMAGE_WIDTH = 400
@@ -32,6 +35,8 @@ PANEL_IMAGE_WIDTH = 400
 TIP_PLOT_S = 10.0
 #: Points per PCC section drawn for the backbone curve.
 CURVE_POINTS_PER_SECTION = 12
+#: Colour of the network's raw estimate when a refined one is drawn (orange).
+RAW_ESTIMATE_RGB = (255, 140, 0)
 
 
 def backbone_curve(robot: RobotConfig, keypoints: np.ndarray, pcc: np.ndarray | None) -> np.ndarray:
@@ -49,6 +54,22 @@ def rates_markdown(fps: float, latency_ms: float, latency_p90_ms: float, dropped
     """The live view's rates line: frames per second, capture-to-estimate latency, drops."""
     latency = "-" if math.isnan(latency_ms) else f"{latency_ms:.0f} ms (p90 {latency_p90_ms:.0f})"
     return f"**{fps:.1f} fps** · capture-to-estimate latency {latency} · dropped frames {dropped}"
+
+
+def refinement_markdown(estimate, camera_names: Sequence[str]) -> str:
+    """The live view's refinement line: each camera's fit residual and matched share, and a
+    warning when the estimate is doubtful; empty for an estimate that was not refined."""
+    fit = estimate.refinement
+    if fit is None:
+        return ""
+    cameras = " · ".join(
+        f"{name} {residual:.2f} px ({matched:.0%} of the outline matched)"
+        for name, residual, matched in zip(camera_names, fit.residual_px, fit.matched_fraction)
+    )
+    line = f"Refined on the masks: residual {cameras}."
+    if estimate.doubtful:
+        line = "⚠ **Doubtful estimate**: the robot's outline does not fit the masks. " + line
+    return line
 
 
 def drift_markdown(statuses: Mapping[str, CameraStatus]) -> str:
@@ -93,6 +114,10 @@ class LivePanel:
             self.title = gui.add_markdown("Estimated key points (red) and ground truth (green).")
             self.rates = gui.add_markdown(rates_markdown(0.0, math.nan, math.nan, 0))
             self.error = gui.add_markdown("")
+            self.refinement = gui.add_markdown("")
+            self.show_raw = gui.add_checkbox(
+                "Show the network's raw estimate (orange)", initial_value=False, visible=False
+            )
             self.drift = gui.add_markdown(drift_markdown({}))
             self.back_button = gui.add_button("Back to realign", icon=viser.Icon.ARROW_BACK_UP)
             empty = np.zeros(2)
@@ -188,6 +213,22 @@ class ViserViewSink:
         self.latest = None
         self.received = 0
         self.drawn = 0
+        self.raw_points = scene.scene.add_point_cloud(
+            "/live/raw/points",
+            np.zeros((0, 3)),
+            colors=RAW_ESTIMATE_RGB,
+            point_size=0.010,
+            point_shape="circle",
+            precision="float32",
+            visible=False,
+        )
+        self.raw_curve = scene.scene.add_spline_catmull_rom(
+            "/live/raw/curve",
+            points=np.zeros((2, 3)),
+            thickness=0.003,
+            color=RAW_ESTIMATE_RGB,
+            visible=False,
+        )
 
     def send(self, estimate) -> None:
         """Record one :class:`voke.live.pipeline.Estimate` and draw it when it is time."""
@@ -223,6 +264,18 @@ class ViserViewSink:
             )
         else:
             self.scene.set_truth(None, None)
+        refined = estimate.raw_keypoints is not None
+        self.panel.show_raw.visible = refined
+        raw = estimate.raw_keypoints if refined and self.panel.show_raw.value else None
+        show_points(
+            self.raw_points,
+            self.raw_curve,
+            raw,
+            None if raw is None else backbone_curve(self.robot, raw, None),
+        )
+        text = refinement_markdown(estimate, self.camera_names)
+        if self.panel.refinement.content != text:
+            self.panel.refinement.content = text
         self.drawn += 1
 
     def _draw_plot(self) -> None:
@@ -258,4 +311,5 @@ class ViserViewSink:
             self.panel.images[name].image = image_with_mask(image, mask, PANEL_IMAGE_WIDTH)
 
     def close(self) -> None:
-        """Nothing to release (the scene belongs to the app)."""
+        """Hide the raw estimate (the rest of the scene belongs to the app)."""
+        show_points(self.raw_points, self.raw_curve, None, None)

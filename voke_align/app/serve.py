@@ -85,6 +85,13 @@ def add_serve_arguments(p: argparse.ArgumentParser) -> None:
         help="inference back-end of the live view (default: the live config's, compiled)",
     )
     p.add_argument(
+        "--refine",
+        choices=("none", "silhouette"),
+        default="none",
+        help="refine the live view's estimates on the masks with the reference's camera poses "
+        "(default: %(default)s)",
+    )
+    p.add_argument(
         "--demo",
         action="store_true",
         help="the simulated rig with everything prepared on first start: a reference, then, "
@@ -236,9 +243,9 @@ def build_app(args: argparse.Namespace):
         tolerances=Tolerances(
             translation_m=args.tolerance_mm / 1000, rotation_rad=math.radians(args.tolerance_deg)
         ),
-        live=dataclasses.replace(LiveConfig(), backend=args.backend)
-        if args.backend
-        else LiveConfig(),
+        live=dataclasses.replace(
+            LiveConfig(), refine=args.refine, **({"backend": args.backend} if args.backend else {})
+        ),
         start_live=args.live,
     )
     try:
