@@ -185,7 +185,7 @@ def test_bad_input_exits_2_and_damages_nothing(still, board, rig, tmp_path, caps
     wrong_size = tmp_path / "wrong-size.yaml"
     dump_config(replace(board, tag_size_m=0.035), wrong_size)
     cases = [
-        ({**paths, "cam0": black}, BOARD, "cam0: no tag36h11 tag visible"),
+        ({**paths, "cam0": black}, BOARD, f"cam0 ({black}): no tag36h11 tag visible"),
         (
             {**paths, "cam1": small},
             BOARD,
