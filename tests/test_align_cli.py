@@ -270,3 +270,28 @@ def test_check_compares_on_the_tags_both_saw(still, tmp_path, capsys):
     entry = json.loads(capsys.readouterr().out)["cameras"]["cam1"]
     assert hidden_id not in entry["tags_used"]
     assert entry["translation_mm"] < 0.05 and entry["rotation_deg"] < 0.005
+
+
+def test_check_takes_its_tolerances_from_the_runs_camera_offset_sweep(still, tmp_path, capsys):
+    folder, paths, frame = still
+    ref = tmp_path / "ref.yaml"
+    assert _save(ref, paths) == 0
+    run = tmp_path / "run"
+    (run / "robustness").mkdir(parents=True)
+    sweep = run / "robustness" / "camera-offset.json"
+    # a network so sensitive that even the measurement noise of an unmoved camera is too much
+    sweep.write_text(json.dumps({"tolerance_mm": 1e-6, "tolerance_deg": 1e-7}))
+    # cam0's image moved by a fifth of a pixel: well within the default tolerances
+    img = cv2.imread(str(paths["cam0"]))
+    moved = tmp_path / "moved.png"
+    shift = np.float32([[1, 0, 0.2], [0, 1, 0]])
+    cv2.imwrite(str(moved), cv2.warpAffine(img, shift, (img.shape[1], img.shape[0])))
+    argv = ["check", "--rig", RIG, "--board", BOARD, "--reference", str(ref)]
+    argv += ["--image", f"cam0={moved}", "--image", f"cam1={paths['cam1']}"]
+    capsys.readouterr()
+    assert main(argv) == 0
+    assert "tolerance 0.5 mm / 0.05 degrees from the default" in capsys.readouterr().out
+    assert main([*argv, "--run", str(run)]) == 1
+    out = capsys.readouterr().out
+    assert f"from the camera-offset sweep {sweep}" in out and "some cameras are not aligned" in out
+    assert main([*argv, "--run", str(run), "--tolerance-mm", "1", "--tolerance-deg", "1"]) == 0

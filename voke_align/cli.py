@@ -541,12 +541,15 @@ def _add_save(sub: argparse._SubParsersAction) -> None:
 
 
 def _tolerances(args: argparse.Namespace):
-    from voke_align.compare import Tolerances
+    """The check's tolerances: the flags, else the run's camera-offset sweep, else the
+    defaults (:func:`voke_align.compare.resolve_tolerances`); says where they came from."""
+    from voke_align.compare import Tolerances, resolve_tolerances
 
+    mm, deg, source = resolve_tolerances(args.tolerance_mm, args.tolerance_deg, args.run)
+    if not args.json:
+        print(source)
     return Tolerances(
-        translation_m=args.tolerance_mm / 1000,
-        rotation_rad=math.radians(args.tolerance_deg),
-        hysteresis=args.hysteresis,
+        translation_m=mm / 1000, rotation_rad=math.radians(deg), hysteresis=args.hysteresis
     )
 
 
@@ -723,14 +726,19 @@ def _add_check(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--tolerance-mm",
         type=_positive_float,
-        default=0.5,
-        help="aligned when the camera centre is within this distance, mm (default: %(default)s)",
+        help="aligned when the camera centre is within this distance, mm (default: what the "
+        "--run's camera-offset sweep found, 'voke robustness --camera-offset', else 0.5)",
     )
     p.add_argument(
         "--tolerance-deg",
         type=_positive_float,
-        default=0.05,
-        help="and its rotation within this angle, degrees (default: %(default)s)",
+        help="and its rotation within this angle, degrees (default: from the --run's "
+        "camera-offset sweep, else 0.05)",
+    )
+    p.add_argument(
+        "--run",
+        help="the trained run the cameras serve: its camera-offset sweep sets the default "
+        "tolerances (the offset at which its tip error grows by 10 %%)",
     )
     p.add_argument(
         "--hysteresis",
