@@ -197,13 +197,13 @@ def _add_sim(sub: argparse._SubParsersAction) -> None:
             "parameters per frame."
         ),
     )
-    p.add_argument("--robot", required=True, help="robot config (configs/robots/*.yaml)")
     p.add_argument(
-        "--rig", default="configs/rigs/sim.yaml", help="rig config (default: %(default)s)"
+        "--robot",
+        required=True,
+        help="robot config: a YAML file or a built-in name (voke configs list)",
     )
-    p.add_argument(
-        "--board", default="configs/boards/base.yaml", help="board config (default: %(default)s)"
-    )
+    p.add_argument("--rig", default="sim", help="rig config (default: %(default)s)")
+    p.add_argument("--board", default="base", help="board config (default: %(default)s)")
     p.add_argument("--frames", type=_positive_int, required=True, help="number of frame pairs")
     p.add_argument(
         "--seed", type=int, default=0, help="motion and noise seed (default: %(default)s)"
@@ -239,15 +239,11 @@ def _add_sim(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument(
         "--robot",
-        default="configs/robots/waxcast-stripes.yaml",
+        default="waxcast-stripes",
         help="robot config (default: %(default)s)",
     )
-    p.add_argument(
-        "--rig", default="configs/rigs/sim.yaml", help="rig config (default: %(default)s)"
-    )
-    p.add_argument(
-        "--board", default="configs/boards/base.yaml", help="board config (default: %(default)s)"
-    )
+    p.add_argument("--rig", default="sim", help="rig config (default: %(default)s)")
+    p.add_argument("--board", default="base", help="board config (default: %(default)s)")
     p.add_argument(
         "--time", type=float, default=0.0, help="simulated time in seconds (default: %(default)s)"
     )
@@ -600,9 +596,7 @@ def _add_record(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--out", required=True, help="new session folder")
     p.add_argument("--robot", help="robot config (sim: required; stored in the session)")
     p.add_argument("--rig", help="rig config (cameras, image size)")
-    p.add_argument(
-        "--board", default="configs/boards/base.yaml", help="board config (sim; %(default)s)"
-    )
+    p.add_argument("--board", default="base", help="board config (sim; %(default)s)")
     p.add_argument("--frames", type=_positive_int, help="stop after N frame pairs")
     p.add_argument("--duration", type=float, help="stop after this many seconds")
     p.add_argument("--rate", type=float, default=30.0, help="frame rate, Hz (default: 30)")
@@ -797,15 +791,11 @@ def _add_preprocess(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument(
         "--robot",
-        default="configs/robots/waxcast-stripes.yaml",
+        default="waxcast-stripes",
         help="robot config (default: %(default)s)",
     )
-    p.add_argument(
-        "--rig", default="configs/rigs/sim.yaml", help="rig config (default: %(default)s)"
-    )
-    p.add_argument(
-        "--board", default="configs/boards/base.yaml", help="board config (default: %(default)s)"
-    )
+    p.add_argument("--rig", default="sim", help="rig config (default: %(default)s)")
+    p.add_argument("--board", default="base", help="board config (default: %(default)s)")
     p.add_argument(
         "--frames", type=_positive_int, default=4, help="frames per scene, at most 8 (default: 4)"
     )
@@ -933,7 +923,7 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--dataset", help="dataset folder (default with --resume: the run's)")
     p.add_argument(
         "--config",
-        help="training config, configs/train/*.yaml (default: the paper's recipe; with "
+        help="training config, a YAML file or a built-in name (default: the paper's recipe; with "
         "--resume: the run's train.yaml)",
     )
     p.add_argument("--out", required=True, help="run folder (new, or the run to --resume)")
@@ -1123,7 +1113,7 @@ def _add_robustness(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--camera", default="cam0", help="camera the offset sweep moves (default: cam0)")
     p.add_argument(
         "--board",
-        default="configs/boards/base.yaml",
+        default="base",
         help="board the offset sweep renders (default: %(default)s)",
     )
     p.add_argument("--translations", type=_parse_levels, help="offsets in mm, e.g. 0.5,1,2,5")
@@ -1163,13 +1153,14 @@ def _add_compare(sub: argparse._SubParsersAction) -> None:
 
 
 def _cmd_bench_accuracy(args: argparse.Namespace) -> int:
+    from voke.builtin import config_path
     from voke.training.bench import bench_accuracy, bench_search
 
     if args.search:
         if args.epochs is None:
             raise ValueError("--search needs --epochs (every variant trains that many epochs)")
         out = bench_search(
-            args.search,
+            config_path("train", args.search),
             args.epochs,
             args.workdir,
             args.frames,
@@ -1230,10 +1221,13 @@ def _add_bench_accuracy(sub: argparse._SubParsersAction) -> None:
         default="blocks",
         help="blocks of time (default, honest) or the paper's shuffled frames",
     )
-    p.add_argument("--search", help="a recipe search file (see configs/train/search-cpu.yaml)")
+    p.add_argument(
+        "--search",
+        help="a recipe search file or built-in name (see search-cpu in voke configs list)",
+    )
     p.add_argument(
         "--config",
-        default="configs/train/vgg-s-bn-cpu.yaml",
+        default="vgg-s-bn-cpu",
         help="training config (default: %(default)s)",
     )
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
@@ -1324,11 +1318,12 @@ def _add_live(sub: argparse._SubParsersAction) -> None:
         choices=BACKENDS,
         help="inference back-end (default: the live config's, compiled)",
     )
-    p.add_argument("--config", help="live config, configs/live/*.yaml (default: built-in)")
-    p.add_argument("--rig", help="rig config (default: the run's rig; sim: its simulated rig)")
     p.add_argument(
-        "--board", default="configs/boards/base.yaml", help="board config (sim; %(default)s)"
+        "--config",
+        help="live config, a YAML file or a built-in name (default: LiveConfig's defaults)",
     )
+    p.add_argument("--rig", help="rig config (default: the run's rig; sim: its simulated rig)")
+    p.add_argument("--board", default="base", help="board config (sim; %(default)s)")
     p.add_argument("--robot", help="simulated robot (sim; default: the run's robot)")
     p.add_argument(
         "--rate", type=float, help="source rate in Hz (sim: 30; replays: as fast as processed)"
@@ -1408,9 +1403,7 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     setup = make_setup(
         run_dir=args.run,
         dataset=args.dataset,
-        robot=load_robot(args.robot or "configs/robots/waxcast-stripes.yaml")
-        if args.robot or not args.run
-        else None,
+        robot=load_robot(args.robot or "waxcast-stripes") if args.robot or not args.run else None,
         rig=load_rig(args.rig),
         board=load_board(args.board),
     )
@@ -1471,14 +1464,10 @@ def _add_bench(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--dataset", help="take the frames from this dataset instead of rendering")
     p.add_argument(
         "--robot",
-        help="robot to render (default: the run's, or configs/robots/waxcast-stripes.yaml)",
+        help="robot to render (default: the run's, or waxcast-stripes)",
     )
-    p.add_argument(
-        "--rig", default="configs/rigs/sim.yaml", help="rig to render (default: %(default)s)"
-    )
-    p.add_argument(
-        "--board", default="configs/boards/base.yaml", help="board (default: %(default)s)"
-    )
+    p.add_argument("--rig", default="sim", help="rig to render (default: %(default)s)")
+    p.add_argument("--board", default="base", help="board (default: %(default)s)")
     p.add_argument("--backend", help="default back-end to time end to end (default: live's)")
     p.add_argument("--backends", help="comma-separated back-ends to time (default: all)")
     p.add_argument("--threads", type=_positive_int, help="threads (default: the live config's)")
@@ -1498,7 +1487,7 @@ def _add_bench(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument(
         "--train-config",
-        default="configs/train/vgg-s-bn-cpu.yaml",
+        default="vgg-s-bn-cpu",
         help="with --train: the recipe whose network, batch and loss are timed "
         "(default: %(default)s)",
     )
@@ -1533,6 +1522,48 @@ def port_number(text: str) -> int:
     return value
 
 
+# --------------------------------------------------------------------------------------------
+# voke configs (the built-in configs)
+# --------------------------------------------------------------------------------------------
+
+
+def _cmd_configs_list(args: argparse.Namespace) -> int:
+    from voke.builtin import all_builtin, configs_dir
+
+    print(f"built-in configs (in {configs_dir()}); give a name wherever a config file goes:")
+    for kind, name, _path in all_builtin():
+        print(f"  {kind:8s} {name}")
+    return EXIT_OK
+
+
+def _cmd_configs_copy(args: argparse.Namespace) -> int:
+    from voke.builtin import copy_builtin
+
+    print(copy_builtin(args.name, args.dir))
+    return EXIT_OK
+
+
+def _add_configs(sub: argparse._SubParsersAction) -> None:
+    cfg = sub.add_parser(
+        "configs",
+        help="the built-in configs",
+        description="The built-in robots, rigs, boards, marker rings, training and live configs. "
+        "Every config option takes one of their names (--robot waxcast-stripes, --rig sim) "
+        "or a path to a YAML file.",
+    )
+    cfgsub = cfg.add_subparsers(dest="configs_command", required=True, metavar="COMMAND")
+    p = cfgsub.add_parser("list", help="list the built-in configs by kind and name")
+    p.set_defaults(handler=_cmd_configs_list)
+    p = cfgsub.add_parser(
+        "copy", help="copy a built-in config into a folder to edit it (an existing file is kept)"
+    )
+    p.add_argument(
+        "name", help="a name (sim) or FOLDER/NAME where two kinds share it (robots/segment-arm)"
+    )
+    p.add_argument("dir", help="destination folder (created when missing)")
+    p.set_defaults(handler=_cmd_configs_copy)
+
+
 #: Functions that each add one top-level subcommand, in the order `voke --help` lists them.
 SUBCOMMANDS: list[Callable[[argparse._SubParsersAction], None]] = [
     _add_sim,
@@ -1548,6 +1579,7 @@ SUBCOMMANDS: list[Callable[[argparse._SubParsersAction], None]] = [
     _add_live,
     _add_export,
     _add_bench,
+    _add_configs,
 ]
 
 

@@ -634,13 +634,16 @@ def config_from_dict(data: Any, cls: type[T], source: str = "<dict>") -> T:
 
 
 def load_config(path: str | os.PathLike, cls: type[T]) -> T:
-    """Load a YAML file into the frozen dataclass ``cls``.
+    """Load a YAML file into the frozen dataclass ``cls``; ``path`` may also be the name of a
+    built-in config of that class (``sim`` for a rig, see :mod:`voke.builtin`).
 
     Raises:
-        ConfigError: unreadable file, invalid YAML, unknown/missing key or wrong type; the message
-            starts with the file name.
+        ConfigError: unreadable file, invalid YAML, unknown/missing key or wrong type, unknown
+            built-in name; the message starts with the file name.
     """
-    path = Path(path)
+    from voke.builtin import config_path_for_class
+
+    path = config_path_for_class(cls.__name__, path)
     try:
         data = yaml.safe_load(read_text(path))
     except yaml.YAMLError as err:
@@ -720,17 +723,17 @@ def dump_config(cfg: Any, path: str | os.PathLike) -> None:
 
 
 def load_robot(path: str | os.PathLike) -> RobotConfig:
-    """Load ``configs/robots/*.yaml``."""
+    """Load ``configs/robots/*.yaml``, or a built-in robot by name."""
     return load_config(path, RobotConfig)
 
 
 def load_rig(path: str | os.PathLike) -> RigConfig:
-    """Load ``configs/rigs/*.yaml``."""
+    """Load ``configs/rigs/*.yaml``, or a built-in rig by name."""
     return load_config(path, RigConfig)
 
 
 def load_board(path: str | os.PathLike) -> BoardConfig:
-    """Load ``configs/boards/*.yaml``."""
+    """Load ``configs/boards/*.yaml``, or a built-in board by name."""
     return load_config(path, BoardConfig)
 
 

@@ -20,6 +20,7 @@ import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
+from voke.builtin import config_path
 from voke.cli import CommandError, command_parser, run_command
 
 EXIT_OK, EXIT_PROBLEMS, EXIT_BAD_INPUT = 0, 1, 2
@@ -290,7 +291,7 @@ def _load_rig_and_board(args: argparse.Namespace):
 
     rig = load_rig(args.rig)
     board = load_board(args.board)
-    rig_dir = Path(args.rig).parent
+    rig_dir = config_path("rig", args.rig).parent
     intrinsics = {cam.name: Intrinsics.from_config(cam, rig_dir) for cam in rig.cameras}
     return rig, board, intrinsics
 
@@ -358,7 +359,12 @@ def _open_live(args: argparse.Namespace, rig, board):
             )
         robot = load_robot(args.robot)
     return open_source(
-        spec, rig=rig, rig_dir=Path(args.rig).parent, robot=robot, board=board, realtime=False
+        spec,
+        rig=rig,
+        rig_dir=config_path("rig", args.rig).parent,
+        robot=robot,
+        board=board,
+        realtime=False,
     )
 
 

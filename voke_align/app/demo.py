@@ -36,9 +36,9 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal, TextIO
 
-DEMO_ROBOT = Path("configs/robots/waxcast-stripes.yaml")
+DEMO_ROBOT = "waxcast-stripes"  # built-in names (voke.builtin): the demo runs from any folder
 #: The demo model's training recipe: the one place to change it.
-DEMO_TRAIN_CONFIG = Path("configs/train/vgg-s-bn-cpu.yaml")
+DEMO_TRAIN_CONFIG = "vgg-s-bn-cpu"
 #: Margin around the robot's silhouettes of the proposed crop boxes (fraction of the box).
 DEMO_CROP_MARGIN = 0.1
 #: Frame pairs of the demo dataset (``voke-align serve --demo-frames``).

@@ -16,22 +16,29 @@ import signal
 import sys
 from pathlib import Path
 
+from voke.builtin import config_path, is_builtin
 from voke.cli import CommandError, port_number
 from voke.live.backends import BACKENDS
 from voke_align.app.demo import DEMO_FRAMES, DEMO_TRAIN_MINUTES
 
-DEFAULT_RIG = "configs/rigs/sim.yaml"
-DEFAULT_BOARD = "configs/boards/base.yaml"
+#: Built-in names (see voke.builtin), so that the demo works from any folder.
+DEFAULT_RIG = "sim"
+DEFAULT_BOARD = "base"
 
 
 def add_serve_arguments(p: argparse.ArgumentParser) -> None:
     """The options of ``voke-align serve``."""
-    p.add_argument("--rig", help=f"rig config (configs/rigs/*.yaml; --demo: {DEFAULT_RIG})")
-    p.add_argument("--board", help=f"board config (configs/boards/*.yaml; --demo: {DEFAULT_BOARD})")
+    p.add_argument(
+        "--rig", help=f"rig config, a YAML file or a built-in name (--demo: {DEFAULT_RIG})"
+    )
+    p.add_argument(
+        "--board", help=f"board config, a file or a built-in name (--demo: {DEFAULT_BOARD})"
+    )
     p.add_argument(
         "--reference",
         help="reference file: read when it exists, written by 'Save reference' (default: "
-        "RIG-reference.yaml beside the rig file RIG.yaml; --demo: .cache/demo/reference.yaml)",
+        "RIG-reference.yaml beside the rig file RIG.yaml, in the current folder for a built-in rig; "
+        "--demo: CACHE/reference.yaml)",
     )
     p.add_argument("--run", help="trained run (runs/NAME) for the live view")
     p.add_argument(
@@ -101,7 +108,8 @@ def add_serve_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--cache",
         default=".cache/demo",
-        help="--demo: folder for the demo's dataset, model and reference (default: %(default)s)",
+        help="--demo: folder for the demo's dataset, model and reference (default: %(default)s "
+        "in the current folder)",
     )
     p.add_argument(
         "--demo-frames",
@@ -218,7 +226,7 @@ def build_app(args: argparse.Namespace):
         raise CommandError("--tolerance-mm and --tolerance-deg must be > 0")
     if args.rate <= 0 or args.image_rate <= 0:
         raise CommandError("--rate and --image-rate must be > 0")
-    rig_path = Path(args.rig)
+    rig_path = config_path("rig", args.rig)
     rig, board = load_rig(rig_path), load_board(args.board)
     if args.robot is not None:
         robot = load_robot(args.robot)
@@ -234,6 +242,8 @@ def build_app(args: argparse.Namespace):
     reference = (
         Path(args.reference)
         if args.reference
+        else Path(f"{rig_path.stem}-reference.yaml")
+        if is_builtin(rig_path)
         else rig_path.with_name(f"{rig_path.stem}-reference.yaml")
     )
     options = AppOptions(
