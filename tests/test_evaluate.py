@@ -145,3 +145,27 @@ def test_cli_bench_accuracy_end_to_end(tmp_path, capsys):
     assert (work / "run" / "learning_curve.png").is_file()
     assert (work / "rig-autocrop.yaml").is_file()
     assert (work / "run" / "eval-test" / "report.json").is_file()
+    # the paper's protocol, trained separately on the same data: shuffled test frames
+    shuffled = [*args, "--config", str(config), "--no-progress", "--split", "shuffled"]
+    assert main(shuffled) == 1
+    assert "split: shuffled frames (the paper's protocol" in capsys.readouterr().out
+    summary = json.loads((work / "summary-shuffled.json").read_text())
+    assert summary["split"] == "shuffled" and summary["test_frames"] == 3
+    report = json.loads((work / "run-shuffled" / "eval-test" / "report.json").read_text())
+    assert report["split_mode"] == "shuffled"
+    blocks = json.loads((work / "run" / "splits.json").read_text())["test"]
+    mixed = json.loads((work / "run-shuffled" / "splits.json").read_text())["test"]
+    assert sorted(mixed) != sorted(blocks)
+    # a recipe search: every variant for the same epochs on the benchmark's data, one table
+    variants = tmp_path / "search.yaml"
+    variants.write_text(f"base: {config}\nvariants:\n  - {{name: a}}\n  - {{name: b, lr: 0.01}}\n")
+    search = ["bench-accuracy", "--workdir", str(work), "--frames", "30", "--no-progress"]
+    assert main([*search, "--search", str(variants)]) == 2  # needs --epochs
+    assert "--search needs --epochs" in capsys.readouterr().err
+    assert main([*search, "--search", str(variants), "--epochs", "1"]) == 0
+    table = capsys.readouterr().out
+    assert "| a | (base) |" in table and "| b | lr=0.01 |" in table
+    folder = work / "search-search-1ep"
+    assert (folder / "curves.png").is_file() and len(
+        (folder / "results.csv").read_text().splitlines()
+    ) == 3

@@ -113,6 +113,8 @@ class EvalReport:
         refined_stats: per key point statistics of the refined key points on ``split``.
         refine_residual_px: (M, C) per frame and camera the refinement's residual, image
             pixels (:class:`voke.refine.Refinement`).
+        split_mode: how the run cut its splits: ``blocks`` of time or ``shuffled`` frames
+            (the paper's protocol).
     """
 
     run: Path
@@ -130,6 +132,7 @@ class EvalReport:
     refined: np.ndarray | None = None
     refined_stats: list[KeypointStats] | None = None
     refine_residual_px: np.ndarray | None = None
+    split_mode: str = "blocks"
 
     def tip_stats(self, train: bool = False, refined: bool = False) -> KeypointStats:
         rows = self.train_stats if train else self.refined_stats if refined else self.stats
@@ -140,6 +143,7 @@ class EvalReport:
             "run": str(self.run),
             "dataset": str(self.dataset),
             "split": self.split,
+            "split_mode": self.split_mode,
             "n_frames": int(len(self.frames)),
             "tip": self.tip,
             "keypoints": [asdict(s) for s in self.stats],
@@ -349,6 +353,7 @@ def evaluate_run(
         refined=refined,
         refined_stats=refined_stats,
         refine_residual_px=residual,
+        split_mode=run.train_cfg.split,
     )
     if not write:
         return report
@@ -419,6 +424,15 @@ def _refined_section(report: EvalReport) -> list[str]:
     ]
 
 
+SPLIT_MODE_NOTES = {
+    "blocks": "splits: contiguous blocks of time (test frames are unlike any training frame's "
+    "time)",
+    "shuffled": "splits: shuffled frames, the paper's protocol (every test frame has "
+    "near-duplicate neighbours in the training split, so the error is lower than on a block "
+    "split)",
+}
+
+
 def report_markdown(report: EvalReport) -> str:
     """The human-readable report."""
     tip, tip_train = report.tip_stats(), report.tip_stats(train=True)
@@ -426,6 +440,7 @@ def report_markdown(report: EvalReport) -> str:
         f"# Evaluation of {report.run}",
         "",
         f"- dataset: `{report.dataset}`, split `{report.split}` ({len(report.frames)} frames)",
+        f"- {SPLIT_MODE_NOTES[report.split_mode]}",
         f"- tip ({report.tip}): mean {tip.mean_mm:.2f} mm ({tip.mean_pct:.3f} % of the robot "
         f"length), max {tip.max_mm:.2f} mm ({tip.max_pct:.3f} %)",
         f"- training split: mean tip error {tip_train.mean_mm:.2f} mm; overfit ratio "
