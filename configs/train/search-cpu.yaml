@@ -6,11 +6,11 @@ base: configs/train/vgg-s-bn-cpu-old.yaml
 variants:
   - {name: old-fp32, precision: fp32}
   - {name: cosine-mm-ema, dropout: 0.0, lr_schedule: cosine, warmup_epochs: 1, loss: keypoint_mm, ema_epochs: 1}
-  - {name: dropout0, dropout: 0.0, precision: fp32}
   - {name: old-bf16}
   - {name: cosine-ema, dropout: 0.0, lr_schedule: cosine, warmup_epochs: 1, ema_epochs: 1}
   - {name: cosine-mm, dropout: 0.0, lr_schedule: cosine, warmup_epochs: 1, loss: keypoint_mm}
   - {name: cosine-mm-ema-aug, dropout: 0.0, lr_schedule: cosine, warmup_epochs: 1, loss: keypoint_mm, ema_epochs: 1, augment_shift_px: 2, augment_erase: 0.1}
+  - {name: dropout0, dropout: 0.0, precision: fp32}
   - {name: cosine-mm-ema-lr2e-3, dropout: 0.0, lr_schedule: cosine, warmup_epochs: 1, loss: keypoint_mm, ema_epochs: 1, lr: 2.0e-3}
   - {name: cosine-mm-ema-lr5e-4, dropout: 0.0, lr_schedule: cosine, warmup_epochs: 1, loss: keypoint_mm, ema_epochs: 1, lr: 5.0e-4}
   - {name: cosine-mm-ema-b16, dropout: 0.0, lr_schedule: cosine, warmup_epochs: 1, loss: keypoint_mm, ema_epochs: 1, batch_size: 16}
