@@ -21,6 +21,7 @@ import csv
 import dataclasses
 import io
 import os
+import shutil
 import time
 from pathlib import Path
 
@@ -163,6 +164,9 @@ def recipe_search(
             continue
         run_dir = out / "runs" / name
         resume = (run_dir / "last.pt").is_file()
+        if run_dir.exists() and not resume:  # stopped before its first epoch ended
+            print(f"recipe search: {name}: starting again ({run_dir} has no finished epoch)")
+            shutil.rmtree(run_dir)
         print(f"recipe search: {name} ({epochs} epochs)", flush=True)
         start = time.perf_counter()
         result = train(dataset, configs[name], run_dir, rig=rig, resume=resume, progress=progress)
