@@ -283,12 +283,12 @@ def test_saving_again_keeps_the_old_reference_as_a_backup(app):
 
 
 def test_help_text_is_a_packaged_asset():
-    import web_assets
+    from voke_align import assets
 
-    text = web_assets.read_text("help.md")
+    text = assets.read_text("help.md")
     assert "Save reference" in text and "Start live estimation" in text
     with pytest.raises(FileNotFoundError, match="nothing.md"):
-        web_assets.read_text("nothing.md")
+        assets.read_text("nothing.md")
 
 
 def test_reload_reference_reads_the_file_and_refuses_an_edited_one(app):

@@ -151,7 +151,9 @@ def _add_board(sub: argparse._SubParsersAction) -> None:
             "suffix of --out (.pdf, .svg, .png). An existing file is kept unless --force."
         ),
     )
-    p.add_argument("--board", required=True, help="board config (configs/boards/*.yaml)")
+    p.add_argument(
+        "--board", default="base", help="board config, a file or a built-in name (default: base)"
+    )
     p.add_argument("--out", required=True, help="output file: .pdf, .svg or .png")
     p.add_argument("--paper", choices=("a4", "letter"), default="a4", help="paper (default: a4)")
     p.add_argument(
@@ -354,7 +356,7 @@ def _open_live(args: argparse.Namespace, rig, board):
     if spec == "sim":
         if args.robot is None:
             raise CommandError(
-                f"rig {rig.name!r} is simulated: give --robot (configs/robots/*.yaml) for the "
+                f"rig {rig.name!r} is simulated: give --robot (a robot config or built-in name) for the "
                 "simulated scene, or measure from still images with --image CAM=PATH"
             )
         robot = load_robot(args.robot)
@@ -499,8 +501,8 @@ def _cmd_save(args: argparse.Namespace) -> int:
 
 
 def _add_rig_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--rig", required=True, help="rig config (configs/rigs/*.yaml)")
-    p.add_argument("--board", required=True, help="board config (configs/boards/*.yaml)")
+    p.add_argument("--rig", required=True, help="rig config, a file or a built-in name (sim)")
+    p.add_argument("--board", required=True, help="board config, a file or a built-in name (base)")
     p.add_argument(
         "--image",
         action="append",
@@ -515,7 +517,7 @@ def _add_rig_arguments(p: argparse.ArgumentParser) -> None:
         help="live frames per measurement; the median pose is used (default: %(default)s)",
     )
     p.add_argument(
-        "--robot", help="robot config for a simulated rig (source: sim), configs/robots/*.yaml"
+        "--robot", help="robot config for a simulated rig (source: sim), a file or a built-in name"
     )
     p.add_argument(
         "--max-rms",

@@ -39,11 +39,11 @@ import cv2
 import numpy as np
 import viser
 
-import web_assets
 from voke.cli import BAD_INPUT_ERRORS, error_line
 from voke.config import BoardConfig, LiveConfig, RigConfig, RobotConfig
 from voke.geometry import Intrinsics, look_at
 from voke.live.sources import FrameSource, SourceBase, StereoFrame
+from voke_align import assets
 from voke_align.app.live_view import LivePanel, ViserViewSink
 from voke_align.app.monitor import AlignmentMonitor, CameraStatus, Sample
 from voke_align.app.realign_view import RealignPanel
@@ -305,7 +305,7 @@ class VokeApp:
             "## VOKE\nRealign the cameras to their saved poses, then estimate the robot's shape."
         )
         with self.server.gui.add_folder("Help", expand_by_default=False):
-            self.server.gui.add_markdown(web_assets.read_text("help.md"))
+            self.server.gui.add_markdown(assets.read_text("help.md"))
         self.realign = RealignPanel(
             self.server.gui,
             self.camera_names,
