@@ -1,0 +1,116 @@
+"""The Python API for a lab's own code: voke.ShapeSensor, voke_align.check_alignment, and the
+example script examples/control_loop.py on a tiny trained run."""
+
+from __future__ import annotations
+
+import contextlib
+
+with contextlib.suppress(ImportError):
+    # see test_train.py: triton must be loaded before any fixture renders
+    import triton  # noqa: F401
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+from test_train import tiny_run
+
+import voke
+import voke_align
+from voke.data.dataset import read_dataset
+from voke.live.pipeline import Estimator
+from voke.training import load_run
+
+REPO = Path(__file__).resolve().parents[1]
+EXAMPLE = REPO / "examples" / "control_loop.py"
+
+
+@pytest.fixture(scope="module")
+def tiny(tmp_path_factory, sim_dataset):
+    return tiny_run(tmp_path_factory, sim_dataset)
+
+
+@pytest.fixture(scope="module")
+def sensor(tiny):
+    return voke.ShapeSensor.load(tiny, backend="torch")
+
+
+def _dataset_images(dataset_dir: Path, index: int) -> dict[str, np.ndarray]:
+    dataset = read_dataset(dataset_dir)
+    return {cam: dataset.load_image(cam, index) for cam in dataset.meta.cameras}
+
+
+def test_estimate_gives_the_live_engines_key_points_in_metres_with_the_latency(
+    sensor, tiny, sim_dataset
+):
+    images = _dataset_images(sim_dataset, 0)
+    reading = sensor.estimate(images)
+    expected, _ = Estimator.from_run(load_run(tiny), "torch").estimate(images)
+    np.testing.assert_allclose(reading.keypoints, expected, atol=1e-9)
+    assert reading.keypoints.shape == (len(reading.names), 3) and reading.names[-1] == "p3"
+    assert np.all(np.abs(reading.keypoints) < 1.0), "metres, near the base"
+    assert 0 < reading.latency_s < 5
+    assert sensor.cameras == ("cam0", "cam1") and reading.pcc is None
+    in_order = sensor.estimate([images["cam0"], images["cam1"]])
+    np.testing.assert_array_equal(in_order.keypoints, reading.keypoints)
+
+
+def test_readings_of_a_source_match_estimates_of_its_frames(sensor, sim_dataset):
+    readings = list(sensor.readings(f"dataset:{sim_dataset}", frames=3))
+    assert [r.seq for r in readings] == [0, 1, 2]
+    for i, reading in enumerate(readings):
+        expected = sensor.estimate(_dataset_images(sim_dataset, i)).keypoints
+        np.testing.assert_array_equal(reading.keypoints, expected)
+        assert reading.latency_s > 0
+
+
+def _write_pngs(frame_images: dict[str, np.ndarray], folder: Path, name: str) -> dict[str, str]:
+    paths = {}
+    for cam, image in frame_images.items():
+        paths[cam] = str(folder / f"{name}-{cam}.png")
+        cv2.imwrite(paths[cam], cv2.cvtColor(image, cv2.COLOR_RGB2BGR))
+    return paths
+
+
+def test_check_alignment_equals_voke_align_check_json(sim_dataset, tmp_path, capsys):
+    from voke_align.cli import main
+
+    rig, board = "sim", "base"
+    saved = _write_pngs(_dataset_images(sim_dataset, 0), tmp_path, "ref")
+    now = _write_pngs(_dataset_images(sim_dataset, 5), tmp_path, "now")
+    reference = tmp_path / "reference.yaml"
+    save = ["save", "--rig", rig, "--board", board, "--out", str(reference)]
+    assert main([*save, *(f"--image={c}={p}" for c, p in saved.items())]) == 0
+    capsys.readouterr()
+    check = ["check", "--rig", rig, "--board", board, "--reference", str(reference), "--json"]
+    rc = main([*check, *(f"--image={c}={p}" for c, p in now.items())])
+    printed = json.loads(capsys.readouterr().out)
+    images = {cam: cv2.cvtColor(cv2.imread(p), cv2.COLOR_BGR2RGB) for cam, p in now.items()}
+    result = voke_align.check_alignment(rig, board, reference, images)
+    assert result.to_json() == printed
+    assert rc == (0 if result.aligned else 1)
+    assert set(result.cameras) == {"cam0", "cam1"}
+    with pytest.raises(ValueError, match="no images of camera 'cam1'"):
+        voke_align.check_alignment(rig, board, reference, {"cam0": images["cam0"]})
+
+
+def test_the_example_script_runs_on_a_source_and_on_two_images(tiny, sim_dataset, tmp_path):
+    run = [sys.executable, str(EXAMPLE), "--run", str(tiny)]
+    out = subprocess.run(
+        [*run, "--source", f"dataset:{sim_dataset}", "--frames", "3"],
+        cwd=tmp_path, capture_output=True, text=True, check=True, timeout=300,
+    ).stdout  # fmt: skip
+    lines = out.splitlines()
+    assert [line.split(":")[0] for line in lines[:3]] == ["0", "1", "2"]
+    assert "mm, latency" in lines[0]
+    assert lines[-1].startswith("3 readings, median latency")
+    images = _write_pngs(_dataset_images(sim_dataset, 0), tmp_path, "f")
+    out = subprocess.run(
+        [*run, *(f"--image={c}={p}" for c, p in images.items())],
+        cwd=tmp_path, capture_output=True, text=True, check=True, timeout=300,
+    ).stdout  # fmt: skip
+    assert out.startswith("tip (") and "ms" in out
