@@ -29,7 +29,7 @@ the signed distances from the outline points to their edges. The edges are searc
 every iteration (iterated closest points along the normals), and the loss's scale shrinks from
 ``search_px / 2`` to ``loss_scale_px`` over the first iterations, so that a start several
 pixels off is pulled in before far points (blobs, clutter, another part of the tube) lose their
-weight. The kernels are compiled (numba), so one frame pair takes about a millisecond.
+weight. The kernels are compiled (numba): a frame pair takes about 2 ms (README, "Refinement").
 
 Results (:class:`Refinement`): PCC parameters, key points, and per camera the fit's residual
 in image pixels, the share of outline points that found an edge and the fitted edge offset.
@@ -101,7 +101,7 @@ class RefineConfig:
     loss_scale_px: float = 1.0
     max_iterations: int = 30
     fit_edge_offset: bool = True
-    step_tol: float = 1e-4
+    step_tol: float = 5e-4
     edge_blur_px: float = 1.5
 
     def __post_init__(self) -> None:
@@ -268,27 +268,14 @@ def _project_to_mask(p, cam, uv):
 
 
 @numba.njit(cache=True, nogil=True)
-def _silhouette_frame(centre, tangent, cam_centre, radius):
-    """For a cross-section (centre (3,), unit tangent (3,)) seen from ``cam_centre`` (3,):
-    e (3,), the unit part of ``centre - cam_centre`` normal to the tangent, f = t x e (3,), and
-    the angle a from e of the two silhouette points ``centre + r (cos a e +- sin a f)``."""
-    w = centre - cam_centre
-    along = w[0] * tangent[0] + w[1] * tangent[1] + w[2] * tangent[2]
-    e = w - along * tangent
-    dist = math.sqrt(e[0] * e[0] + e[1] * e[1] + e[2] * e[2])
-    e = e / dist
-    f = np.empty(3)
-    f[0] = tangent[1] * e[2] - tangent[2] * e[1]
-    f[1] = tangent[2] * e[0] - tangent[0] * e[2]
-    f[2] = tangent[0] * e[1] - tangent[1] * e[0]
-    return e, f, math.acos(max(-1.0, -radius / dist))
-
-
-@numba.njit(cache=True, nogil=True)
 def _outline(kxy, lengths, s, radius, cams, outline, axis):
     """The tube's outline in every camera's mask, in pixels, for bending components ``kxy``
     (n, 2): ``outline`` (C, N, 2, 2) (camera, cross-section at arc length ``s[j]``, side, u/v)
-    the two silhouette points of each cross-section, ``axis`` (C, N, 2) its projected centre."""
+    the two silhouette points of each cross-section, ``axis`` (C, N, 2) its projected centre.
+
+    For a cross-section (centre c, unit tangent t) seen from the camera centre C: e is the unit
+    part of c - C normal to t, f = t x e, and the silhouette points are c + r (cos a e +- sin a
+    f) with cos a = -r / |(c - C) normal to t|."""
     N = s.shape[0]
     centres = np.empty((N, 3))
     tangents = np.empty((N, 3))
@@ -296,13 +283,22 @@ def _outline(kxy, lengths, s, radius, cams, outline, axis):
     point = np.empty(3)
     for c in range(cams.shape[0]):
         cam = cams[c]
-        cam_centre = cam[12:15]
         for j in range(N):
-            e, f, a = _silhouette_frame(centres[j], tangents[j], cam_centre, radius)
+            t0, t1, t2 = tangents[j, 0], tangents[j, 1], tangents[j, 2]
+            w0, w1, w2 = centres[j, 0] - cam[12], centres[j, 1] - cam[13], centres[j, 2] - cam[14]
+            along = w0 * t0 + w1 * t1 + w2 * t2
+            e0, e1, e2 = w0 - along * t0, w1 - along * t1, w2 - along * t2
+            dist = math.sqrt(e0 * e0 + e1 * e1 + e2 * e2)
+            e0, e1, e2 = e0 / dist, e1 / dist, e2 / dist
+            f0, f1, f2 = t1 * e2 - t2 * e1, t2 * e0 - t0 * e2, t0 * e1 - t1 * e0
+            cos_a = -radius / dist
+            sin_a = math.sqrt(max(0.0, 1.0 - cos_a * cos_a))
             _project_to_mask(centres[j], cam, axis[c, j])
             for side in range(2):
-                sin_side = math.sin(a) if side == 0 else -math.sin(a)
-                point[:] = centres[j] + radius * (math.cos(a) * e + sin_side * f)
+                sin_side = sin_a if side == 0 else -sin_a
+                point[0] = centres[j, 0] + radius * (cos_a * e0 + sin_side * f0)
+                point[1] = centres[j, 1] + radius * (cos_a * e1 + sin_side * f1)
+                point[2] = centres[j, 2] + radius * (cos_a * e2 + sin_side * f2)
                 _project_to_mask(point, cam, outline[c, j, side])
 
 
@@ -330,19 +326,22 @@ def _crossing(before, after, tau_after, step):
 
 
 @numba.njit(cache=True, nogil=True)
-def _find_edges(masks, outline, axis, search_px, normals, offsets):
+def _find_edges(masks, outline, axis, expected, search_px, normals, offsets):
     """For every outline point, its outward normal (C, N, 2, 2) and the signed distance along
-    it to the nearest inside-to-outside crossing of the mask within ``search_px`` (C, N, 2);
-    NaN where there is none. The search walks outwards from the point in both directions at
-    once and stops at the first crossing."""
+    it to the inside-to-outside crossing of the mask nearest to where the edge is expected,
+    ``expected[c]`` pixels out along the normal, within ``search_px`` of there (C, N, 2); NaN
+    where there is none. The search walks from the expected place in both directions at once
+    and stops at the first crossing."""
     step = 0.5
     n_steps = int(search_px / step)
     for c in range(outline.shape[0]):
         mask = masks[c]
         for j in range(outline.shape[1]):
             for side in range(2):
-                qx, qy = outline[c, j, side, 0], outline[c, j, side, 1]
-                nx, ny = qx - axis[c, j, 0], qy - axis[c, j, 1]
+                nx, ny = (
+                    outline[c, j, side, 0] - axis[c, j, 0],
+                    outline[c, j, side, 1] - axis[c, j, 1],
+                )
                 norm = math.hypot(nx, ny)
                 offsets[c, j, side] = np.nan
                 if not norm > 1e-9:  # also NaN (behind the camera)
@@ -353,6 +352,8 @@ def _find_edges(masks, outline, axis, search_px, normals, offsets):
                 ny /= norm
                 normals[c, j, side, 0] = nx
                 normals[c, j, side, 1] = ny
+                qx = outline[c, j, side, 0] + expected[c] * nx
+                qy = outline[c, j, side, 1] + expected[c] * ny
                 centre = _bilinear(mask, qx, qy)
                 out_prev, in_prev = centre, centre
                 for i in range(1, n_steps + 1):
@@ -363,9 +364,9 @@ def _find_edges(masks, outline, axis, search_px, normals, offsets):
                     inward = _crossing(in_value, in_prev, -tau + step, step)
                     if not np.isnan(outward) or not np.isnan(inward):
                         if np.isnan(inward) or (not np.isnan(outward) and outward < -inward):
-                            offsets[c, j, side] = outward
+                            offsets[c, j, side] = expected[c] + outward
                         else:
-                            offsets[c, j, side] = inward
+                            offsets[c, j, side] = expected[c] + inward
                         break
                     out_prev, in_prev = out_value, in_value
 
@@ -437,9 +438,11 @@ def _fit(
     iterations = 0
     scale = max(0.5 * search_px, loss_scale_px)
     _outline(kxy, lengths, s, radius, cams, outline, axis)
-    _find_edges(masks, outline, axis, search_px, normals, offsets)
     for it in range(max_iterations):
         iterations = it + 1
+        # edges farther than a few loss scales have no weight: no need to look beyond
+        reach = min(search_px, 4.0 * scale + 2.0)
+        _find_edges(masks, outline, axis, bias, reach, normals, offsets)
         cost = _residuals(offsets, bias, scale, r, w)
         # Jacobian of the signed distances: outline motion along the (fixed) normals
         for k in range(2 * n):
@@ -473,7 +476,7 @@ def _fit(
             for b in range(a):
                 A[a, b] = A[b, a]
         accepted = False
-        for _ in range(10):
+        for _ in range(4):
             M = A.copy()
             for k in range(P):
                 M[k, k] += damping * (A[k, k] + 1e-9)
@@ -483,15 +486,13 @@ def _fit(
             if fit_bias:
                 trial_bias += delta[2 * n :]
             _outline(trial_kxy, lengths, s, radius, cams, moved, moved_axis)
-            _find_edges(masks, moved, moved_axis, search_px, trial_normals, trial_offsets)
+            _find_edges(masks, moved, moved_axis, trial_bias, reach, trial_normals, trial_offsets)
             trial_cost = _residuals(trial_offsets, trial_bias, scale, trial_r, trial_w)
             if trial_cost <= cost:
                 accepted = True
                 kxy, bias = trial_kxy, trial_bias
                 outline[:] = moved
                 axis[:] = moved_axis
-                normals[:] = trial_normals
-                offsets[:] = trial_offsets
                 damping = max(damping / 3.0, 1e-7)
                 break
             damping *= 4.0
@@ -501,6 +502,7 @@ def _fit(
         if at_final_scale and (not accepted or step < step_tol):
             converged = accepted or step < step_tol
             break
+    _find_edges(masks, outline, axis, bias, min(search_px, 4.0 * scale + 2.0), normals, offsets)
     _residuals(offsets, bias, scale, r, w)
     return kxy, bias, r, w, offsets, iterations, converged
 
