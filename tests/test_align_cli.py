@@ -295,3 +295,9 @@ def test_check_takes_its_tolerances_from_the_runs_camera_offset_sweep(still, tmp
     out = capsys.readouterr().out
     assert f"from the camera-offset sweep {sweep}" in out and "some cameras are not aligned" in out
     assert main([*argv, "--run", str(run), "--tolerance-mm", "1", "--tolerance-deg", "1"]) == 0
+
+
+def test_serve_refuses_a_tolerance_that_is_not_positive(capsys):
+    argv = ["serve", "--rig", RIG, "--board", BOARD, "--robot", "configs/robots/waxcast.yaml"]
+    assert main([*argv, "--tolerance-mm", "0"]) == 2
+    assert "--tolerance-mm and --tolerance-deg must be > 0" in capsys.readouterr().err

@@ -76,15 +76,15 @@ def add_serve_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--tolerance-mm",
         type=float,
-        default=0.5,
-        help="a camera is aligned within this distance of its saved position, mm "
-        "(default: %(default)s)",
+        help="a camera is aligned within this distance of its saved position, mm (default: "
+        "what the --run's camera-offset sweep found, 'voke robustness --camera-offset', else "
+        "0.5)",
     )
     p.add_argument(
         "--tolerance-deg",
         type=float,
-        default=0.05,
-        help="and within this angle of its saved orientation, degrees (default: %(default)s)",
+        help="and within this angle of its saved orientation, degrees (default: from the "
+        "--run's camera-offset sweep, else 0.05)",
     )
     p.add_argument(
         "--backend",
@@ -215,15 +215,19 @@ def build_app(args: argparse.Namespace):
         load_robot,
     )
     from voke_align.app.app import AppOptions, VokeApp
-    from voke_align.compare import Tolerances
+    from voke_align.compare import Tolerances, resolve_tolerances
 
     preparation = _apply_demo(args) if args.demo else None
     if args.rig is None or args.board is None:
         raise CommandError("give --rig and --board (or --demo for the simulated rig)")
     if args.live and args.run is None:
         raise CommandError("--live needs a trained run: give --run runs/NAME")
-    if args.tolerance_mm <= 0 or args.tolerance_deg <= 0:
+    if any(t is not None and t <= 0 for t in (args.tolerance_mm, args.tolerance_deg)):
         raise CommandError("--tolerance-mm and --tolerance-deg must be > 0")
+    tolerance_mm, tolerance_deg, tolerance_source = resolve_tolerances(
+        args.tolerance_mm, args.tolerance_deg, args.run
+    )
+    print(tolerance_source, flush=True)
     if args.rate <= 0 or args.image_rate <= 0:
         raise CommandError("--rate and --image-rate must be > 0")
     rig_path = config_path("rig", args.rig)
@@ -251,7 +255,7 @@ def build_app(args: argparse.Namespace):
         port=args.port,
         image_rate_hz=args.image_rate,
         tolerances=Tolerances(
-            translation_m=args.tolerance_mm / 1000, rotation_rad=math.radians(args.tolerance_deg)
+            translation_m=tolerance_mm / 1000, rotation_rad=math.radians(tolerance_deg)
         ),
         live=dataclasses.replace(
             LiveConfig(), refine=args.refine, **({"backend": args.backend} if args.backend else {})
