@@ -1310,7 +1310,11 @@ def _add_live(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--run", required=True, help="run folder of 'voke train'")
     p.add_argument("--source", required=True, help="frame source spec (see above)")
     p.add_argument(
-        "--sink", action="append", default=[], help="sink spec; repeat for several sinks"
+        "--sink",
+        action="append",
+        default=[],
+        help="sink spec: udp://HOST:PORT, zmq://HOST:PORT, csv:PATH, mcap:PATH or "
+        "mcap+images:PATH (also JPEG images and PNG masks); repeat for several sinks",
     )
     p.add_argument("--frames", type=_positive_int, help="stop after this many estimates")
     p.add_argument(

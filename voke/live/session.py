@@ -226,7 +226,7 @@ def open_session(
         sinks=[*opened, *extra_sinks, summary],
         queue_size=live.queue_size,
         lossless=lossless,
-        keep_images=keep_images,
+        keep_images=keep_images or any(getattr(s, "wants_images", False) for s in opened),
         max_estimates=frames,
     )
     return LiveSession(pipeline, estimator, backend, opened, summary)

@@ -19,6 +19,9 @@ messages for subscribers that fall behind. Sinks here:
 * :class:`CsvSink` (``csv:PATH``): a recorder, one row per estimate (:func:`csv_header`),
   written to a temporary file beside PATH and renamed into place when closed; it refuses to
   overwrite an existing file.
+* ``voke.live.mcap_sink.McapSink`` (``mcap:PATH``, ``mcap+images:PATH``): an MCAP recording
+  for Foxglove and other robotics tools, with the CSV row's values, the key points as a
+  ``foxglove.SceneUpdate`` and optionally the images and masks.
 * the live 3D view of the web app, ``voke_align.app.live_view.ViserViewSink`` (viser is only
   imported by the web app), implements the same protocol.
 
@@ -317,7 +320,7 @@ class CsvSink:
 
 
 #: Spec prefixes :func:`open_sink` understands.
-SINK_KINDS = ("udp://HOST:PORT", "zmq://HOST:PORT", "csv:PATH")
+SINK_KINDS = ("udp://HOST:PORT", "zmq://HOST:PORT", "csv:PATH", "mcap:PATH", "mcap+images:PATH")
 
 
 def open_sink(
@@ -327,7 +330,8 @@ def open_sink(
     overwrite: bool = False,
 ) -> Sink:
     """Build a sink from its spec: ``udp://HOST:PORT``, ``zmq://HOST:PORT`` (or a full ZeroMQ
-    endpoint ``zmq:tcp://...``), ``csv:PATH``.
+    endpoint ``zmq:tcp://...``), ``csv:PATH``, ``mcap:PATH`` and ``mcap+images:PATH``
+    (:mod:`voke.live.mcap_sink`).
 
     Raises:
         ValueError: an unknown or malformed spec.
@@ -345,6 +349,13 @@ def open_sink(
         if not path:
             raise ValueError(f"sink {spec!r}: expected csv:PATH")
         return CsvSink(path, keypoint_names, pcc_sections, overwrite=overwrite)
+    if spec.startswith(("mcap:", "mcap+images:")):
+        from voke.live.mcap_sink import McapSink
+
+        kind, _, path = spec.partition(":")
+        if not path:
+            raise ValueError(f"sink {spec!r}: expected {kind}:PATH")
+        return McapSink(path, keypoint_names, images=kind == "mcap+images", overwrite=overwrite)
     raise ValueError(f"unknown sink {spec!r}: expected one of {', '.join(SINK_KINDS)}")
 
 
