@@ -1,0 +1,138 @@
+"""Measure the silhouette refinement (voke.refine) on the simulated rig, through the real mask
+pipeline, from perturbed ground-truth starts (no trained network needed).
+
+    MUJOCO_GL=egl .venv/bin/python tools/refine_sim.py                 # accuracy and latency
+    MUJOCO_GL=egl .venv/bin/python tools/refine_sim.py --non-pcc       # curvature variation, sag
+    MUJOCO_GL=egl .venv/bin/python tools/refine_sim.py --moved-camera  # cam0 moved, re-measured
+
+Frames: ``--frames`` pairs of WaxCast with stripes evenly over 200 s of its motion; crop boxes
+around the union of the robot's silhouettes plus 10 % (as ``voke preprocess auto-crop``). Each
+start is the true shape moved along a random direction of the bending components until the tip
+is the given distance off. ``--moved-camera`` moves cam0 (2 mm, 5 mm along its x axis; 0.2 and 1
+degree about its y axis), measures its new pose from its images with voke-align's tag pipeline
+and refines with the stale and with the measured pose.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import time
+
+import numpy as np
+
+from voke.config import PreprocessConfig, load_board, load_rig, load_robot
+from voke.live.fast_preprocess import PairMasker
+from voke.preprocess import crop_around
+from voke.refine import CameraGeometry, refine_silhouette, rig_cameras, start_off_by
+from voke.shapes.pcc import pcc_to_kxy
+from voke.sim.motion import BackboneOptions
+from voke.sim.rig import SimOptions, SimRig
+
+ROBOT, RIG, BOARD = (
+    "configs/robots/waxcast-stripes.yaml",
+    "configs/rigs/sim.yaml",
+    "configs/boards/base.yaml",
+)
+MOVES = {
+    "2 mm": ((0.002, 0, 0), (0, 0, 0)),
+    "5 mm": ((0.005, 0, 0), (0, 0, 0)),
+    "0.2 deg": ((0, 0, 0), (0, np.radians(0.2), 0)),
+    "1 deg": ((0, 0, 0), (0, np.radians(1.0), 0)),
+}
+
+
+def tip_errors_mm(frames, masks, cameras, robot, tip_offset_m, rng) -> np.ndarray:
+    """Refined tip error (mm) of every frame from a start ``tip_offset_m`` off."""
+    errors = []
+    for frame, pair in zip(frames, masks):
+        kxy = pcc_to_kxy(frame.kappa, frame.phi)
+        start = kxy if tip_offset_m == 0 else start_off_by(kxy, robot, tip_offset_m, rng)
+        refined = refine_silhouette(pair, cameras, robot, start)
+        errors.append(np.linalg.norm(refined.keypoints[-1] - frame.keypoints[-1]) * 1e3)
+    return np.array(errors)
+
+
+def summary(errors: np.ndarray, length_m: float) -> str:
+    pct = 100 / (length_m * 1e3)
+    return (
+        f"tip error mean {errors.mean():.2f} mm ({errors.mean() * pct:.3f} %), max "
+        f"{errors.max():.2f} mm ({errors.max() * pct:.2f} %), over 5 mm in "
+        f"{(errors > 5).sum()}/{len(errors)}"
+    )
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--frames", type=int, default=40)
+    parser.add_argument("--offsets-mm", default="0,10,20,30")
+    parser.add_argument("--non-pcc", action="store_true", help="curvature variation 0.3, sag 1")
+    parser.add_argument("--moved-camera", action="store_true")
+    args = parser.parse_args()
+    robot, rig, board = load_robot(ROBOT), load_rig(RIG), load_board(BOARD)
+    backbone = BackboneOptions(curvature_variation=0.3, gravity_sag=1.0) if args.non_pcc else None
+    sim = SimRig(robot, rig, board, SimOptions(backbone=backbone) if backbone else None)
+    times = np.linspace(0, 200, args.frames)
+    frames = [sim.render(t, silhouettes=True) for t in times]
+    crops = [
+        crop_around(np.any([f.silhouettes[c] for f in frames], axis=0), 0.1)
+        for c in rig.camera_names
+    ]
+    cameras = [
+        CameraGeometry(cam.intrinsics, cam.T_base_cam, crop)
+        for cam, crop in zip(rig_cameras(rig, rig.camera_names), crops)
+    ]
+    masker = PairMasker(crops, PreprocessConfig())
+
+    def masks_of(some_frames):
+        return [masker([f.images[c] for c in rig.camera_names]) for f in some_frames]
+
+    masks = masks_of(frames)
+    rng = np.random.default_rng(0)
+    print(f"{'non-PCC' if args.non_pcc else 'PCC'} robot, {len(frames)} frames, crops {crops}")
+    for offset_mm in [float(v) for v in args.offsets_mm.split(",")]:
+        errors = tip_errors_mm(frames, masks, cameras, robot, offset_mm / 1e3, rng)
+        print(f"start {offset_mm:4.0f} mm off: {summary(errors, robot.length_m)}")
+    starts = [start_off_by(pcc_to_kxy(f.kappa, f.phi), robot, 0.010, rng) for f in frames]
+    elapsed = []
+    for _ in range(5):
+        for pair, start in zip(masks, starts):
+            t0 = time.perf_counter()
+            refine_silhouette(pair, cameras, robot, start)
+            elapsed.append(time.perf_counter() - t0)
+    print(
+        f"latency per frame pair (start 10 mm off): median {np.median(elapsed) * 1e3:.2f} ms, "
+        f"p90 {np.percentile(elapsed, 90) * 1e3:.2f} ms over {len(elapsed)} calls (1-min load "
+        f"average {os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs)"
+    )
+    if args.moved_camera:
+        moved_camera(sim, frames, times, cameras, masks_of, robot, board)
+
+
+def moved_camera(sim, frames, times, cameras, masks_of, robot, board) -> None:
+    from voke_align.pose import detect_board_tags, measure_camera_pose
+
+    intr = cameras[0].intrinsics
+    unmoved = tip_errors_mm(
+        frames, masks_of(frames), cameras, robot, 0.010, np.random.default_rng(1)
+    )
+    print(f"cam0 unmoved: {summary(unmoved, robot.length_m)}")
+    for name, (translation, rotation) in MOVES.items():
+        sim.reset_cameras()
+        sim.nudge_camera("cam0", translation, rotation)
+        moved = [sim.render(t) for t in times]
+        detections = [detect_board_tags(f.images["cam0"], board, intr) for f in moved[:5]]
+        measured = measure_camera_pose(detections, board, intr).T_base_cam
+        masks = masks_of(moved)
+        for label, pose in (("stale pose", cameras[0].T_base_cam), ("measured pose", measured)):
+            cams = [CameraGeometry(intr, pose, cameras[0].crop), cameras[1]]
+            errors = tip_errors_mm(moved, masks, cams, robot, 0.010, np.random.default_rng(1))
+            change = 100 * (errors.mean() / unmoved.mean() - 1)
+            print(
+                f"cam0 moved {name}, {label}: {summary(errors, robot.length_m)} ({change:+.0f} %)"
+            )
+    sim.reset_cameras()
+
+
+if __name__ == "__main__":
+    main()
