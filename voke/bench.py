@@ -198,15 +198,14 @@ def _reference_path(setup: BenchSetup, forward) -> Callable[[int], object]:
 
 def bench_archs(names: Sequence[str], repeats: int, threads: int, progress: bool) -> dict:
     """Forward time at batch 1 (eager PyTorch, channels-last) of each registry network."""
-    from tqdm import tqdm
-
     from voke.live.backends import TorchBackend, set_threads
     from voke.nets import build_net, count_parameters, net_info
+    from voke.progress import progress_bar
 
     set_threads(threads)
     x = (np.random.default_rng(0).random((1, 2, 256, 256)) < 0.2).astype(np.float32)
     out = {}
-    for name in tqdm(names, desc="archs", unit="net", disable=not progress):
+    for name in progress_bar(names, desc="archs", unit="net", disable=not progress):
         net = build_net(name, 6).eval()
         backend = TorchBackend(net)
         start = time.perf_counter()
@@ -280,13 +279,13 @@ def time_interleaved(
 ) -> dict[str, dict]:
     """Time several functions in interleaved rounds, so that every figure sees the same
     background load; returns :func:`time_ms`-style figures over all samples of each."""
-    from tqdm import tqdm
+    from voke.progress import progress_bar
 
     for fn in fns.values():
         for i in range(warmup):
             fn(i)
     samples: dict[str, list[float]] = {name: [] for name in fns}
-    for _ in tqdm(range(rounds), desc="bench rounds", unit="round", disable=not progress):
+    for _ in progress_bar(range(rounds), desc="bench rounds", unit="round", disable=not progress):
         for name, fn in fns.items():
             time.sleep(0.02)  # let the previous figure's worker threads go idle
             for i in range(max(1, repeats[name] // rounds)):

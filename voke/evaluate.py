@@ -249,12 +249,12 @@ def refine_predictions(
     Returns:
         refined key points (M, K, 3), metres; residuals (M, C), image pixels.
     """
-    from tqdm import tqdm
+    from voke.progress import progress_bar
 
     size = run.preprocess.output_size
     refined = np.empty_like(predicted)
     residual = np.empty((len(indices), len(cameras)))
-    for i in tqdm(range(len(indices)), desc="refine", unit="frame", disable=not progress):
+    for i in progress_bar(range(len(indices)), desc="refine", unit="frame", disable=not progress):
         masks = unpack_masks(packed[indices[i] : indices[i] + 1], size)[0]
         start = start_from_keypoints(predicted[i], run.robot)
         result = refine_silhouette(masks, cameras, run.robot, start, cfg)

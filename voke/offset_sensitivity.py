@@ -23,10 +23,10 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
-from tqdm import tqdm
 
 from voke.config import BoardConfig, atomic_write_text
 from voke.data.dataset import read_dataset
+from voke.progress import progress_bar
 from voke.shapes.pcc import pcc_to_kxy
 from voke.shapes.points import keypoint_errors_m
 from voke.training.targets import tip_index
@@ -162,7 +162,7 @@ def camera_offset_sweep(
     offsets += [("rotation", a, m) for a in AXES for m in rotations_deg]
     results = []
     with SimRig(dataset.meta.robot, rig, board) as sim:
-        bar = tqdm(offsets, desc="camera offsets", unit="offset", disable=not progress)
+        bar = progress_bar(offsets, desc="camera offsets", unit="offset", disable=not progress)
         for kind, axis, magnitude in bar:
             sim.reset_cameras()
             if kind != "none":

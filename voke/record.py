@@ -636,7 +636,7 @@ def record(
     Stops after ``frames`` pairs, after ``duration_s`` on the recorder's clock, when the source
     ends, or on Ctrl-C (the session is closed cleanly in every case).
     """
-    from tqdm import tqdm
+    from voke.progress import progress_bar
 
     root = Path(out)
     if mocap is not None:
@@ -652,7 +652,7 @@ def record(
         MocapCsvWriter(root / "mocap.csv", mocap.marker_names, mocap.body_names) if mocap else None
     )
     times: list[float] = []
-    bar = tqdm(total=frames, desc="record", unit="frame", disable=not progress)
+    bar = progress_bar(total=frames, desc="record", unit="frame", disable=not progress)
     try:
         while frames is None or writer.count < frames:
             frame = source.read()

@@ -23,12 +23,12 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
-from tqdm import tqdm
 
 from voke.config import RigConfig, atomic_write_text
 from voke.data.dataset import Dataset, read_dataset
 from voke.evaluate import save_figure, split_of
 from voke.geometry import Intrinsics, look_at, project_world_points
+from voke.progress import progress_bar
 from voke.shapes.points import keypoint_errors_m
 from voke.training.run import LoadedRun, load_run
 from voke.training.targets import tip_index
@@ -159,7 +159,7 @@ def sweep(
         rows_v = keypoint_rows(rig, run.cameras, dataset.keypoints[indices, k_occ])
     truth = dataset.keypoints[indices]
     out = []
-    bar = tqdm(levels, desc=perturbation, unit="level", disable=not progress)
+    bar = progress_bar(levels, desc=perturbation, unit="level", disable=not progress)
     for step, level in enumerate(bar):
         rng = np.random.default_rng([seed, step])
         masks = []

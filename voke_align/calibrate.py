@@ -200,12 +200,12 @@ def collect_views(
         CalibrationError: the images differ in size.
         FileNotFoundError: an image cannot be read.
     """
-    from tqdm import tqdm
+    from voke.progress import progress_bar
 
     board = target.board() if isinstance(target, CharucoTarget) else None
     views, skipped = [], []
     size = None
-    for file in tqdm(files, desc="finding the board", unit="image", disable=not progress):
+    for file in progress_bar(files, desc="finding the board", unit="image", disable=not progress):
         gray = read_image_gray(file)
         this_size = (gray.shape[1], gray.shape[0])
         if size is None:

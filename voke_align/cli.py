@@ -372,10 +372,10 @@ def _open_live(args: argparse.Namespace, rig, board):
 
 def _live_frames(source, n: int, progress: bool) -> list[dict]:
     """``n`` frames ``{camera: RGB image}`` from an open source."""
-    from tqdm import tqdm
+    from voke.progress import progress_bar
 
     frames = []
-    for _ in tqdm(range(n), desc="reading frames", unit="frame", disable=not progress):
+    for _ in progress_bar(range(n), desc="reading frames", unit="frame", disable=not progress):
         frame = source.read()
         if frame is None:
             break

@@ -457,9 +457,9 @@ def validate_dataset(
     last_time = -math.inf
     rows_iter: Iterator = enumerate(body, start=2)
     if progress:
-        from tqdm import tqdm
+        from voke.progress import progress_bar
 
-        rows_iter = tqdm(rows_iter, total=len(body), desc="validate", unit="frame")
+        rows_iter = progress_bar(rows_iter, total=len(body), desc="validate", unit="frame")
     for line_no, row in rows_iter:
         where = f"{csv_path}: line {line_no}"
         if len(row) != len(header):

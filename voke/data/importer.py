@@ -370,12 +370,14 @@ class ImportReport:
 
 def _camera_pass(cameras: Sequence[CameraInput], want_motion: bool, progress: bool):
     """Times, image size and (optionally) image motion of each camera, in one read."""
-    from tqdm import tqdm
+    from voke.progress import progress_bar
 
     times, sizes, motion = {}, {}, {}
     for cam in cameras:
         t, imgs_size, energy = [], set(), []
-        frames = tqdm(cam.frames(), desc=f"read {cam.name}", unit="frame", disable=not progress)
+        frames = progress_bar(
+            cam.frames(), desc=f"read {cam.name}", unit="frame", disable=not progress
+        )
 
         def images(frames=frames, t=t, imgs_size=imgs_size):
             for ts, img in frames:
@@ -465,9 +467,8 @@ def import_dataset(
         rig: the rig, stored in dataset.yaml when known.
         progress: show progress bars.
     """
-    from tqdm import tqdm
-
     from voke.data.dataset import DatasetMeta, DatasetWriter
+    from voke.progress import progress_bar
 
     method, arg = parse_sync(sync)
     markers.check_robot(robot, markers_source)
@@ -518,7 +519,7 @@ def import_dataset(
     ) as writer:
         streams = [cam.frames() for cam in cameras]
         k = 0
-        for i in tqdm(range(len(t_cam)), desc="write", unit="frame", disable=not progress):
+        for i in progress_bar(range(len(t_cam)), desc="write", unit="frame", disable=not progress):
             images = {cam.name: next(s)[1] for cam, s in zip(cameras, streams)}
             if not inside[i]:
                 continue

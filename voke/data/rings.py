@@ -447,7 +447,7 @@ def fit_sections(
         fixed_length: keep the robot's section lengths instead of fitting them.
         progress: show a progress bar.
     """
-    from tqdm import tqdm
+    from voke.progress import progress_bar
 
     F, n = frames.T_base_ends.shape[:2]
     if n != robot.n_sections:
@@ -465,7 +465,7 @@ def fit_sections(
         ok = valid[:, section[k]]
         keypoints[ok, k] = frames.T_base_ends[ok, section[k], :3, 3]
     rows = np.flatnonzero(valid.all(axis=1))
-    for f in tqdm(rows, desc="PCC fit", unit="frame", disable=not progress):
+    for f in progress_bar(rows, desc="PCC fit", unit="frame", disable=not progress):
         T_meas = frames.T_base_ends[f]
         k_f, p_f, l_f = fit_pcc_frames(
             T_meas, lengths=nominal if fixed_length else None, return_lengths=True

@@ -260,7 +260,7 @@ def merge_datasets(
     Returns:
         The number of frames written.
     """
-    from tqdm import tqdm
+    from voke.progress import progress_bar
 
     if len(inputs) < 2:
         raise ValueError(f"merge needs at least 2 datasets, got {len(inputs)}")
@@ -290,7 +290,7 @@ def merge_datasets(
         shift = t_next - float(ds.time_s[0])
         src_header, src_rows = _read_rows(ds.root)
         col = {c: i for i, c in enumerate(src_header)}
-        for i in tqdm(range(len(ds)), desc=f"merge {ds.root.name}", disable=not progress):
+        for i in progress_bar(range(len(ds)), desc=f"merge {ds.root.name}", disable=not progress):
             frame = len(rows)
             row = [frame, repr(float(ds.time_s[i] + shift))]
             for cam in cams:

@@ -7,10 +7,10 @@ from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
-from tqdm import tqdm
 
 from voke.config import BoardConfig, RigConfig, RobotConfig
 from voke.data.dataset import DatasetMeta, DatasetWriter
+from voke.progress import progress_bar
 from voke.sim.rig import SimOptions, SimRig, scene_description
 
 
@@ -59,7 +59,7 @@ def write_sim_dataset(
         SimRig(robot, rig, board, options) as sim,
         DatasetWriter(out, meta, pcc_sections=robot.n_sections) as writer,
     ):
-        for i in tqdm(range(n_frames), desc="render", unit="frame", disable=not progress):
+        for i in progress_bar(range(n_frames), desc="render", unit="frame", disable=not progress):
             t = i / rate_hz
             frame = sim.render(t)
             writer.add(frame.images, t, frame.keypoints, np.column_stack([frame.kappa, frame.phi]))

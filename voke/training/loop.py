@@ -31,7 +31,6 @@ import torch
 import torch.distributed as dist
 import yaml
 from torch import nn
-from tqdm import tqdm
 
 from voke.config import (
     RigConfig,
@@ -44,6 +43,7 @@ from voke.config import (
 from voke.data.dataset import Dataset, read_dataset
 from voke.nets import build_net, count_parameters
 from voke.preprocess import rig_crops
+from voke.progress import progress_bar
 from voke.shapes.points import keypoint_errors_m
 from voke.training import recipe
 from voke.training.masks import load_or_compute_masks, unpack_masks
@@ -428,7 +428,7 @@ def train(
         batches = _batches(splits["train"], cfg.batch_size, cfg.seed, epoch)
         shards = [np.array_split(b, d.world)[d.rank] for b in batches]
         shards = [s for s, b in zip(shards, batches) if len(b) >= d.world]
-        bar = tqdm(
+        bar = progress_bar(
             shards,
             desc=f"epoch {epoch}/{cfg.max_epochs}",
             unit="batch",

@@ -16,11 +16,11 @@ from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
-from tqdm import tqdm
 
 from voke.config import CropConfig, PreprocessConfig, atomic_open, config_to_dict
 from voke.data.dataset import Dataset
 from voke.preprocess import preprocess_pair
+from voke.progress import progress_bar
 
 CACHE_DIRNAME = ".cache"
 
@@ -68,7 +68,7 @@ def compute_masks(
     indices = range(len(dataset)) if indices is None else indices
     cams = dataset.meta.cameras
     out = np.empty((len(indices), len(cams), cfg.output_size, (cfg.output_size + 7) // 8), np.uint8)
-    for j, i in enumerate(tqdm(indices, desc="masks", unit="frame", disable=not progress)):
+    for j, i in enumerate(progress_bar(indices, desc="masks", unit="frame", disable=not progress)):
         pair = preprocess_pair([dataset.load_image(c, i) for c in cams], crops, cfg)
         out[j] = np.packbits(pair, axis=-1)
     return out
