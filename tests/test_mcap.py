@@ -149,3 +149,26 @@ def test_voke_live_mcap_equals_its_csv_twin(tiny, sim_dataset, tmp_path):
     masks = [m for topic, _, _, _, m in messages if topic == "/cam0/mask"]
     size = load_run(tiny).preprocess.output_size
     assert len(masks) == FRAMES and _decode_image(masks[0]).shape == (size, size)
+
+
+def test_voke_record_format_mcap_holds_the_images_and_true_key_points(robot, rig, board, tmp_path):
+    from voke.sim.rig import SimRig
+
+    out = tmp_path / "rec.mcap"
+    argv = ["record", "--source", "sim", "--robot", "waxcast-stripes", "--rig", "sim",
+            "--frames", "3", "--format", "mcap", "--out", str(out)]  # fmt: skip
+    assert main(argv) == 0
+    messages = read_mcap(out)
+    truths = [m for topic, _, _, _, m in messages if topic == "/voke/estimate"]
+    images = [m for topic, _, _, _, m in messages if topic == "/cam0/image"]
+    assert len(truths) == len(images) == 3
+    sim = SimRig(robot, rig, board)
+    try:
+        for truth, image in zip(truths, images):
+            frame = sim.render(truth["time_s"])
+            np.testing.assert_allclose(truth["keypoints"], frame.keypoints, atol=1e-12)
+            decoded = cv2.cvtColor(_decode_image(image), cv2.COLOR_BGR2RGB)
+            assert np.abs(decoded.astype(int) - frame.images["cam0"]).mean() < 4
+    finally:
+        sim.close()
+    assert main([*argv[:-1], str(tmp_path / "again.mcap"), "--qtm", "localhost"]) == 2

@@ -525,6 +525,7 @@ def _cmd_record(args: argparse.Namespace) -> int:
         SimMocapStream,
         now_iso,
         record,
+        record_mcap,
         sim_marker_config,
     )
 
@@ -542,6 +543,16 @@ def _cmd_record(args: argparse.Namespace) -> int:
         frames=args.frames,
         realtime=args.realtime,
     )
+    if args.format == "mcap":
+        if args.qtm:
+            raise CommandError("--format mcap records the cameras only; leave out --qtm")
+        with source:
+            report = record_mcap(
+                source, args.out, args.rate, robot.keypoint_names if robot else None,
+                args.frames, args.duration,
+            )  # fmt: skip
+        print(report.describe())
+        return EXIT_OK
     with source:
         mocap, markers = None, None
         if args.qtm:
@@ -593,7 +604,14 @@ def _add_record(sub: argparse._SubParsersAction) -> None:
         required=True,
         help="frame source: sim, uvc:0,1, realsense:SERIAL,SERIAL, video:A,B, images:A,B",
     )
-    p.add_argument("--out", required=True, help="new session folder")
+    p.add_argument("--out", required=True, help="new session folder (--format mcap: new file)")
+    p.add_argument(
+        "--format",
+        choices=("session", "mcap"),
+        default="session",
+        help="session: a session folder for voke dataset import (default); mcap: one MCAP file "
+        "with JPEG images and, for the simulator, the true key points (for Foxglove)",
+    )
     p.add_argument("--robot", help="robot config (sim: required; stored in the session)")
     p.add_argument("--rig", help="rig config (cameras, image size)")
     p.add_argument("--board", default="base", help="board config (sim; %(default)s)")

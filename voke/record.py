@@ -683,6 +683,61 @@ def record(
     )
 
 
+def record_mcap(
+    source,
+    out: str | os.PathLike,
+    rate_hz: float,
+    keypoint_names: Sequence[str] | None = None,
+    frames: int | None = None,
+    duration_s: float | None = None,
+    progress: bool = True,
+) -> RecordReport:
+    """Record frame pairs from ``source`` into one MCAP file (``voke record --format mcap``):
+    every camera's image as JPEG (``/<camera>/image``) and, when the source knows the ground
+    truth (the simulator, a dataset replay), the true key points on ``/voke/estimate`` and
+    ``/voke/keypoints`` (see :mod:`voke.live.mcap_sink`); stamps are the capture times.
+
+    Stops like :func:`record`; the file is renamed into place when the recording ends.
+    """
+    from voke.live.mcap_sink import McapSink
+    from voke.live.pipeline import Estimate
+    from voke.progress import progress_bar
+
+    sink = McapSink(out, keypoint_names, images=True)
+    times: list[float] = []
+    bar = progress_bar(total=frames, desc="record", unit="frame", disable=not progress)
+    try:
+        while frames is None or len(times) < frames:
+            frame = source.read()
+            if frame is None:
+                break
+            t = frame.time_s if frame.time_s is not None else frame.t_capture_s
+            if duration_s is not None and times and t - times[0] > duration_s:
+                break
+            truth = frame.truth.keypoints if frame.truth is not None else None
+            as_estimate = Estimate(
+                seq=frame.seq, t_capture_s=frame.t_capture_s, t_estimate_s=frame.t_capture_s,
+                keypoints=truth, truth=frame.truth, index=frame.index, time_s=frame.time_s,
+                images=frame.images,
+            )  # fmt: skip
+            if truth is not None:
+                sink.write_keypoints(as_estimate)
+            sink.write_images(as_estimate)
+            times.append(t)
+            bar.update(1)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        bar.close()
+        sink.close()
+    matcher = getattr(source, "matcher", None)
+    discarded = int(matcher.stats.dropped) if matcher is not None else 0
+    return RecordReport(
+        Path(out), len(times), count_dropped(times, rate_hz), discarded, 0,
+        (times[-1] - times[0]) if times else 0.0,
+    )  # fmt: skip
+
+
 def now_iso() -> str:
     """The current local time, ISO 8601 with seconds."""
     return datetime.datetime.now().astimezone().isoformat(timespec="seconds")

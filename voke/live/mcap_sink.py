@@ -285,15 +285,20 @@ class McapSink:
         self.messages += 1
 
     def send(self, estimate: Estimate) -> None:
+        self.write_keypoints(estimate)
+        if self.wants_images and estimate.images is not None:
+            self.write_images(estimate)
+        self.rows += 1
+
+    def write_keypoints(self, estimate: Estimate) -> None:
+        """The estimate's ``/voke/estimate`` and ``/voke/keypoints`` messages."""
         if self.keypoint_names is None:
             self.keypoint_names = [f"p{i + 1}" for i in range(len(estimate.keypoints))]
         self._write(self._estimate_channel, record_message(estimate, self.keypoint_names), estimate)
         self._write(self._scene_channel, scene_message(estimate), estimate)
-        if self.wants_images and estimate.images is not None:
-            self._write_images(estimate)
-        self.rows += 1
 
-    def _write_images(self, estimate: Estimate) -> None:
+    def write_images(self, estimate: Estimate) -> None:
+        """The estimate's images (JPEG) and masks (PNG), when it holds them."""
         cameras = list(estimate.images)
         for camera in cameras:
             message = image_message(estimate.images[camera], "jpeg", estimate.t_capture_s, camera)
