@@ -500,7 +500,7 @@ def _fit(
         at_final_scale = scale <= loss_scale_px
         scale = max(0.5 * scale, loss_scale_px)
         if at_final_scale and (not accepted or step < step_tol):
-            converged = accepted or step < step_tol
+            converged = True  # no step lowers the cost, or the last one was negligible
             break
     _find_edges(masks, outline, axis, bias, min(search_px, 4.0 * scale + 2.0), normals, offsets)
     _residuals(offsets, bias, scale, r, w)
