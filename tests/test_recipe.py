@@ -184,7 +184,7 @@ def test_mask_augmentation_rotates_scales_and_erases():
     # a turned bar has its ends in other columns; its area changes by at most the scale squared
     assert (turned[:, :, 8, 30:34].sum(dim=-1) < 4).any()
     area = turned.sum(dim=(2, 3)) / x.sum(dim=(2, 3))
-    assert ((0.6 < area) & (area < 1.5)).all()
+    assert ((area > 0.6) & (area < 1.5)).all()
     erased = recipe.augment_masks(torch.ones(4, 2, size, size), TrainConfig(augment_erase=1.0))
     holes = (erased == 0).sum(dim=(2, 3))
     assert (holes > 0).all() and (holes <= (size // 4 + 1) ** 2).all()
