@@ -109,9 +109,7 @@ def _add_scene_arguments(p: argparse.ArgumentParser) -> None:
         default="plain",
         help="plain: black void around the board; textured: a textured floor and walls",
     )
-    p.add_argument(
-        "--clutter", type=_non_negative_int, default=0, help="objects behind the robot"
-    )
+    p.add_argument("--clutter", type=_non_negative_int, default=0, help="objects behind the robot")
     p.add_argument("--robot-color", type=_rgb, help="robot body colour R,G,B (0..1)")
     p.add_argument(
         "--light-color", type=_rgb, default=(1.0, 1.0, 1.0), help="key light colour R,G,B (0..1)"
@@ -818,9 +816,7 @@ def _add_preprocess(sub: argparse._SubParsersAction) -> None:
         "--frames", type=_positive_int, default=4, help="frames per scene, at most 8 (default: 4)"
     )
     p.add_argument("--seed", type=int, default=0, help="scene seed (default: %(default)s)")
-    p.add_argument(
-        "--scene", action="append", help="scene type to include (repeat; default: all)"
-    )
+    p.add_argument("--scene", action="append", help="scene type to include (repeat; default: all)")
     p.set_defaults(handler=_cmd_preprocess_compare_methods)
 
 

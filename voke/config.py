@@ -466,9 +466,7 @@ class TrainConfig:
                 f"and {self.ema_epochs}"
             )
         if self.loss == "keypoint_mm" and self.target != "keypoints":
-            raise ConfigError(
-                f"loss 'keypoint_mm' needs target 'keypoints', got {self.target!r}"
-            )
+            raise ConfigError(f"loss 'keypoint_mm' needs target 'keypoints', got {self.target!r}")
 
 
 @dataclass(frozen=True)
