@@ -1208,7 +1208,7 @@ def _add_bench_accuracy(sub: argparse._SubParsersAction) -> None:
             "evaluate on the test split and write summary.md, the report and the learning "
             "curve. An interrupted benchmark resumes its run. --split shuffled trains a "
             "second run on the paper's shuffled frame split. --search VARIANTS --epochs N "
-            "trains every variant of a recipe search file (configs/train/search-cpu.yaml) "
+            "trains every variant of a recipe search file (configs/search/cpu.yaml) "
             "for N epochs on the same data and writes a table and a plot. Exit status 0 when "
             "the mean tip error is at most 0.5 % and the maximum "
             "below 3 % of the robot length, 1 otherwise."

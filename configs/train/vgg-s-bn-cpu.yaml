@@ -1,26 +1,38 @@
-# The accuracy benchmark's recipe (voke bench-accuracy): the paper's VGG-s-bn, L1 loss, AdamW,
-# dropout 0.5, masks and split as in the paper, but made for an hour on a 2-core CPU, which
-# gets through only about 15-30 epochs of 5400 frames instead of the paper's 450 on a GPU:
-# - learning rate 1e-3 (not 1e-4), halved every 4 epochs (not 200), so the run anneals within
-#   the epochs it can afford;
-# - batch 32 (not 64): twice the optimisation steps per epoch at the same cost per frame.
-# The benchmark sets time_budget_min (60 by default); max_epochs is only an upper bound.
+# The CPU recipe (voke bench-accuracy, make demo): the paper's VGG-s-bn, masks, split and AdamW,
+# trained the way a short CPU budget needs. Chosen by the recipe search in
+# configs/search/cpu.yaml (README, "Choosing the CPU recipe"); the recipe before it is
+# configs/train/vgg-s-bn-cpu-old.yaml.
+# - lr 1e-3 with a one-epoch warm-up, then a cosine decay that reaches zero at the last step, so
+#   the run anneals within the epochs it has (not fixed halvings);
+# - no dropout: at these budgets VGG-s-bn underfits, it does not overfit;
+# - the loss is the mean key point error in mm, what evaluation scores;
+# - an exponential moving average of the weights (time constant one epoch) is validated, kept
+#   as best.pt and used live;
+# - bf16 autocast on CPUs with bf16 hardware, fp32 elsewhere (precision: auto).
+# A fixed amount of work, so the result does not depend on the machine's load: 75 epochs of the
+# benchmark's 4860 training frames, estimated at about 55 minutes on the quiet 2-core reference
+# machine from the measured 8.4 ms per training sample (bf16). The demo trains 30 epochs of its
+# 1200 frames (voke_align/app/demo.py).
 net: vgg_s_bn
 target: keypoints
 optimizer: adamw
 lr: 1.0e-3
-lr_halve_every_epochs: 4
+lr_schedule: cosine
+warmup_epochs: 1
 weight_decay: 1.0e-2
-loss: l1
+loss: keypoint_mm
 batch_size: 32
-dropout: 0.5
-max_epochs: 200
-early_stopping_patience: 12
+dropout: 0.0
+ema_epochs: 1
+precision: auto
+max_epochs: 75
+early_stopping_patience: 0
+split: blocks
 train_fraction: 0.9
 val_fraction: 0.1
 split_blocks: 1
 seed: 0
-time_budget_min: 60
+time_budget_min: null
 preprocess:
   output_size: 256
   median_ksize: 7

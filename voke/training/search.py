@@ -9,7 +9,7 @@ what it finished and skips it on the next start; ``results.md`` is the table and
 
 A variants file (YAML)::
 
-    base: configs/train/vgg-s-bn-cpu.yaml   # optional; else --config
+    base: vgg-s-bn-cpu-old   # optional: a path or a built-in name; else --config
     variants:
       - {name: old, lr_schedule: step, dropout: 0.5, precision: fp32}
       - {name: cosine, lr_schedule: cosine, warmup_epochs: 1}

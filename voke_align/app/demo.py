@@ -39,6 +39,9 @@ from typing import Literal, TextIO
 DEMO_ROBOT = "waxcast-stripes"  # built-in names (voke.builtin): the demo runs from any folder
 #: The demo model's training recipe: the one place to change it.
 DEMO_TRAIN_CONFIG = "vgg-s-bn-cpu"
+#: Epochs of the demo model (the recipe's cosine schedule ends with them; about 4.5 minutes on
+#: the quiet 2-core reference machine, 8.4 ms per training sample in bf16).
+DEMO_EPOCHS = 30
 #: Margin around the robot's silhouettes of the proposed crop boxes (fraction of the box).
 DEMO_CROP_MARGIN = 0.1
 #: Frame pairs of the demo dataset (``voke-align serve --demo-frames``).
@@ -237,8 +240,8 @@ class DemoPreparation:
         robot, rig, board: the simulated scene (configs).
         frames: frame pairs of the dataset.
         train_minutes: training time at most.
-        epochs_at_most: a cap on the recipe's ``max_epochs`` (None: the recipe's), for tiny
-            first starts.
+        epochs_at_most: fewer epochs than :data:`DEMO_EPOCHS` (None: those), for tiny first
+            starts.
         progress_bars: show tqdm bars for the rendering, the masks and each epoch.
     """
 
@@ -384,9 +387,8 @@ class DemoPreparation:
         budget = self.train_minutes
         if cfg.time_budget_min is not None:
             budget = min(budget, cfg.time_budget_min)
-        changes = {"time_budget_min": budget}
-        if self.epochs_at_most is not None:
-            changes["max_epochs"] = min(cfg.max_epochs, self.epochs_at_most)
+        epochs = DEMO_EPOCHS if self.epochs_at_most is None else self.epochs_at_most
+        changes = {"time_budget_min": budget, "max_epochs": min(DEMO_EPOCHS, epochs)}
         return dataclasses.replace(cfg, **changes)
 
     def _train(self, dataset: Path, rig_path: Path) -> None:
