@@ -4,13 +4,16 @@ pipeline, from perturbed ground-truth starts (no trained network needed).
     MUJOCO_GL=egl .venv/bin/python tools/refine_sim.py                 # accuracy and latency
     MUJOCO_GL=egl .venv/bin/python tools/refine_sim.py --non-pcc       # curvature variation, sag
     MUJOCO_GL=egl .venv/bin/python tools/refine_sim.py --moved-camera  # cam0 moved, re-measured
+    MUJOCO_GL=egl .venv/bin/python tools/refine_sim.py --doubtful      # does the flag catch misfits?
 
 Frames: ``--frames`` pairs of WaxCast with stripes evenly over 200 s of its motion; crop boxes
 around the union of the robot's silhouettes plus 10 % (as ``voke preprocess auto-crop``). Each
 start is the true shape moved along a random direction of the bending components until the tip
 is the given distance off. ``--moved-camera`` moves cam0 (2 mm, 5 mm along its x axis; 0.2 and 1
 degree about its y axis), measures its new pose from its images with voke-align's tag pipeline
-and refines with the stale and with the measured pose.
+and refines with the stale and with the measured pose. ``--doubtful`` refines from starts 10 to
+80 mm off and counts how many fits with a tip error above 5 mm (and below) the live config's
+doubtful thresholds flag.
 """
 
 from __future__ import annotations
@@ -25,7 +28,7 @@ from voke.config import PreprocessConfig, load_board, load_rig, load_robot
 from voke.live.fast_preprocess import PairMasker
 from voke.preprocess import crop_around
 from voke.refine import CameraGeometry, refine_silhouette, rig_cameras, start_off_by
-from voke.shapes.pcc import pcc_to_kxy
+from voke.shapes.pcc import pcc_from_kxy, pcc_to_kxy
 from voke.sim.motion import BackboneOptions
 from voke.sim.rig import SimOptions, SimRig
 
@@ -68,6 +71,7 @@ def main() -> None:
     parser.add_argument("--offsets-mm", default="0,10,20,30")
     parser.add_argument("--non-pcc", action="store_true", help="curvature variation 0.3, sag 1")
     parser.add_argument("--moved-camera", action="store_true")
+    parser.add_argument("--doubtful", action="store_true")
     args = parser.parse_args()
     robot, rig, board = load_robot(ROBOT), load_rig(RIG), load_board(BOARD)
     backbone = BackboneOptions(curvature_variation=0.3, gravity_sag=1.0) if args.non_pcc else None
@@ -107,6 +111,34 @@ def main() -> None:
     )
     if args.moved_camera:
         moved_camera(sim, frames, times, cameras, masks_of, robot, board)
+    if args.doubtful:
+        doubtful_flags(frames, masks, cameras, robot)
+
+
+def doubtful_flags(frames, masks, cameras, robot) -> None:
+    from voke.config import LiveConfig
+    from voke.live.pipeline import SilhouetteRefiner
+
+    live = LiveConfig()
+    refiner = SilhouetteRefiner(
+        cameras, robot, None, live.refine_max_residual_px, live.refine_min_matched
+    )
+    rng = np.random.default_rng(5)
+    wrong, flagged_wrong, right, flagged_right = 0, 0, 0, 0
+    for offset_m in (0.010, 0.040, 0.060, 0.080):
+        for frame, pair in zip(frames, masks):
+            start = start_off_by(pcc_to_kxy(frame.kappa, frame.phi), robot, offset_m, rng)
+            refined = refiner(pair, None, np.stack(pcc_from_kxy(start), axis=-1))
+            error_mm = np.linalg.norm(refined.keypoints[-1] - frame.keypoints[-1]) * 1e3
+            if error_mm > 5:
+                wrong, flagged_wrong = wrong + 1, flagged_wrong + refiner.doubtful(refined)
+            else:
+                right, flagged_right = right + 1, flagged_right + refiner.doubtful(refined)
+    print(
+        f"doubtful (residual > {live.refine_max_residual_px} px or matched < "
+        f"{live.refine_min_matched}): {flagged_wrong} of {wrong} fits off by more than 5 mm, "
+        f"{flagged_right} of {right} others"
+    )
 
 
 def moved_camera(sim, frames, times, cameras, masks_of, robot, board) -> None:

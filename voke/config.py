@@ -504,7 +504,7 @@ class LiveConfig:
     threads: int = 2
     refine: Literal["none", "silhouette"] = "none"
     refine_max_residual_px: float = 3.0
-    refine_min_matched: float = 0.5
+    refine_min_matched: float = 0.6
 
     def __post_init__(self) -> None:
         if self.refine_max_residual_px <= 0 or not 0 <= self.refine_min_matched <= 1:

@@ -8,4 +8,4 @@ backend: compiled        # compiled | torch | torch-int8 | torchscript | onnx | 
 threads: 2               # intra-op threads of the back-end
 refine: none             # none | silhouette: refine each estimate on its masks with the cameras' measured poses
 refine_max_residual_px: 3.0  # a refined estimate is doubtful when a camera's fit residual exceeds this (pixels) ...
-refine_min_matched: 0.5  # ... or when a camera's share of outline points that found the mask's edge falls below this
+refine_min_matched: 0.6  # ... or when a camera's share of outline points that found the mask's edge falls below this

@@ -647,7 +647,7 @@ class SilhouetteRefiner:
         robot,
         cfg: RefineConfig | None = None,
         max_residual_px: float = 3.0,
-        min_matched: float = 0.5,
+        min_matched: float = 0.6,
     ) -> None:
         self.cameras = list(cameras)
         self.robot = robot
