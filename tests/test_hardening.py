@@ -308,7 +308,8 @@ def test_case4_a_dataset_name_that_is_a_path_is_rejected(tiny, sim_dataset, tmp_
     """The name built the report folder RUN/eval-NAME-SPLIT: '/../../../escape' wrote above the
     run."""
     run = tmp_path / "a" / "b" / "run"
-    shutil.copytree(tiny, run)
+    # without the reports other tests may have written into the shared tiny run
+    shutil.copytree(tiny, run, ignore=shutil.ignore_patterns("eval-*", "robustness"))
     dataset = _copy_dataset(
         sim_dataset, tmp_path / "ds", meta_edit=lambda m: m.update(name="/../../../escape")
     )
