@@ -40,7 +40,7 @@ from voke.refine import (
 from voke.shapes.points import keypoint_errors_m
 from voke.training.masks import load_or_compute_masks, unpack_masks
 from voke.training.run import LoadedRun, load_run
-from voke.training.splits import resolve_split, split_indices
+from voke.training.splits import recipe_split, split_indices
 from voke.training.targets import tip_index
 
 EVAL_SPLITS = ("test", "val", "train", "all")
@@ -197,15 +197,7 @@ def split_of(run: LoadedRun, dataset: Dataset, split: str) -> np.ndarray:
         saved = json.loads((run.path / "splits.json").read_text())
         return _frames_to_indices(dataset, saved[split])
     cfg = run.train_cfg
-    names = resolve_split(
-        dataset.time_s,
-        dataset.split,
-        cfg.train_fraction,
-        cfg.val_fraction,
-        cfg.split_blocks,
-        mode=cfg.split,
-        seed=cfg.seed,
-    )
+    names = recipe_split(dataset.time_s, dataset.split, cfg)
     return split_indices(names)[split]
 
 

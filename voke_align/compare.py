@@ -92,23 +92,24 @@ def resolve_tolerances(
     from voke.offset_sensitivity import read_offset_tolerance
 
     swept = read_offset_tolerance(run_dir) if run_dir else None
-    sources = []
-    if tolerance_mm is not None:
-        mm, src_mm = tolerance_mm, "--tolerance-mm"
-    elif swept is not None:
-        mm, src_mm = swept[0], f"the camera-offset sweep {swept[2]}"
-    else:
-        mm, src_mm = DEFAULT_TOLERANCE_MM, "the default"
-    if tolerance_deg is not None:
-        deg, src_deg = tolerance_deg, "--tolerance-deg"
-    elif swept is not None:
-        deg, src_deg = swept[1], f"the camera-offset sweep {swept[2]}"
-    else:
-        deg, src_deg = DEFAULT_TOLERANCE_DEG, "the default"
+
+    def pick(given: float | None, flag: str, swept_value: float | None, default: float):
+        if given is not None:
+            return given, flag
+        if swept_value is not None:
+            return swept_value, f"the camera-offset sweep {swept[2]}"
+        return default, "the default"
+
+    mm, src_mm = pick(
+        tolerance_mm, "--tolerance-mm", swept[0] if swept else None, DEFAULT_TOLERANCE_MM
+    )
+    deg, src_deg = pick(
+        tolerance_deg, "--tolerance-deg", swept[1] if swept else None, DEFAULT_TOLERANCE_DEG
+    )
     if src_mm == src_deg:
-        sources.append(f"tolerance {mm:.3g} mm / {deg:.3g} degrees from {src_mm}")
+        sources = [f"tolerance {mm:.3g} mm / {deg:.3g} degrees from {src_mm}"]
     else:
-        sources.append(f"tolerance {mm:.3g} mm from {src_mm}, {deg:.3g} degrees from {src_deg}")
+        sources = [f"tolerance {mm:.3g} mm from {src_mm}, {deg:.3g} degrees from {src_deg}"]
     if swept is None and run_dir and (tolerance_mm is None or tolerance_deg is None):
         sources.append(
             f"(run 'voke robustness --run {run_dir} --camera-offset' to derive them from the "

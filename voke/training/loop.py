@@ -48,7 +48,7 @@ from voke.shapes.points import keypoint_errors_m
 from voke.training import recipe
 from voke.training.masks import load_or_compute_masks, unpack_masks
 from voke.training.run import RUN_FORMAT, atomic_torch_save, load_checkpoint, write_json
-from voke.training.splits import resolve_split, split_indices
+from voke.training.splits import recipe_split, split_indices
 from voke.training.targets import TargetCodec, raw_targets, target_names, tip_index
 
 METRIC_COLUMNS = (
@@ -251,15 +251,7 @@ def _usable_splits(
 ) -> dict[str, np.ndarray]:
     """Split indices, without frames whose targets are incomplete (missing or not finite);
     the main process prints how many frames that leaves out."""
-    split = resolve_split(
-        dataset.time_s,
-        dataset.split,
-        cfg.train_fraction,
-        cfg.val_fraction,
-        cfg.split_blocks,
-        mode=cfg.split,
-        seed=cfg.seed,
-    )
+    split = recipe_split(dataset.time_s, dataset.split, cfg)
     complete = np.isfinite(targets).all(axis=1)
     dropped = int((~complete).sum())
     if dropped and int(os.environ.get("RANK", "0")) == 0:

@@ -111,6 +111,26 @@ def resolve_split(
     return split
 
 
+def recipe_split(time_s: np.ndarray, column: np.ndarray | None, cfg) -> np.ndarray:
+    """:func:`resolve_split` with a training recipe's split settings.
+
+    Args:
+        time_s: (N,) frame times, seconds.
+        column: (N,) the frames.csv ``split`` column, or None.
+        cfg: a :class:`voke.config.TrainConfig` (``split``, ``train_fraction``,
+            ``val_fraction``, ``split_blocks``, ``seed``).
+    """
+    return resolve_split(
+        time_s,
+        column,
+        cfg.train_fraction,
+        cfg.val_fraction,
+        cfg.split_blocks,
+        mode=cfg.split,
+        seed=cfg.seed,
+    )
+
+
 def split_indices(split: np.ndarray) -> dict[str, np.ndarray]:
     """``{train, val, test: sorted frame indices}`` from a per-frame split array."""
     return {name: np.flatnonzero(split == name) for name in SPLIT_NAMES}
