@@ -8,7 +8,9 @@
 # - the loss is the mean key point error in mm, what evaluation scores;
 # - an exponential moving average of the weights (time constant one epoch) is validated, kept
 #   as best.pt and used live;
-# - bf16 autocast on CPUs with bf16 hardware, fp32 elsewhere (precision: auto).
+# - bf16 autocast on CPUs with bf16 hardware, fp32 elsewhere (precision: auto);
+# - mask-space augmentation: each camera's mask shifted by up to 2 px, a rectangle erased from
+#   one in ten (less overfitting, and some tolerance of a camera that moved a little).
 # A fixed amount of work, so the result does not depend on the machine's load: 75 epochs of the
 # benchmark's 4860 training frames, estimated at about 55 minutes on the quiet 2-core reference
 # machine from the measured 8.4 ms per training sample (bf16). The demo trains 30 epochs of its
@@ -25,6 +27,8 @@ batch_size: 32
 dropout: 0.0
 ema_epochs: 1
 precision: auto
+augment_shift_px: 2
+augment_erase: 0.1
 max_epochs: 75
 early_stopping_patience: 0
 split: blocks
