@@ -567,7 +567,7 @@ def plot_learning_curve(metrics_csv: str | os.PathLike, path: Path) -> None:
     ax_loss.semilogy(m["epoch"], m["train_loss"], label="train loss")
     ax_loss.semilogy(m["epoch"], m["val_loss"], label="validation loss")
     ax_loss.set_xlabel("epoch")
-    ax_loss.set_ylabel("loss (standardised targets)")
+    ax_loss.set_ylabel("loss (the recipe's: standardised units, or mm)")
     ax_loss.legend()
     ax_loss.grid(alpha=0.3, which="both")
     ax_tip.semilogy(m["epoch"], m["val_tip_error_mm"], label="mean")
