@@ -1237,7 +1237,7 @@ def _add_bench_accuracy(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument(
         "--search",
-        help="a recipe search file or built-in name (see search-cpu in voke configs list)",
+        help="a recipe search file (the repository's: configs/search/cpu.yaml)",
     )
     p.add_argument(
         "--config",

@@ -12,7 +12,8 @@ folder (default ``.cache/bench-accuracy``):
   and ``learning_curve.png``; ``run-shuffled/`` the same with the paper's shuffled frame split;
 - ``summary.md``, ``summary.json`` (``summary-shuffled.*``): the figures and whether the goals
   were met (mean tip error at most 0.5 % of the robot length, maximum below 3 %);
-- ``search/``: a recipe search (:mod:`voke.training.search`) on this dataset, when asked for.
+- ``search-<file>-<N>ep/``: a recipe search (:mod:`voke.training.search`) on this dataset,
+  when asked for.
 """
 
 from __future__ import annotations
