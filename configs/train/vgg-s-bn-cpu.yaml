@@ -12,9 +12,9 @@
 # - mask-space augmentation: each camera's mask shifted by up to 2 px, a rectangle erased from
 #   one in ten (less overfitting, and some tolerance of a camera that moved a little).
 # A fixed amount of work, so the result does not depend on the machine's load: 75 epochs of the
-# benchmark's 4860 training frames, estimated at about 55 minutes on the quiet 2-core reference
-# machine from the measured 8.4 ms per training sample (bf16). The demo trains 30 epochs of its
-# 1200 frames (voke_align/app/demo.py).
+# benchmark's 4860 training frames took 65 minutes on the 2-core reference machine (load about 2;
+# README, "Accuracy benchmark"): about 52 s per epoch. The demo trains 30 epochs of its 1200
+# frames (voke_align/app/demo.py).
 net: vgg_s_bn
 target: keypoints
 optimizer: adamw
