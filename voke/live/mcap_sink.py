@@ -23,12 +23,11 @@ import base64
 import json
 import os
 from collections.abc import Sequence
-from pathlib import Path
 
 import numpy as np
 
 from voke.live.pipeline import Estimate
-from voke.live.sinks import estimate_message
+from voke.live.sinks import estimate_message, recording_paths
 
 ESTIMATE_TOPIC = "/voke/estimate"
 SCENE_TOPIC = "/voke/keypoints"
@@ -232,14 +231,7 @@ class McapSink:
     ) -> None:
         from mcap.writer import Writer
 
-        self.path = Path(path)
-        if self.path.exists() and not overwrite:
-            raise FileExistsError(f"{self.path}: exists; choose another file or remove it")
-        if not self.path.parent.is_dir():
-            raise FileNotFoundError(
-                f"{self.path}: the folder {self.path.parent} does not exist; create it first"
-            )
-        self.partial = self.path.with_name(f".{self.path.name}.partial")
+        self.path, self.partial = recording_paths(path, overwrite)
         self.name = f"mcap:{self.path}"
         self.queue_size = 10_000  # a recorder keeps every estimate while the disk catches up
         self.wants_images = images

@@ -215,6 +215,21 @@ def _cell(value) -> str:
     return "" if not math.isfinite(value) else repr(value)
 
 
+def recording_paths(path: str | os.PathLike, overwrite: bool) -> tuple[Path, Path]:
+    """(the recording file, the hidden ``.NAME.partial`` file it is written through).
+
+    Raises:
+        FileExistsError: the file exists and ``overwrite`` is False.
+        FileNotFoundError: its folder does not exist (a recorder never creates folders).
+    """
+    path = Path(path)
+    if path.exists() and not overwrite:
+        raise FileExistsError(f"{path}: exists; choose another file or remove it")
+    if not path.parent.is_dir():
+        raise FileNotFoundError(f"{path}: the folder {path.parent} does not exist; create it first")
+    return path, path.with_name(f".{path.name}.partial")
+
+
 class CsvSink:
     """Records every estimate as a CSV row (:func:`csv_header`).
 
@@ -242,14 +257,7 @@ class CsvSink:
         with_truth: bool | None = None,
         overwrite: bool = False,
     ) -> None:
-        self.path = Path(path)
-        if self.path.exists() and not overwrite:
-            raise FileExistsError(f"{self.path}: exists; choose another file or remove it")
-        if not self.path.parent.is_dir():
-            raise FileNotFoundError(
-                f"{self.path}: the folder {self.path.parent} does not exist; create it first"
-            )
-        self.partial = self.path.with_name(f".{self.path.name}.partial")
+        self.path, self.partial = recording_paths(path, overwrite)
         self.name = f"csv:{self.path}"
         self.queue_size = 10_000  # a recorder keeps every row while the disk catches up
         self.keypoint_names = None if keypoint_names is None else list(keypoint_names)
