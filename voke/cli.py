@@ -13,36 +13,22 @@ import argparse
 import sys
 from collections.abc import Callable, Sequence
 
+from voke.command import (  # noqa: F401 (voke_align imports these from here until it moves)
+    BAD_INPUT_ERRORS,
+    EXIT_OK,
+    EXIT_PROBLEMS,
+    CommandError,
+    comma_separated_floats,
+    command_parser,
+    error_line,
+    non_negative_float,
+    non_negative_int,
+    port_number,
+    positive_int,
+    rgb_color,
+    run_command,
+)
 from voke.live.backends import BACKENDS
-
-EXIT_OK, EXIT_PROBLEMS, EXIT_BAD_INPUT = 0, 1, 2
-
-
-class CommandError(Exception):
-    """Bad input to a command: printed as ``voke: error: ...`` with exit status 2."""
-
-
-#: What bad input raises: a command reports these as one line with exit status 2, and the web
-#: app shows them in the browser. ``ValueError`` covers ConfigError, DatasetError, PoseError and
-#: CheckpointError; ``OSError`` a file that cannot be read or written (missing, permission
-#: denied, a read-only folder), an address that does not resolve, a port that is taken.
-BAD_INPUT_ERRORS = (CommandError, ValueError, OSError)
-
-
-def error_line(err: BaseException) -> str:
-    """The one-line message of a bad-input error.
-
-    An ``OSError`` about a file reads ``PATH: REASON`` (``out/r.yaml: Permission denied``)
-    instead of ``[Errno 13] Permission denied: 'out/r.yaml'``; any message's line breaks (YAML
-    parser messages have them) become spaces.
-    """
-    if isinstance(err, OSError) and err.strerror:
-        paths = [str(p) for p in (err.filename, err.filename2) if p is not None]
-        text = f"{' -> '.join(paths)}: {err.strerror}" if paths else err.strerror
-    else:
-        text = str(err) or type(err).__name__
-    return " ".join(text.split())
-
 
 # --------------------------------------------------------------------------------------------
 # voke sim ...
@@ -68,39 +54,6 @@ def _scene_options(args: argparse.Namespace, **changes):
     )
 
 
-def _rgb(text: str) -> tuple[float, float, float]:
-    """``R,G,B`` with each channel in 0..1 -> a tuple (argparse type)."""
-    try:
-        rgb = tuple(float(c) for c in text.split(","))
-    except ValueError:
-        rgb = ()
-    if len(rgb) != 3 or not all(0 <= c <= 1 for c in rgb):
-        raise argparse.ArgumentTypeError(f"expected R,G,B with each channel in 0..1, got {text!r}")
-    return rgb
-
-
-def _non_negative_int(text: str) -> int:
-    """An argparse type: an integer >= 0."""
-    try:
-        value = int(text)
-    except ValueError:
-        value = -1
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"expected an integer >= 0, got {text!r}")
-    return value
-
-
-def _non_negative_float(text: str) -> float:
-    """An argparse type: a finite number >= 0."""
-    try:
-        value = float(text)
-    except ValueError:
-        value = -1.0
-    if not 0 <= value < float("inf"):
-        raise argparse.ArgumentTypeError(f"expected a number >= 0, got {text!r}")
-    return value
-
-
 def _add_scene_arguments(p: argparse.ArgumentParser) -> None:
     """The harder-scene flags (README, "Harder scenes"); all off by default."""
     p.add_argument(
@@ -109,28 +62,31 @@ def _add_scene_arguments(p: argparse.ArgumentParser) -> None:
         default="plain",
         help="plain: black void around the board; textured: a textured floor and walls",
     )
-    p.add_argument("--clutter", type=_non_negative_int, default=0, help="objects behind the robot")
-    p.add_argument("--robot-color", type=_rgb, help="robot body colour R,G,B (0..1)")
+    p.add_argument("--clutter", type=non_negative_int, default=0, help="objects behind the robot")
+    p.add_argument("--robot-color", type=rgb_color, help="robot body colour R,G,B (0..1)")
     p.add_argument(
-        "--light-color", type=_rgb, default=(1.0, 1.0, 1.0), help="key light colour R,G,B (0..1)"
+        "--light-color",
+        type=rgb_color,
+        default=(1.0, 1.0, 1.0),
+        help="key light colour R,G,B (0..1)",
     )
     p.add_argument(
         "--light-orbit",
-        type=_non_negative_float,
+        type=non_negative_float,
         default=0.0,
         help="the key light circles once in this many seconds (0: fixed)",
     )
     p.add_argument(
         "--exposure-jitter",
-        type=_non_negative_float,
+        type=non_negative_float,
         default=0.0,
         help="per-frame exposure change, +- stops",
     )
     p.add_argument(
-        "--motion-blur", type=_non_negative_float, default=0.0, help="shutter time, seconds"
+        "--motion-blur", type=non_negative_float, default=0.0, help="shutter time, seconds"
     )
     p.add_argument(
-        "--defocus", type=_non_negative_float, default=0.0, help="defocus blur radius, pixels"
+        "--defocus", type=non_negative_float, default=0.0, help="defocus blur radius, pixels"
     )
 
 
@@ -202,7 +158,7 @@ def _add_sim(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--rig", default="sim", help="rig config (default: %(default)s)")
     p.add_argument("--board", default="base", help="board config (default: %(default)s)")
-    p.add_argument("--frames", type=_positive_int, required=True, help="number of frame pairs")
+    p.add_argument("--frames", type=positive_int, required=True, help="number of frame pairs")
     p.add_argument(
         "--seed", type=int, default=0, help="motion and noise seed (default: %(default)s)"
     )
@@ -613,7 +569,7 @@ def _add_record(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--robot", help="robot config (sim: required; stored in the session)")
     p.add_argument("--rig", help="rig config (cameras, image size)")
     p.add_argument("--board", default="base", help="board config (sim; %(default)s)")
-    p.add_argument("--frames", type=_positive_int, help="stop after N frame pairs")
+    p.add_argument("--frames", type=positive_int, help="stop after N frame pairs")
     p.add_argument("--duration", type=float, help="stop after this many seconds")
     p.add_argument("--rate", type=float, default=30.0, help="frame rate, Hz (default: 30)")
     p.add_argument(
@@ -768,7 +724,7 @@ def _add_preprocess(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument(
         "--frames",
-        type=_positive_int,
+        type=positive_int,
         default=300,
         help="frames to look at, evenly spaced (default: %(default)s)",
     )
@@ -813,7 +769,7 @@ def _add_preprocess(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--rig", default="sim", help="rig config (default: %(default)s)")
     p.add_argument("--board", default="base", help="board config (default: %(default)s)")
     p.add_argument(
-        "--frames", type=_positive_int, default=4, help="frames per scene, at most 8 (default: 4)"
+        "--frames", type=positive_int, default=4, help="frames per scene, at most 8 (default: 4)"
     )
     p.add_argument("--seed", type=int, default=0, help="scene seed (default: %(default)s)")
     p.add_argument("--scene", action="append", help="scene type to include (repeat; default: all)")
@@ -868,7 +824,7 @@ def _add_nets(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument(
         "--output-size",
-        type=_positive_int,
+        type=positive_int,
         default=6,
         help="regression outputs (default: %(default)s)",
     )
@@ -943,8 +899,8 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--out", required=True, help="run folder (new, or the run to --resume)")
     p.add_argument("--rig", help="rig config with crop boxes (default: the dataset's rig)")
     p.add_argument("--resume", action="store_true", help="continue the run in --out exactly")
-    p.add_argument("--epochs", type=_positive_int, help="override max_epochs")
-    p.add_argument("--batch-size", type=_positive_int, help="override batch_size")
+    p.add_argument("--epochs", type=positive_int, help="override max_epochs")
+    p.add_argument("--batch-size", type=positive_int, help="override batch_size")
     p.add_argument("--time-budget-min", type=float, help="override time_budget_min (minutes)")
     p.add_argument("--cache-dir", help="mask cache folder (default: DATASET/.cache)")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
@@ -1010,15 +966,6 @@ def _add_evaluate(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--json", action="store_true", help="print the report as JSON")
     p.set_defaults(handler=_cmd_evaluate)
-
-
-def _parse_levels(text: str) -> list[float]:
-    try:
-        return [float(v) for v in text.split(",") if v.strip()]
-    except ValueError:
-        raise argparse.ArgumentTypeError(
-            f"expected comma-separated numbers, got {text!r}"
-        ) from None
 
 
 def _cmd_camera_offset(args: argparse.Namespace) -> int:
@@ -1101,7 +1048,7 @@ def _add_robustness(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument(
         "--frames",
-        type=_positive_int,
+        type=positive_int,
         default=100,
         help="evenly spaced frames of the split (default: %(default)s)",
     )
@@ -1115,10 +1062,14 @@ def _add_robustness(sub: argparse._SubParsersAction) -> None:
         help="run only these sweeps",
     )
     p.add_argument(
-        "--brightness", type=_parse_levels, help="levels, e.g. --brightness=-100,-50,0,50,100"
+        "--brightness",
+        type=comma_separated_floats,
+        help="levels, e.g. --brightness=-100,-50,0,50,100",
     )
-    p.add_argument("--noise", type=_parse_levels, help="sigmas, e.g. 0,10,20")
-    p.add_argument("--occlusion", type=_parse_levels, help="strip heights in px, e.g. 0,20,40")
+    p.add_argument("--noise", type=comma_separated_floats, help="sigmas, e.g. 0,10,20")
+    p.add_argument(
+        "--occlusion", type=comma_separated_floats, help="strip heights in px, e.g. 0,20,40"
+    )
     p.add_argument(
         "--camera-offset",
         action="store_true",
@@ -1130,8 +1081,12 @@ def _add_robustness(sub: argparse._SubParsersAction) -> None:
         default="base",
         help="board the offset sweep renders (default: %(default)s)",
     )
-    p.add_argument("--translations", type=_parse_levels, help="offsets in mm, e.g. 0.5,1,2,5")
-    p.add_argument("--rotations", type=_parse_levels, help="offsets in degrees, e.g. 0.05,0.2")
+    p.add_argument(
+        "--translations", type=comma_separated_floats, help="offsets in mm, e.g. 0.5,1,2,5"
+    )
+    p.add_argument(
+        "--rotations", type=comma_separated_floats, help="offsets in degrees, e.g. 0.05,0.2"
+    )
     p.add_argument("--out", help="output folder (default: RUN/robustness)")
     p.add_argument("--json", action="store_true", help="print JSON")
     p.set_defaults(handler=_cmd_robustness)
@@ -1160,7 +1115,7 @@ def _add_compare(sub: argparse._SubParsersAction) -> None:
         ),
     )
     p.add_argument("runs", nargs="+", help="run folders")
-    p.add_argument("--repeats", type=_positive_int, default=30, help="timed forward passes per run")
+    p.add_argument("--repeats", type=positive_int, default=30, help="timed forward passes per run")
     p.add_argument("--out", help="also write the table to this file")
     p.add_argument("--json", action="store_true", help="JSON instead of Markdown")
     p.set_defaults(handler=_cmd_compare)
@@ -1218,7 +1173,7 @@ def _add_bench_accuracy(sub: argparse._SubParsersAction) -> None:
         "--workdir", default=".cache/bench-accuracy", help="work folder (default: %(default)s)"
     )
     p.add_argument(
-        "--frames", type=_positive_int, default=6000, help="frame pairs (default: %(default)s)"
+        "--frames", type=positive_int, default=6000, help="frame pairs (default: %(default)s)"
     )
     p.add_argument(
         "--budget-min",
@@ -1227,7 +1182,7 @@ def _add_bench_accuracy(sub: argparse._SubParsersAction) -> None:
         "(default: none; the recipe's epochs decide)",
     )
     p.add_argument(
-        "--epochs", type=_positive_int, help="epochs to train (default: the recipe's max_epochs)"
+        "--epochs", type=positive_int, help="epochs to train (default: the recipe's max_epochs)"
     )
     p.add_argument(
         "--split",
@@ -1330,7 +1285,7 @@ def _add_live(sub: argparse._SubParsersAction) -> None:
         help="sink spec: udp://HOST:PORT, zmq://HOST:PORT, csv:PATH, mcap:PATH or "
         "mcap+images:PATH (also JPEG images and PNG masks); repeat for several sinks",
     )
-    p.add_argument("--frames", type=_positive_int, help="stop after this many estimates")
+    p.add_argument("--frames", type=positive_int, help="stop after this many estimates")
     p.add_argument(
         "--backend",
         choices=BACKENDS,
@@ -1488,8 +1443,8 @@ def _add_bench(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--board", default="base", help="board (default: %(default)s)")
     p.add_argument("--backend", help="default back-end to time end to end (default: live's)")
     p.add_argument("--backends", help="comma-separated back-ends to time (default: all)")
-    p.add_argument("--threads", type=_positive_int, help="threads (default: the live config's)")
-    p.add_argument("--repeats", type=_positive_int, default=300, help="timed calls per figure")
+    p.add_argument("--threads", type=positive_int, help="threads (default: the live config's)")
+    p.add_argument("--repeats", type=positive_int, default=300, help="timed calls per figure")
     p.add_argument("--archs", help="'all' or comma-separated registry names")
     p.add_argument(
         "--accuracy",
@@ -1511,33 +1466,12 @@ def _add_bench(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument(
         "--train-steps",
-        type=_positive_int,
+        type=positive_int,
         default=10,
         help="with --train: timed steps per variant (default: %(default)s)",
     )
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(handler=_cmd_bench)
-
-
-# --------------------------------------------------------------------------------------------
-
-
-def _positive_int(text: str) -> int:
-    value = int(text)
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text}")
-    return value
-
-
-def port_number(text: str) -> int:
-    """An argparse type: a TCP/UDP port, 0 (any free port) to 65535."""
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a port number, got {text!r}") from None
-    if not 0 <= value <= 65535:
-        raise argparse.ArgumentTypeError(f"expected a port number 0..65535, got {value}")
-    return value
 
 
 # --------------------------------------------------------------------------------------------
@@ -1599,32 +1533,6 @@ SUBCOMMANDS: list[Callable[[argparse._SubParsersAction], None]] = [
     _add_bench,
     _add_configs,
 ]
-
-
-def command_parser(
-    prog: str, description: str, subcommands: Sequence[Callable]
-) -> argparse.ArgumentParser:
-    """The parser of a command with subcommands (``voke``, ``voke-align``): each of
-    ``subcommands`` adds one subparser whose defaults hold its ``handler``."""
-    parser = argparse.ArgumentParser(prog=prog, description=description)
-    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
-    for add in subcommands:
-        add(sub)
-    return parser
-
-
-def run_command(parser: argparse.ArgumentParser, argv: Sequence[str] | None) -> int:
-    """Parse ``argv`` and run the chosen handler; bad input (:data:`BAD_INPUT_ERRORS`) becomes
-    a one-line error (:func:`error_line`) and exit status 2, Ctrl-C exit status 130."""
-    args = parser.parse_args(argv)
-    try:
-        return args.handler(args)
-    except BAD_INPUT_ERRORS as err:
-        print(f"{parser.prog}: error: {error_line(err)}", file=sys.stderr)
-        return EXIT_BAD_INPUT
-    except KeyboardInterrupt:
-        print(f"{parser.prog}: interrupted", file=sys.stderr)
-        return 130
 
 
 def build_parser() -> argparse.ArgumentParser:

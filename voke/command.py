@@ -1,0 +1,201 @@
+"""The command base that both command-line tools (``voke``, ``voke-align``) are built on.
+
+A command is a parser whose subcommands each set a ``handler``: a function ``(args) -> int``
+that parses nothing itself, calls library code, prints, and returns an exit status. This module
+holds what every command shares:
+
+- the exit statuses :data:`EXIT_OK` (0), :data:`EXIT_PROBLEMS` (1: a check that ran and found
+  problems) and :data:`EXIT_BAD_INPUT` (2: an unreadable or invalid file, a bad argument);
+- :class:`CommandError` and :data:`BAD_INPUT_ERRORS`, the errors that count as bad input, and
+  :func:`error_line`, their one-line message (the web app shows the same line in the browser);
+- :func:`command_parser`, which builds a parser from a list of functions that each add one
+  subcommand, and :func:`run_command`, which parses, runs the handler and maps bad input to one
+  ``PROG: error: ...`` line and exit status 2;
+- the argparse argument types: :func:`positive_int`, :func:`positive_float`,
+  :func:`non_negative_int`, :func:`non_negative_float`, :func:`comma_separated_floats`,
+  :func:`rgb_color`, :func:`port_number`.
+
+Adding a subcommand: write ``_add_NAME(sub)`` that calls ``sub.add_parser(...)``, adds its
+arguments (with the types here) and ``set_defaults(handler=_cmd_NAME)``, then list ``_add_NAME``
+in the command's ``SUBCOMMANDS``. Rules about inputs (defaults, what a file must hold) belong in
+the library module they concern, not in the handler.
+
+Where to import from: ``from voke.command import BAD_INPUT_ERRORS, CommandError, error_line,
+command_parser, run_command, port_number, positive_int, positive_float`` (``voke.cli`` still
+re-exports ``CommandError``, ``BAD_INPUT_ERRORS``, ``error_line``, ``command_parser``,
+``run_command`` and ``port_number`` until ``voke_align`` imports them from here).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Callable, Sequence
+
+#: Exit statuses of every command: success, a check that ran and found problems, bad input.
+EXIT_OK, EXIT_PROBLEMS, EXIT_BAD_INPUT = 0, 1, 2
+
+#: Exit status after Ctrl-C (128 + SIGINT), as a shell reports it.
+EXIT_INTERRUPTED = 130
+
+
+class CommandError(Exception):
+    """Bad input to a command: printed as ``PROG: error: ...`` with exit status 2."""
+
+
+#: What bad input raises: a command reports these as one line with exit status 2, and the web
+#: app shows them in the browser. ``ValueError`` covers ConfigError, DatasetError, PoseError and
+#: CheckpointError; ``OSError`` a file that cannot be read or written (missing, permission
+#: denied, a read-only folder), an address that does not resolve, a port that is taken.
+BAD_INPUT_ERRORS = (CommandError, ValueError, OSError)
+
+
+def error_line(err: BaseException) -> str:
+    """The one-line message of a bad-input error.
+
+    An ``OSError`` about a file reads ``PATH: REASON`` (``out/r.yaml: Permission denied``)
+    instead of ``[Errno 13] Permission denied: 'out/r.yaml'``; any message's line breaks (YAML
+    parser messages have them) become spaces.
+
+    Args:
+        err: The error, usually one of :data:`BAD_INPUT_ERRORS`.
+
+    Returns:
+        The message on one line, without the ``PROG: error:`` prefix.
+    """
+    if isinstance(err, OSError) and err.strerror:
+        paths = [str(p) for p in (err.filename, err.filename2) if p is not None]
+        text = f"{' -> '.join(paths)}: {err.strerror}" if paths else err.strerror
+    else:
+        text = str(err) or type(err).__name__
+    return " ".join(text.split())
+
+
+def command_parser(
+    prog: str,
+    description: str,
+    subcommands: Sequence[Callable[[argparse._SubParsersAction], None]],
+) -> argparse.ArgumentParser:
+    """The parser of a command with subcommands (``voke``, ``voke-align``).
+
+    Args:
+        prog: The command's name, the prefix of its error lines.
+        description: What ``PROG --help`` says first.
+        subcommands: Functions that each add one subparser whose defaults hold its
+            ``handler``, in the order ``PROG --help`` lists them.
+
+    Returns:
+        The parser; a subcommand is required.
+    """
+    parser = argparse.ArgumentParser(prog=prog, description=description)
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    for add in subcommands:
+        add(sub)
+    return parser
+
+
+def run_command(parser: argparse.ArgumentParser, argv: Sequence[str] | None) -> int:
+    """Parse ``argv`` and run the chosen handler.
+
+    Bad input (:data:`BAD_INPUT_ERRORS`) becomes one ``PROG: error: ...`` line
+    (:func:`error_line`) on stderr and exit status 2; Ctrl-C exit status 130. A bad argument
+    exits with status 2 from argparse itself.
+
+    Args:
+        parser: A parser from :func:`command_parser`.
+        argv: The arguments after the command name; ``None``: ``sys.argv[1:]``.
+
+    Returns:
+        The exit status.
+    """
+    args = parser.parse_args(argv)
+    try:
+        return args.handler(args)
+    except BAD_INPUT_ERRORS as err:
+        print(f"{parser.prog}: error: {error_line(err)}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except KeyboardInterrupt:
+        print(f"{parser.prog}: interrupted", file=sys.stderr)
+        return EXIT_INTERRUPTED
+
+
+# --------------------------------------------------------------------------------------------
+# argparse argument types: each takes the argument's text and returns its value, or raises
+# ArgumentTypeError, which argparse prints as "PROG: error: argument --X: MESSAGE" (exit 2).
+# --------------------------------------------------------------------------------------------
+
+
+def positive_int(text: str) -> int:
+    """An argparse type: an integer >= 1."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text}")
+    return value
+
+
+def positive_float(text: str) -> float:
+    """An argparse type: a number > 0."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a positive number, got {text!r}") from None
+    if not value > 0:
+        raise argparse.ArgumentTypeError(f"expected a positive number, got {text}")
+    return value
+
+
+def non_negative_int(text: str) -> int:
+    """An argparse type: an integer >= 0."""
+    try:
+        value = int(text)
+    except ValueError:
+        value = -1
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 0, got {text!r}")
+    return value
+
+
+def non_negative_float(text: str) -> float:
+    """An argparse type: a finite number >= 0."""
+    try:
+        value = float(text)
+    except ValueError:
+        value = -1.0
+    if not 0 <= value < float("inf"):
+        raise argparse.ArgumentTypeError(f"expected a number >= 0, got {text!r}")
+    return value
+
+
+def comma_separated_floats(text: str) -> list[float]:
+    """An argparse type: comma-separated numbers (``0,1.5,3``) -> a list; empty items skipped."""
+    try:
+        return [float(v) for v in text.split(",") if v.strip()]
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"expected comma-separated numbers, got {text!r}"
+        ) from None
+
+
+def rgb_color(text: str) -> tuple[float, float, float]:
+    """An argparse type: ``R,G,B`` with each channel in 0..1 -> a tuple."""
+    try:
+        rgb = tuple(float(c) for c in text.split(","))
+    except ValueError:
+        rgb = ()
+    if len(rgb) != 3 or not all(0 <= c <= 1 for c in rgb):
+        raise argparse.ArgumentTypeError(f"expected R,G,B with each channel in 0..1, got {text!r}")
+    return rgb
+
+
+def port_number(text: str) -> int:
+    """An argparse type: a TCP/UDP port, 0 (any free port) to 65535."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a port number, got {text!r}") from None
+    if not 0 <= value <= 65535:
+        raise argparse.ArgumentTypeError(f"expected a port number 0..65535, got {value}")
+    return value
