@@ -156,7 +156,7 @@ def test_atomic_write_keeps_permissions(tmp_path):
     import os
     import stat
 
-    from voke.config import atomic_write_text
+    from voke.io import atomic_write_text
 
     old_mask = os.umask(0o022)
     try:

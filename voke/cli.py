@@ -120,7 +120,8 @@ def _cmd_sim_dataset(args: argparse.Namespace) -> int:
 def _cmd_sim_frame(args: argparse.Namespace) -> int:
     import cv2
 
-    from voke.config import atomic_write_bytes, load_board, load_rig, load_robot
+    from voke.config import load_board, load_rig, load_robot
+    from voke.io import atomic_write_bytes
     from voke.sim.preview import annotate_frame
     from voke.sim.rig import SimRig
 
@@ -655,8 +656,8 @@ def _cmd_preprocess_preview(args: argparse.Namespace) -> int:
 
     import cv2
 
-    from voke.config import atomic_write_bytes
     from voke.data.dataset import read_dataset
+    from voke.io import atomic_write_bytes
     from voke.preprocess import preview_image, rig_crops
 
     dataset = read_dataset(args.dataset)
@@ -1094,7 +1095,7 @@ def _add_robustness(sub: argparse._SubParsersAction) -> None:
 
 def _cmd_compare(args: argparse.Namespace) -> int:
     from voke.compare_runs import compare_runs, rows_json, rows_markdown
-    from voke.config import atomic_write_text
+    from voke.io import atomic_write_text
 
     rows = compare_runs(args.runs, repeats=args.repeats, progress=not args.json)
     text = rows_json(rows) if args.json else rows_markdown(rows)

@@ -11,17 +11,16 @@ Units follow DESIGN.md: metres and radians everywhere.
 
 from __future__ import annotations
 
-import contextlib
 import dataclasses
 import os
-import tempfile
 import types
-from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, BinaryIO, Literal, TypeVar, Union, get_args, get_origin, get_type_hints
+from typing import Any, Literal, TypeVar, Union, get_args, get_origin, get_type_hints
 
 import yaml
+
+from voke.io import atomic_write_text
 
 T = TypeVar("T")
 
@@ -675,46 +674,6 @@ def config_to_dict(cfg: Any) -> Any:
     return cfg
 
 
-def _current_umask() -> int:
-    mask = os.umask(0o022)
-    os.umask(mask)
-    return mask
-
-
-@contextlib.contextmanager
-def atomic_open(path: str | os.PathLike) -> Iterator[BinaryIO]:
-    """Open a temporary binary file beside ``path``; on a clean exit it is synced and renamed
-    into place, on an error it is removed. A reader never sees a half-written file and a failed
-    write leaves the old file intact. The file keeps the mode of the file it replaces (a new one
-    gets 0666 less the umask, as ``open`` would give it)."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    # mkstemp creates owner-only files
-    mode = path.stat().st_mode & 0o777 if path.exists() else 0o666 & ~_current_umask()
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        os.fchmod(fd, mode)
-        with os.fdopen(fd, "wb") as fh:
-            yield fh
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
-def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> None:
-    """Write ``data`` to ``path`` atomically (see :func:`atomic_open`)."""
-    with atomic_open(path) as fh:
-        fh.write(data)
-
-
-def atomic_write_text(path: str | os.PathLike, text: str) -> None:
-    """:func:`atomic_write_bytes` for UTF-8 text."""
-    atomic_write_bytes(path, text.encode("utf-8"))
-
-
 def dump_config(cfg: Any, path: str | os.PathLike) -> None:
     """Write a config as YAML (atomically); :func:`load_config` reads it back equal."""
     atomic_write_text(path, yaml.safe_dump(config_to_dict(cfg), sort_keys=False))
@@ -751,9 +710,6 @@ __all__ = [
     "StripesConfig",
     "TagConfig",
     "TrainConfig",
-    "atomic_open",
-    "atomic_write_bytes",
-    "atomic_write_text",
     "config_from_dict",
     "config_to_dict",
     "dump_config",

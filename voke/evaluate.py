@@ -26,8 +26,8 @@ from pathlib import Path
 
 import numpy as np
 
-from voke.config import atomic_write_text
 from voke.data.dataset import Dataset, read_dataset
+from voke.io import atomic_write_text, save_figure
 from voke.refine import (
     CameraGeometry,
     RefineConfig,
@@ -490,16 +490,6 @@ def write_report(report: EvalReport, out_dir: Path) -> None:
     atomic_write_text(out_dir / "predictions.csv", predictions_csv(report, names))
     plot_keypoints_3d(report, names, out_dir / "keypoints_3d.png")
     plot_errors(report, names, out_dir / "errors.png")
-
-
-def save_figure(fig, path: Path) -> None:
-    """Save a matplotlib figure atomically (temporary file + rename) and close it."""
-    import matplotlib.pyplot as plt
-
-    tmp = path.with_name(f".{path.stem}.tmp{path.suffix}")
-    fig.savefig(tmp, dpi=120, bbox_inches="tight")
-    plt.close(fig)
-    os.replace(tmp, path)
 
 
 def plot_keypoints_3d(report: EvalReport, names: Sequence[str], path: Path) -> None:

@@ -24,8 +24,9 @@ from pathlib import Path
 
 import numpy as np
 
-from voke.config import BoardConfig, atomic_write_text
+from voke.config import BoardConfig
 from voke.data.dataset import read_dataset
+from voke.io import atomic_write_text
 from voke.progress import progress_bar
 from voke.shapes.pcc import pcc_to_kxy
 from voke.shapes.points import keypoint_errors_m
@@ -254,7 +255,7 @@ def plot_offsets(rows: Sequence[OffsetRow], limits: dict, path: Path, camera: st
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from voke.evaluate import save_figure
+    from voke.io import save_figure
 
     baseline = next(r for r in rows if r.kind == "none")
     fig, axes = plt.subplots(1, 2, figsize=(10, 3.8))

@@ -45,16 +45,10 @@ from typing import Literal, Protocol
 import numpy as np
 import yaml
 
-from voke.config import (
-    ConfigError,
-    RigConfig,
-    RobotConfig,
-    atomic_write_text,
-    config_from_dict,
-    config_to_dict,
-)
+from voke.config import ConfigError, RigConfig, RobotConfig, config_from_dict, config_to_dict
 from voke.data.mocap import BodyColumns, CsvColumnMap, MarkerColumns
 from voke.data.rings import MarkerConfig, RingConfig
+from voke.io import atomic_write_text
 
 SESSION_FORMAT = "voke-session/1"
 

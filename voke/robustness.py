@@ -24,10 +24,11 @@ from pathlib import Path
 
 import numpy as np
 
-from voke.config import RigConfig, atomic_write_text
+from voke.config import RigConfig
 from voke.data.dataset import Dataset, read_dataset
-from voke.evaluate import save_figure, split_of
+from voke.evaluate import split_of
 from voke.geometry import Intrinsics, look_at, project_world_points
+from voke.io import atomic_write_text, save_figure
 from voke.progress import progress_bar
 from voke.shapes.points import keypoint_errors_m
 from voke.training.run import LoadedRun, load_run

@@ -10,7 +10,6 @@ size"), then measure both bars.
 from __future__ import annotations
 
 import os
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -18,6 +17,7 @@ import numpy as np
 
 from voke.board import T_base_tag, is_planar, tag_black_cells, tag_image
 from voke.config import BoardConfig
+from voke.io import save_figure
 
 #: Paper sizes (width, height) in portrait, millimetres.
 PAPER_MM = {"a4": (210.0, 297.0), "letter": (215.9, 279.4)}
@@ -337,15 +337,6 @@ def write_board_sheet(
         raise FileExistsError(f"{out} exists; choose another --out or pass --force")
     layout = plan_sheet(board, paper, orientation)
     fig = draw_sheet(board, layout, dpi if suffix == ".png" else None)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=out.parent, prefix=f".{out.name}.", suffix=suffix)
-    os.close(fd)
-    try:
-        fig.savefig(
-            tmp, format=suffix[1:], dpi=dpi, metadata={"Title": f"VOKE tag board {board.name}"}
-        )
-        os.replace(tmp, out)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    metadata = {"Title": f"VOKE tag board {board.name}"}
+    save_figure(fig, out, dpi=dpi, bbox_inches=None, close=False, metadata=metadata)
     return layout

@@ -24,8 +24,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from voke.config import atomic_write_text
 from voke.geometry import Intrinsics
+from voke.io import atomic_write_text
 from voke_align.tags import read_image_gray
 
 _SUBPIX_CRITERIA = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_COUNT, 30, 1e-4)

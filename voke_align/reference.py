@@ -45,11 +45,11 @@ from voke.config import (
     BoardConfig,
     ConfigError,
     RigConfig,
-    atomic_write_text,
     config_from_dict,
     config_to_dict,
     read_text,
 )
+from voke.io import atomic_write_bytes, atomic_write_text
 
 FORMAT = "voke-reference/1"
 #: Start of a reference file's last line, followed by the SHA-256 (hex) of all lines above it.
@@ -223,19 +223,6 @@ def _unique_path(path: Path) -> Path:
     return candidate
 
 
-def _atomic_write_bytes(path: Path, data: bytes) -> None:
-    tmp = path.with_name(f".{path.name}.tmp")
-    try:
-        with open(tmp, "xb") as fh:
-            fh.write(data)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
-
-
 def snapshot_dir(reference_path: str | os.PathLike) -> Path:
     """Folder of a reference's snapshot images: ``<name>.snapshots`` beside it."""
     path = Path(reference_path)
@@ -255,7 +242,7 @@ def write_snapshot(
     ok, png = cv2.imencode(".png", bgr)
     if not ok:
         raise ValueError(f"{camera}: the snapshot image could not be encoded as PNG")
-    _atomic_write_bytes(path, png.tobytes())
+    atomic_write_bytes(path, png.tobytes())
     return path.relative_to(Path(reference_path).parent).as_posix()
 
 

@@ -33,11 +33,11 @@ from voke.config import (
     ConfigError,
     RigConfig,
     RobotConfig,
-    atomic_write_text,
     config_from_dict,
     config_to_dict,
     read_text,
 )
+from voke.io import atomic_write_bytes, atomic_write_text
 from voke.shapes.points import keypoint_columns
 
 FORMAT = "voke-dataset/1"
@@ -406,13 +406,14 @@ def write_frame_images(
 
 
 def atomic_imwrite(path: Path, rgb: np.ndarray) -> None:
-    """Write an image (H, W, 3) RGB (or (H, W) grey) uint8 to ``path`` through a temporary file
-    and a rename; the format follows the suffix of ``path``."""
-    tmp = path.with_name(f".tmp.{path.name}")
+    """Write an image (H, W, 3) RGB (or (H, W) grey) uint8 to ``path`` atomically
+    (:func:`voke.io.atomic_write_bytes`, without an fsync per image: a dataset has thousands);
+    the format follows the suffix of ``path``."""
     bgr = cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR) if rgb.ndim == 3 else rgb
-    if not cv2.imwrite(str(tmp), bgr):
+    encoded, data = cv2.imencode(path.suffix, bgr)
+    if not encoded:
         raise DatasetError(f"{path}: could not write image")
-    os.replace(tmp, path)
+    atomic_write_bytes(path, data.tobytes(), sync=False)
 
 
 # --------------------------------------------------------------------------------------------

@@ -27,7 +27,7 @@ import cv2
 import numpy as np
 import yaml
 
-from voke.config import RigConfig, RobotConfig, atomic_write_text, config_to_dict
+from voke.config import RigConfig, RobotConfig, config_to_dict
 from voke.data.mocap import MocapError, MocapRecording
 from voke.data.rings import MarkerConfig, RingModel, SectionFit, fit_sections
 from voke.data.sync import (
@@ -37,6 +37,7 @@ from voke.data.sync import (
     offset_from_event,
     offset_from_timestamps,
 )
+from voke.io import atomic_write_text, save_figure
 
 VIDEO_SUFFIXES = (".mp4", ".avi", ".mov", ".mkv", ".m4v", ".webm")
 
@@ -207,10 +208,7 @@ def plot_curvature(
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
     fig.tight_layout()
-    tmp = Path(path).with_name(f".{Path(path).name}.tmp.png")
-    fig.savefig(tmp)
-    plt.close(fig)
-    os.replace(tmp, path)
+    save_figure(fig, path, dpi="figure", bbox_inches=None)
 
 
 def plot_sync(path: str | os.PathLike, sync: SyncResult) -> None:
@@ -229,10 +227,7 @@ def plot_sync(path: str | os.PathLike, sync: SyncResult) -> None:
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
     fig.tight_layout()
-    tmp = Path(path).with_name(f".{Path(path).name}.tmp.png")
-    fig.savefig(tmp)
-    plt.close(fig)
-    os.replace(tmp, path)
+    save_figure(fig, path, dpi="figure", bbox_inches=None)
 
 
 def empty_frame_note(rec: MocapRecording) -> str | None:

@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from voke.config import atomic_write_text, config_to_dict
+from voke.config import config_to_dict
 from voke.data.dataset import (
     SPLITS,
     Dataset,
@@ -22,6 +22,7 @@ from voke.data.dataset import (
     pcc_columns,
     read_dataset,
 )
+from voke.io import atomic_write_text
 
 # --------------------------------------------------------------------------------------------
 # info

@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from voke.config import atomic_write_bytes
+from voke.io import atomic_write_bytes
 from voke.live.backends import make_backend, onnx_bytes, quantize_onnx_bytes, torchscript_module
 
 FORMATS = {"onnx": "model.onnx", "torchscript": "model.ts"}

@@ -55,7 +55,7 @@ def plot_crops(
     import matplotlib.pyplot as plt
     from matplotlib.patches import Rectangle
 
-    from voke.evaluate import save_figure
+    from voke.io import save_figure
 
     cams = list(dataset.meta.cameras)
     fig, axes = plt.subplots(1, len(cams), figsize=(5 * len(cams), 4), squeeze=False)

@@ -29,16 +29,9 @@ from pathlib import Path
 
 import torch
 
-from voke.config import (
-    TrainConfig,
-    atomic_write_text,
-    dump_config,
-    load_board,
-    load_config,
-    load_rig,
-    load_robot,
-)
+from voke.config import TrainConfig, dump_config, load_board, load_config, load_rig, load_robot
 from voke.data.dataset import read_dataset
+from voke.io import atomic_write_text
 from voke.training.run import read_run_meta
 
 GOAL_MEAN_PCT = 0.5

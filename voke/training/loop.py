@@ -32,22 +32,16 @@ import torch.distributed as dist
 import yaml
 from torch import nn
 
-from voke.config import (
-    RigConfig,
-    TrainConfig,
-    atomic_write_text,
-    config_to_dict,
-    dump_config,
-    load_config,
-)
+from voke.config import RigConfig, TrainConfig, config_to_dict, dump_config, load_config
 from voke.data.dataset import Dataset, read_dataset
+from voke.io import atomic_torch_save, atomic_write_text
 from voke.nets import build_net, count_parameters
 from voke.preprocess import rig_crops
 from voke.progress import progress_bar
 from voke.shapes.points import keypoint_errors_m
 from voke.training import recipe
 from voke.training.masks import load_or_compute_masks, unpack_masks
-from voke.training.run import RUN_FORMAT, atomic_torch_save, load_checkpoint, write_json
+from voke.training.run import RUN_FORMAT, load_checkpoint, write_json
 from voke.training.splits import recipe_split, split_indices
 from voke.training.targets import TargetCodec, raw_targets, target_names, tip_index
 

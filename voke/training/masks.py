@@ -17,8 +17,9 @@ from pathlib import Path
 
 import numpy as np
 
-from voke.config import CropConfig, PreprocessConfig, atomic_open, config_to_dict
+from voke.config import CropConfig, PreprocessConfig, config_to_dict
 from voke.data.dataset import Dataset
+from voke.io import atomic_open
 from voke.preprocess import preprocess_pair
 from voke.progress import progress_bar
 

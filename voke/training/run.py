@@ -35,9 +35,9 @@ from voke.config import (
     RigConfig,
     RobotConfig,
     TrainConfig,
-    atomic_write_text,
     load_config,
 )
+from voke.io import atomic_write_text
 from voke.nets import build_net
 from voke.preprocess import preprocess_pair, rig_crops
 from voke.training.targets import TargetCodec
@@ -48,18 +48,6 @@ RUN_FORMAT = "voke-run/1"
 def write_json(path: str | os.PathLike, data: object) -> None:
     """Write JSON atomically."""
     atomic_write_text(path, json.dumps(data, indent=2) + "\n")
-
-
-def atomic_torch_save(obj: object, path: str | os.PathLike) -> None:
-    """``torch.save`` through a temporary file and a rename."""
-    path = Path(path)
-    tmp = path.with_name(f".{path.name}.tmp")
-    try:
-        torch.save(obj, tmp)
-        os.replace(tmp, path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
 
 
 class CheckpointError(ValueError):

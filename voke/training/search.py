@@ -27,7 +27,8 @@ from pathlib import Path
 
 import yaml
 
-from voke.config import ConfigError, RigConfig, TrainConfig, atomic_write_text, load_config
+from voke.config import ConfigError, RigConfig, TrainConfig, load_config
+from voke.io import atomic_write_text
 
 RESULT_COLUMNS = (
     "name",
@@ -112,7 +113,8 @@ def plot_curves(run_dirs: dict[str, Path], path: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from voke.evaluate import read_metrics, save_figure
+    from voke.evaluate import read_metrics
+    from voke.io import save_figure
 
     fig, ax = plt.subplots(figsize=(7, 4))
     for name, run_dir in run_dirs.items():
