@@ -201,10 +201,11 @@ def _arc(kx, ky, ell, R, p):
 
 
 @numba.njit(cache=True, nogil=True)
-def _backbone(kxy, lengths, s, centres, tangents):
+def _backbone(kxy, lengths, s, centres, tangents, first=0):
     """Backbone positions (N, 3) and unit tangents (N, 3), base frame, at arc lengths ``s``
     (N,) for bending components ``kxy`` (n, 2) and section lengths (n,); beyond the last
-    section the backbone continues straight (a rigid tip cap)."""
+    section the backbone continues straight (a rigid tip cap). Rows before ``first`` are left
+    as they are."""
     n = lengths.shape[0]
     R_starts = np.empty((n + 1, 3, 3))
     p_starts = np.zeros((n + 1, 3))
@@ -217,7 +218,7 @@ def _backbone(kxy, lengths, s, centres, tangents):
         R_starts[k + 1] = R_starts[k] @ R_loc
         p_starts[k + 1] = p_starts[k] + R_starts[k] @ p_loc
         s_starts[k + 1] = s_starts[k] + lengths[k]
-    for j in range(s.shape[0]):
+    for j in range(first, s.shape[0]):
         k = 0
         while k < n - 1 and s[j] > s_starts[k + 1]:
             k += 1
@@ -268,10 +269,12 @@ def _project_to_mask(p, cam, uv):
 
 
 @numba.njit(cache=True, nogil=True)
-def _outline(kxy, lengths, s, radius, cams, outline, axis):
+def _outline(kxy, lengths, s, radius, cams, outline, axis, first=0):
     """The tube's outline in every camera's mask, in pixels, for bending components ``kxy``
     (n, 2): ``outline`` (C, N, 2, 2) (camera, cross-section at arc length ``s[j]``, side, u/v)
     the two silhouette points of each cross-section, ``axis`` (C, N, 2) its projected centre.
+    Cross-sections before ``first`` are left as they are (a change of a section's bending
+    moves only the cross-sections beyond its start).
 
     For a cross-section (centre c, unit tangent t) seen from the camera centre C: e is the unit
     part of c - C normal to t, f = t x e, and the silhouette points are c + r (cos a e +- sin a
@@ -279,11 +282,11 @@ def _outline(kxy, lengths, s, radius, cams, outline, axis):
     N = s.shape[0]
     centres = np.empty((N, 3))
     tangents = np.empty((N, 3))
-    _backbone(kxy, lengths, s, centres, tangents)
+    _backbone(kxy, lengths, s, centres, tangents, first)
     point = np.empty(3)
     for c in range(cams.shape[0]):
         cam = cams[c]
-        for j in range(N):
+        for j in range(first, N):
             t0, t1, t2 = tangents[j, 0], tangents[j, 1], tangents[j, 2]
             w0, w1, w2 = centres[j, 0] - cam[12], centres[j, 1] - cam[13], centres[j, 2] - cam[14]
             along = w0 * t0 + w1 * t1 + w2 * t2
@@ -325,6 +328,10 @@ def _crossing(before, after, tau_after, step):
     return np.nan
 
 
+#: Spacing of the mask samples along an outline point's normal in the edge search, mask pixels.
+_SEARCH_STEP_PX = 0.5
+
+
 @numba.njit(cache=True, nogil=True)
 def _find_edges(masks, outline, axis, expected, search_px, normals, offsets):
     """For every outline point, its outward normal (C, N, 2, 2) and the signed distance along
@@ -332,7 +339,7 @@ def _find_edges(masks, outline, axis, expected, search_px, normals, offsets):
     ``expected[c]`` pixels out along the normal, within ``search_px`` of there (C, N, 2); NaN
     where there is none. The search walks from the expected place in both directions at once
     and stops at the first crossing."""
-    step = 0.5
+    step = _SEARCH_STEP_PX
     n_steps = int(search_px / step)
     for c in range(outline.shape[0]):
         mask = masks[c]
@@ -396,6 +403,94 @@ def _residuals(offsets, bias, scale, r, w):
 
 
 @numba.njit(cache=True, nogil=True)
+def _reach(search_px, scale):
+    """How far the edges are searched at a loss scale (mask pixels): a few scales, as edges
+    farther away have next to no weight, and at most ``search_px``."""
+    return min(search_px, 4.0 * scale + 2.0)
+
+
+@numba.njit(cache=True, nogil=True)
+def _forget_beyond(offsets, bias, reach):
+    """Drop (NaN) the edges (C, N, 2) found farther than ``reach`` from where they were
+    expected (``bias`` (C,)): what a search within ``reach`` would have found."""
+    limit = int(reach / _SEARCH_STEP_PX) * _SEARCH_STEP_PX
+    for c in range(offsets.shape[0]):
+        for j in range(offsets.shape[1]):
+            for side in range(2):
+                if abs(offsets[c, j, side] - bias[c]) > limit:
+                    offsets[c, j, side] = np.nan
+
+
+@numba.njit(cache=True, nogil=True)
+def _first_moved(lengths, s):
+    """(2 n,) per bending component the first cross-section (of arc lengths ``s`` (N,)) it
+    moves: those beyond its section's start."""
+    n = lengths.shape[0]
+    first = np.empty(2 * n, dtype=np.int64)
+    start = 0.0
+    for k in range(n):
+        j = 0
+        while j < s.shape[0] and s[j] <= start:
+            j += 1
+        first[2 * k] = j
+        first[2 * k + 1] = j
+        start += lengths[k]
+    return first
+
+
+@numba.njit(cache=True, nogil=True)
+def _normal_jacobian(kxy, lengths, s, radius, cams, outline, normals, first, fit_bias, J):
+    """Fill ``J`` (C, N, 2, P): the outline points' motion along their (fixed) normals per
+    unit change of each bending component (forward differences; only the cross-sections a
+    component moves are projected again), then 1 for each camera's edge offset when it is
+    fitted."""
+    n = kxy.shape[0]
+    C, N = outline.shape[0], outline.shape[1]
+    h = 1e-6
+    moved = np.empty((C, N, 2, 2))
+    moved_axis = np.empty((C, N, 2))
+    J[:] = 0.0
+    for k in range(2 * n):
+        kxy_h = kxy.copy()
+        kxy_h[k // 2, k % 2] += h
+        _outline(kxy_h, lengths, s, radius, cams, moved, moved_axis, first[k])
+        for c in range(C):
+            for j in range(first[k], N):
+                for side in range(2):
+                    du = moved[c, j, side, 0] - outline[c, j, side, 0]
+                    dv = moved[c, j, side, 1] - outline[c, j, side, 1]
+                    d = (normals[c, j, side, 0] * du + normals[c, j, side, 1] * dv) / h
+                    J[c, j, side, k] = d if np.isfinite(d) else 0.0
+    if fit_bias:
+        for c in range(C):
+            J[c, :, :, 2 * n + c] = 1.0
+
+
+@numba.njit(cache=True, nogil=True)
+def _normal_equations(J, r, w):
+    """Gauss-Newton's ``A = J^T W J`` (P, P) and ``g = J^T W r`` (P,) for the Jacobian ``J``
+    (C, N, 2, P), residuals ``r`` and weights ``w`` (C, N, 2)."""
+    P = J.shape[3]
+    A = np.zeros((P, P))
+    g = np.zeros(P)
+    for c in range(J.shape[0]):
+        for j in range(J.shape[1]):
+            for side in range(2):
+                wi = w[c, j, side]
+                if wi == 0.0:
+                    continue
+                for a in range(P):
+                    wJa = wi * J[c, j, side, a]
+                    g[a] += wJa * r[c, j, side]
+                    for b in range(a, P):
+                        A[a, b] += wJa * J[c, j, side, b]
+    for a in range(P):
+        for b in range(a):
+            A[a, b] = A[b, a]
+    return A, g
+
+
+@numba.njit(cache=True, nogil=True)
 def _fit(
     masks,
     kxy0,
@@ -432,49 +527,20 @@ def _fit(
     trial_offsets = np.empty((C, N, 2))
     trial_r = np.empty((C, N, 2))
     trial_w = np.empty((C, N, 2))
-    h = 1e-6
     damping = 1e-3
     converged = False
     iterations = 0
     scale = max(0.5 * search_px, loss_scale_px)
+    first = _first_moved(lengths, s)
     _outline(kxy, lengths, s, radius, cams, outline, axis)
+    # edges farther than a few loss scales have no weight: no need to look beyond
+    reach = _reach(search_px, scale)
+    _find_edges(masks, outline, axis, bias, reach, normals, offsets)
     for it in range(max_iterations):
         iterations = it + 1
-        # edges farther than a few loss scales have no weight: no need to look beyond
-        reach = min(search_px, 4.0 * scale + 2.0)
-        _find_edges(masks, outline, axis, bias, reach, normals, offsets)
         cost = _residuals(offsets, bias, scale, r, w)
-        # Jacobian of the signed distances: outline motion along the (fixed) normals
-        for k in range(2 * n):
-            kxy_h = kxy.copy()
-            kxy_h[k // 2, k % 2] += h
-            _outline(kxy_h, lengths, s, radius, cams, moved, moved_axis)
-            for c in range(C):
-                for j in range(N):
-                    for side in range(2):
-                        du = moved[c, j, side, 0] - outline[c, j, side, 0]
-                        dv = moved[c, j, side, 1] - outline[c, j, side, 1]
-                        d = (normals[c, j, side, 0] * du + normals[c, j, side, 1] * dv) / h
-                        J[c, j, side, k] = d if np.isfinite(d) else 0.0
-        if fit_bias:
-            for c in range(C):
-                J[c, :, :, 2 * n + c] = 1.0
-        A = np.zeros((P, P))
-        g = np.zeros(P)
-        for c in range(C):
-            for j in range(N):
-                for side in range(2):
-                    wi = w[c, j, side]
-                    if wi == 0.0:
-                        continue
-                    for a in range(P):
-                        wJa = wi * J[c, j, side, a]
-                        g[a] += wJa * r[c, j, side]
-                        for b in range(a, P):
-                            A[a, b] += wJa * J[c, j, side, b]
-        for a in range(P):
-            for b in range(a):
-                A[a, b] = A[b, a]
+        _normal_jacobian(kxy, lengths, s, radius, cams, outline, normals, first, fit_bias, J)
+        A, g = _normal_equations(J, r, w)
         accepted = False
         for _ in range(4):
             M = A.copy()
@@ -493,16 +559,19 @@ def _fit(
                 kxy, bias = trial_kxy, trial_bias
                 outline[:] = moved
                 axis[:] = moved_axis
+                normals[:] = trial_normals  # the accepted step's edges are the next ones
+                offsets[:] = trial_offsets
                 damping = max(damping / 3.0, 1e-7)
                 break
             damping *= 4.0
         step = np.max(np.abs(delta[: 2 * n])) if accepted else 0.0
         at_final_scale = scale <= loss_scale_px
         scale = max(0.5 * scale, loss_scale_px)
+        reach = _reach(search_px, scale)
+        _forget_beyond(offsets, bias, reach)
         if at_final_scale and (not accepted or step < step_tol):
             converged = True  # no step lowers the cost, or the last one was negligible
             break
-    _find_edges(masks, outline, axis, bias, min(search_px, 4.0 * scale + 2.0), normals, offsets)
     _residuals(offsets, bias, scale, r, w)
     return kxy, bias, r, w, offsets, iterations, converged
 
