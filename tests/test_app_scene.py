@@ -24,7 +24,7 @@ from scipy.spatial.transform import Rotation
 from voke.board import board_corners_base
 from voke.geometry import Intrinsics, look_at, make_T
 from voke.live.pipeline import Estimate
-from voke.live.sources import CameraFrame, GroundTruth, SimSource, SyncedSource
+from voke.sources import CameraFrame, GroundTruth, SimSource, SyncedSource
 from voke_align.app.app import AppOptions, VokeApp, network_warning, warn_if_public
 from voke_align.app.live_view import ViserViewSink, backbone_curve, drift_markdown
 from voke_align.app.monitor import AlignmentMonitor

@@ -398,7 +398,7 @@ def test_case5_serve_refuses_a_taken_port(tmp_path, capsys):
 def test_case6_save_reference_into_a_read_only_folder_tells_the_browser(
     robot, rig, board, read_only_dir
 ):
-    from voke.live.sources import SimSource
+    from voke.sources import SimSource
     from voke_align.app.app import AppOptions, VokeApp
 
     source = SimSource(robot, rig, board, rate_hz=10.0, realtime=True)

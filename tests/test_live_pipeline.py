@@ -11,8 +11,8 @@ import pytest
 
 from voke.config import PreprocessConfig
 from voke.live.pipeline import DropOldestQueue, Pipeline, QueueClosedError
-from voke.live.sources import DatasetSource
 from voke.preprocess import preprocess_pair
+from voke.sources import DatasetSource
 
 CFG = PreprocessConfig()
 

@@ -18,7 +18,7 @@ from voke.live.sinks import (
     estimate_message,
     open_sink,
 )
-from voke.live.sources import GroundTruth
+from voke.sources import GroundTruth
 
 
 def _estimate(seq: int = 7, pcc: bool = True, truth: bool = True) -> Estimate:

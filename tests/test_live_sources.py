@@ -13,7 +13,7 @@ import cv2
 import numpy as np
 import pytest
 
-from voke.live.sources import (
+from voke.sources import (
     CameraFrame,
     CameraTimeoutError,
     DatasetSource,

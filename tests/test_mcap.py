@@ -21,7 +21,7 @@ from voke.cli import main
 from voke.live.mcap_sink import McapSink, read_mcap, record_message, scene_message
 from voke.live.pipeline import Estimate
 from voke.live.sinks import open_sink
-from voke.live.sources import GroundTruth
+from voke.sources import GroundTruth
 from voke.training import load_run
 
 FRAMES = 6

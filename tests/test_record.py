@@ -153,7 +153,7 @@ def test_qtm_packets_convert_to_samples():
 
 
 def test_qtm_without_the_extra_is_a_clear_error(tmp_path, capsys):
-    pytest.importorskip("voke.live.sources")
+    pytest.importorskip("voke.sources")
     try:
         import qtm_rt  # noqa: F401
 

@@ -361,7 +361,7 @@ def test_live_pipeline_carries_raw_and_refined_estimates_and_flags_doubtful_ones
 
     from voke.live.pipeline import Pipeline, SilhouetteRefiner
     from voke.live.sinks import CsvSink, estimate_message
-    from voke.live.sources import GroundTruth, StereoFrame
+    from voke.sources import GroundTruth, StereoFrame
 
     kxy, cameras, _, cluttered, start = synthetic_cases[1]
     s = np.asarray(robot.keypoint_s_m)

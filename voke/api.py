@@ -108,13 +108,13 @@ class ShapeSensor:
 
         Args:
             source: a source spec (``sim``, ``dataset:DIR``, ``video:A,B``, ``uvc:0,1``,
-                ``realsense:S0,S1``; see :func:`voke.live.sources.open_source`).
+                ``realsense:S0,S1``; see :func:`voke.sources.open_source`).
             frames: stop after this many readings.
             rig: the cameras (default: the run's rig).
             rate_hz: the source's rate (sim: 30 Hz; replays: as fast as read).
         """
         from voke.config import load_board
-        from voke.live.sources import open_source
+        from voke.sources import open_source
 
         rig = rig or self.run.rig
         with open_source(

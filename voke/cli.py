@@ -473,7 +473,6 @@ def _add_dataset_collection(dssub: argparse._SubParsersAction) -> None:
 
 def _cmd_record(args: argparse.Namespace) -> int:
     from voke.config import load_board, load_rig, load_robot
-    from voke.live.sources import open_source
     from voke.record import (
         QtmStream,
         SessionMeta,
@@ -483,6 +482,7 @@ def _cmd_record(args: argparse.Namespace) -> int:
         record_mcap,
         sim_marker_config,
     )
+    from voke.sources import open_source
 
     robot = load_robot(args.robot) if args.robot else None
     rig = load_rig(args.rig) if args.rig else None

@@ -21,7 +21,7 @@ recorder's: the host wall clock (``time.time()``) for live cameras, the simulate
 simulated rig. The mocap's own ``time_s`` is on its clock (QTM's, or the simulated time plus
 ``--sim-mocap-offset`` for the simulated stand-in).
 
-Sources come from :mod:`voke.live.sources` (``open_source`` specs). The simulated rig also
+Sources come from :mod:`voke.sources` (``open_source`` specs). The simulated rig also
 stands in for the mocap system: its exact backbone carries virtual marker rings
 (:func:`sim_marker_config`). The Qualisys stream (optional extra ``qualisys``, package
 ``qtm-rt``) is a thin adapter (:class:`QtmStream`); everything behind it is the same code that
@@ -624,7 +624,7 @@ def record(
     markers: MarkerConfig | None = None,
     progress: bool = True,
 ) -> RecordReport:
-    """Record frame pairs from ``source`` (a :class:`voke.live.sources.FrameSource`) and the
+    """Record frame pairs from ``source`` (a :class:`voke.sources.FrameSource`) and the
     ``mocap`` stream into a new session folder.
 
     Stops after ``frames`` pairs, after ``duration_s`` on the recorder's clock, when the source

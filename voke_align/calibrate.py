@@ -368,7 +368,7 @@ def realsense_intrinsics(
         raise CalibrationError(
             "reading RealSense intrinsics needs pyrealsense2: pip install 'voke[realsense]'"
         ) from None
-    from voke.live.sources import intrinsics_from_realsense
+    from voke.sources import intrinsics_from_realsense
 
     pipeline, config = rs.pipeline(), rs.config()
     if serial:

@@ -349,7 +349,7 @@ def _source_spec(rig) -> str:
 def _open_live(args: argparse.Namespace, rig, board):
     """The rig's live frame source (voke.live.sources)."""
     from voke.config import load_robot
-    from voke.live.sources import open_source
+    from voke.sources import open_source
 
     spec = _source_spec(rig)
     robot = None
@@ -419,7 +419,7 @@ def _measured_from(images: dict[str, list[str]], cameras: Sequence[str], n_frame
 def _gather(args: argparse.Namespace, rig, board, intrinsics, n_frames: int):
     """(frames, detections, labels) from --image or the live sources; ``labels`` is
     :func:`_measured_from`'s."""
-    from voke.live.sources import SourceError
+    from voke.sources import SourceError
 
     images = _parse_images(args.image or [], rig)
     if images:
@@ -675,7 +675,7 @@ def _watch_update(frames, reference, board, intrinsics, tolerances, options, sta
 
 def _watch(args, rig, board, intrinsics, reference, tolerances) -> int:
     """Measure again and again from the live sources and redraw the result in place."""
-    from voke.live.sources import SourceError
+    from voke.sources import SourceError
     from voke_align.compare import AlignmentState
 
     states = {cam: AlignmentState(tolerances) for cam in reference.camera_names}

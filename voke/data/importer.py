@@ -71,7 +71,7 @@ class CameraInput:
 
     def frames(self) -> Iterator[tuple[float, np.ndarray]]:
         """(time_s, (H, W, 3) uint8 RGB) per frame, in order."""
-        from voke.live.sources import ImageFolderReader, VideoFileReader
+        from voke.sources import ImageFolderReader, VideoFileReader
 
         if self.session_images is not None:
             for t, rel in zip(self.session_times_s, self.session_images):

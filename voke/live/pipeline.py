@@ -41,7 +41,6 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from voke.live.sources import FrameSource, GroundTruth, StereoFrame
 from voke.refine import (
     CameraGeometry,
     RefineConfig,
@@ -50,6 +49,7 @@ from voke.refine import (
     start_from_keypoints,
 )
 from voke.shapes.pcc import pcc_to_kxy
+from voke.sources import FrameSource, GroundTruth, StereoFrame
 
 PreprocessFn = Callable[[StereoFrame], np.ndarray]
 InferFn = Callable[[np.ndarray], tuple[np.ndarray, np.ndarray | None]]

@@ -164,14 +164,14 @@ def open_session(
 
     Args:
         run_dir: the trained run.
-        source: a source spec (:func:`voke.live.sources.open_source`).
+        source: a source spec (:func:`voke.sources.open_source`).
         sinks: sink specs (:func:`voke.live.sinks.open_sink`).
         live: queue size, pairing skew, camera timeout, reconnect, back-end, threads.
         backend: overrides ``live.backend``.
         rig: the cameras (default: the run's rig; sim: the run's rig when it is simulated).
         board: the tag board (sim only).
         robot: the simulated robot (default: the run's).
-        rate_hz: source rate (see :func:`voke.live.sources.open_source`).
+        rate_hz: source rate (see :func:`voke.sources.open_source`).
         frames: stop after this many estimates.
         lossless: never drop frames (offline replay).
         keep_images: keep the latest images and masks (for views).
@@ -181,7 +181,7 @@ def open_session(
             ``voke-align save`` (default: the source rig's simulated poses).
     """
     from voke.live.sinks import open_sink
-    from voke.live.sources import open_source
+    from voke.sources import open_source
     from voke.training import load_run
     from voke.training.bench import preload_triton
     from voke.training.targets import tip_index

@@ -42,7 +42,7 @@ import viser
 from voke.cli import BAD_INPUT_ERRORS, error_line
 from voke.config import BoardConfig, LiveConfig, RigConfig, RobotConfig
 from voke.geometry import Intrinsics, look_at
-from voke.live.sources import FrameSource, SourceBase, StereoFrame
+from voke.sources import FrameSource, SourceBase, StereoFrame
 from voke_align import assets
 from voke_align.app.live_view import LivePanel, ViserViewSink
 from voke_align.app.monitor import AlignmentMonitor, CameraStatus, Sample

@@ -27,7 +27,7 @@ import numpy as np
 from voke.board import board_corners_base
 from voke.config import BoardConfig
 from voke.geometry import Intrinsics, project_world_points
-from voke.live.sources import FrameSource, SourceError, StereoFrame
+from voke.sources import FrameSource, SourceError, StereoFrame
 from voke_align.compare import AlignmentState, PoseDelta, Tolerances, check_camera
 from voke_align.pose import (
     CameraPoseMeasurement,

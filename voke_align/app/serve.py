@@ -154,7 +154,7 @@ def open_app_source(spec: str, rig, rig_dir: Path, robot, board, rate_hz: float)
     Returns:
         (source, sim or None).
     """
-    from voke.live.sources import SimSource, open_source
+    from voke.sources import SimSource, open_source
 
     if spec == "sim":
         if robot is None:
