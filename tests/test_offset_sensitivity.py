@@ -17,9 +17,6 @@ from voke.offset_sensitivity import (
     tolerance_from_curve,
     tolerances,
 )
-from voke.training.bench import preload_triton
-
-preload_triton()
 
 
 def test_tolerance_is_where_the_growth_crosses_ten_percent():

@@ -839,10 +839,8 @@ def _cmd_train(args: argparse.Namespace) -> int:
 
     from voke.config import TrainConfig, load_config, load_rig
     from voke.training import apply_overrides, train
-    from voke.training.bench import preload_triton
     from voke.training.run import read_run_meta
 
-    preload_triton()
     out = Path(args.out)
     if args.resume:
         if args.rig:
@@ -976,9 +974,7 @@ def _cmd_camera_offset(args: argparse.Namespace) -> int:
         DEFAULT_TRANSLATIONS_MM,
         camera_offset_sweep,
     )
-    from voke.training.bench import preload_triton
 
-    preload_triton()  # before MuJoCo's EGL context (see voke.training.bench)
     _, limits, out = camera_offset_sweep(
         args.run,
         load_board(args.board),
@@ -1365,9 +1361,7 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     from voke.bench import format_bench, make_setup, run_bench
     from voke.config import load_board, load_rig, load_robot
     from voke.nets import list_nets
-    from voke.training.bench import preload_triton
 
-    preload_triton()  # before MuJoCo's EGL context (see voke.training.bench)
     if args.train:
         return _bench_training(args)
     if args.archs == "all":

@@ -183,10 +183,8 @@ def open_session(
     from voke.live.sinks import open_sink
     from voke.sources import open_source
     from voke.training import load_run
-    from voke.training.bench import preload_triton
     from voke.training.targets import tip_index
 
-    preload_triton()  # before MuJoCo's EGL context (see voke.training.bench)
     live = live or LiveConfig()
     backend = backend or live.backend
     run_dir = Path(run_dir)

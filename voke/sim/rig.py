@@ -20,6 +20,7 @@ renders the same whenever it is rendered.
 
 from __future__ import annotations
 
+import contextlib
 import os
 from dataclasses import dataclass, field, fields
 from typing import Literal
@@ -33,6 +34,19 @@ from voke.config import BoardConfig, RigConfig, RobotConfig
 from voke.geometry import Intrinsics, invert_T, look_at, make_T, project_world_points
 from voke.shapes.pcc import fit_pcc_frames, pcc_from_kxy
 from voke.sim.motion import BackboneOptions, backbone_frames, motion_kxy
+
+
+def preload_triton() -> None:
+    """Load triton (if installed) before MuJoCo's Mesa EGL context exists.
+
+    torch imports triton lazily (optimizers, torch._dynamo, torchvision); loaded after Mesa's
+    llvmpipe in the same process, the two LLVM copies crash the process. Loading triton first
+    avoids it, so :class:`SimRig` calls this before it imports MuJoCo: every process that
+    renders has triton loaded first, and no command needs to call it.
+    """
+    with contextlib.suppress(ImportError):
+        import triton  # noqa: F401
+
 
 #: OpenCV camera axes expressed in MuJoCo's camera axes (MuJoCo looks along -z with y up).
 CV_FROM_MJ = np.diag([1.0, -1.0, -1.0])
@@ -383,6 +397,7 @@ class SimRig:
         board: BoardConfig,
         options: SimOptions | None = None,
     ) -> None:
+        preload_triton()
         os.environ.setdefault("MUJOCO_GL", "egl")
         import mujoco  # heavy: imported only when a rig is built
 

@@ -18,7 +18,6 @@ folder (default ``.cache/bench-accuracy``):
 
 from __future__ import annotations
 
-import contextlib
 import dataclasses
 import json
 import os
@@ -32,6 +31,7 @@ import torch
 from voke.config import TrainConfig, dump_config, load_board, load_config, load_rig, load_robot
 from voke.data.dataset import read_dataset
 from voke.io import atomic_write_text
+from voke.sim.rig import preload_triton  # noqa: F401 (voke_align/app/serve.py imports it here)
 from voke.training.run import read_run_meta
 
 GOAL_MEAN_PCT = 0.5
@@ -54,17 +54,6 @@ class BenchResult:
     summary: dict
     passed: bool
     workdir: Path
-
-
-def preload_triton() -> None:
-    """Load triton (if installed) before MuJoCo's Mesa EGL context exists.
-
-    torch imports triton lazily (optimizers, torch._dynamo, torchvision); loaded after Mesa's
-    llvmpipe in the same process, the two LLVM copies crash the process. Loading triton first
-    avoids it.
-    """
-    with contextlib.suppress(ImportError):
-        import triton  # noqa: F401
 
 
 def ensure_dataset(
@@ -147,7 +136,6 @@ def bench_accuracy(
         split: ``blocks`` (the honest split, run ``run/``) or ``shuffled`` (the paper's,
             run ``run-shuffled/``).
     """
-    preload_triton()
     from voke.evaluate import evaluate_run, plot_learning_curve
     from voke.training.loop import train
 
@@ -267,7 +255,6 @@ def bench_search(
     The variants file's ``base`` wins over ``config``. Writes ``WORKDIR/search-<name>/``
     (``results.md``, ``results.csv``, ``curves.png``, ``runs/``) and returns that folder.
     """
-    preload_triton()
     from voke.training.search import read_variants, recipe_search
 
     workdir = Path(workdir)
