@@ -16,7 +16,7 @@ import cv2
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from voke.config import CameraConfig, ConfigError, IntrinsicsConfig
+from voke.config import CameraConfig, ConfigError, IntrinsicsConfig, RigConfig
 
 # --------------------------------------------------------------------------------------------
 # Rigid transforms
@@ -63,11 +63,6 @@ def rvec_tvec_from_T(T: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 def T_from_xyz_rpy(xyz: np.ndarray, rpy_rad: np.ndarray) -> np.ndarray:
     """A transform from a translation (3,) and extrinsic x-y-z Euler angles (3,) in radians."""
     return make_T(Rotation.from_euler("xyz", rpy_rad).as_matrix(), xyz)
-
-
-def rotation_angle_rad(R: np.ndarray) -> float:
-    """Angle of a rotation matrix (3, 3), radians in [0, pi]."""
-    return float(Rotation.from_matrix(R).magnitude())
 
 
 def look_at(position: np.ndarray, target: np.ndarray, up: np.ndarray = (0, 0, 1)) -> np.ndarray:
@@ -148,8 +143,11 @@ class Intrinsics:
 
         Args:
             cam: the camera config.
-            base_dir: folder that a relative ``calibration_file`` is resolved against (the rig
-                file's folder).
+            base_dir: folder that a relative ``calibration_file`` is resolved against; a rig
+                loaded with :func:`voke.config.load_rig` holds absolute paths already.
+
+        Raises:
+            ConfigError: the calibration file is missing or does not match the image size.
         """
         width, height = cam.image_size
         if cam.intrinsics is not None:
@@ -157,6 +155,18 @@ class Intrinsics:
             return cls(width, height, i.fx, i.fy, i.cx, i.cy, tuple(i.dist))
         path = Path(base_dir) / cam.calibration_file
         return read_opencv_calibration(path, expected_size=(width, height))
+
+
+def rig_intrinsics(rig: RigConfig) -> dict[str, Intrinsics]:
+    """``{camera: Intrinsics}`` of every camera of ``rig``, in the rig's camera order.
+
+    A rig loaded with :func:`voke.config.load_rig` names its calibration files by absolute
+    path, so every caller gets the same intrinsics, whatever its working folder.
+
+    Raises:
+        ConfigError: a calibration file is missing or does not match its camera's image size.
+    """
+    return {cam.name: Intrinsics.from_config(cam) for cam in rig.cameras}
 
 
 def read_opencv_calibration(
