@@ -129,6 +129,19 @@ def to_channel(image: np.ndarray, cfg: PreprocessConfig) -> np.ndarray:
     return to_gray(image)
 
 
+def check_threshold_method(method: str) -> None:
+    """Raise ``ValueError`` unless ``method`` is one of :data:`THRESHOLD_METHODS`."""
+    if method not in THRESHOLD_METHODS:
+        raise ValueError(
+            f"unknown threshold_method {method!r}; expected one of {THRESHOLD_METHODS}"
+        )
+
+
+def median_filter(image: np.ndarray, ksize: int) -> np.ndarray:
+    """Step 4: the ``ksize`` x ``ksize`` median of an (S, S) uint8 image (1: the image itself)."""
+    return cv2.medianBlur(image, ksize) if ksize > 1 else image
+
+
 def threshold_image(median: np.ndarray, cfg: PreprocessConfig) -> np.ndarray:
     """Step 5 on the (S, S) uint8 median-filtered channel -> (S, S) uint8, 0 or 255.
 
@@ -137,6 +150,7 @@ def threshold_image(median: np.ndarray, cfg: PreprocessConfig) -> np.ndarray:
     ``color_key``: black where the key similarity exceeds 127 (within ``key_tolerance``).
     """
     method = cfg.threshold_method
+    check_threshold_method(method)
     if method in _ADAPTIVE_METHODS:
         return cv2.adaptiveThreshold(
             median,
@@ -148,9 +162,7 @@ def threshold_image(median: np.ndarray, cfg: PreprocessConfig) -> np.ndarray:
         )
     if method == "otsu":
         return cv2.threshold(median, 0, 255, cv2.THRESH_BINARY_INV | cv2.THRESH_OTSU)[1]
-    if method == "color_key":
-        return cv2.threshold(median, 127, 255, cv2.THRESH_BINARY_INV)[1]
-    raise ValueError(f"unknown threshold_method {method!r}; expected one of {THRESHOLD_METHODS}")
+    return cv2.threshold(median, 127, 255, cv2.THRESH_BINARY_INV)[1]  # color_key
 
 
 def largest_component(mask: np.ndarray) -> np.ndarray:
@@ -221,7 +233,7 @@ class PreprocessSteps:
 def _mask_from_resized(resized: np.ndarray, cfg: PreprocessConfig) -> tuple[np.ndarray, ...]:
     """Steps 4-6 and the output on an (S, S) uint8 image; returns (median, thr, eroded,
     dilated, mask)."""
-    median = cv2.medianBlur(resized, cfg.median_ksize) if cfg.median_ksize > 1 else resized
+    median = median_filter(resized, cfg.median_ksize)
     return (median, *mask_from_median(median, cfg))
 
 

@@ -39,7 +39,13 @@ import numpy as np
 
 from voke.config import CropConfig, PreprocessConfig
 from voke.live.kernels import AreaResize, run_min_max_network
-from voke.preprocess import THRESHOLD_METHODS, mask_from_median, resolve_crop, to_channel
+from voke.preprocess import (
+    check_threshold_method,
+    mask_from_median,
+    median_filter,
+    resolve_crop,
+    to_channel,
+)
 
 #: An optimal 16-comparator sorting network for 7 inputs (checked by the 0-1 principle in the
 #: tests).
@@ -253,11 +259,7 @@ class FastMasker:
     """
 
     def __init__(self, crop: CropConfig | None, cfg: PreprocessConfig) -> None:
-        if cfg.threshold_method not in THRESHOLD_METHODS:
-            raise ValueError(
-                f"unknown threshold_method {cfg.threshold_method!r}; expected one of "
-                f"{THRESHOLD_METHODS}"
-            )
+        check_threshold_method(cfg.threshold_method)
         self.crop = crop
         self.cfg = cfg
         self._median = Median7(cfg.output_size, cfg.output_size) if cfg.median_ksize == 7 else None
@@ -291,9 +293,7 @@ class FastMasker:
         """Step 4: the median filter of the (S, S) uint8 image."""
         if self._median is not None:
             return self._median(resized)
-        if self.cfg.median_ksize > 1:
-            return cv2.medianBlur(resized, self.cfg.median_ksize)
-        return resized
+        return median_filter(resized, self.cfg.median_ksize)
 
     def finish(self, median: np.ndarray) -> np.ndarray:
         """Steps 5-6: threshold, erosion, dilation (and ``largest_component``) -> (S, S) bool
