@@ -18,7 +18,7 @@ import shutil
 from importlib import resources
 from pathlib import Path
 
-from voke.config import ConfigError
+from voke.errors import ConfigError
 
 #: The kinds of built-in config, each with its folder under ``configs/``.
 CONFIG_FOLDERS = {

@@ -20,13 +20,11 @@ from typing import Any, Literal, TypeVar, Union, get_args, get_origin, get_type_
 
 import yaml
 
+from voke.builtin import config_path, config_path_for_class
+from voke.errors import ConfigError
 from voke.io import atomic_write_text
 
 T = TypeVar("T")
-
-
-class ConfigError(ValueError):
-    """A config file (or dict) does not match its dataclass; the message names file and key."""
 
 
 # --------------------------------------------------------------------------------------------
@@ -189,7 +187,8 @@ class CameraConfig:
             ``images:DIR``.
         image_size: (width, height) in pixels.
         intrinsics: inline intrinsics, or None when ``calibration_file`` is given.
-        calibration_file: OpenCV YAML calibration (relative to the rig file), or None.
+        calibration_file: OpenCV YAML calibration, or None: relative to the rig file's folder
+            in the file, absolute once :func:`load_rig` has loaded it.
         crop: square crop for preprocessing, or None for a centred square.
         sim_pose: pose of the camera in the simulated rig; None for real cameras.
     """
@@ -233,6 +232,19 @@ class RigConfig:
         raise KeyError(
             f"camera {name!r} is not in rig {self.name!r} (cameras: {self.camera_names})"
         )
+
+    def with_calibration_files_in(self, folder: str | os.PathLike) -> RigConfig:
+        """This rig with each camera's relative ``calibration_file`` made absolute against
+        ``folder`` (the rig file's folder); absolute paths and inline intrinsics stay as they are.
+        """
+        folder = Path(folder).absolute()
+        cameras = tuple(
+            cam
+            if cam.calibration_file is None or Path(cam.calibration_file).is_absolute()
+            else dataclasses.replace(cam, calibration_file=str(folder / cam.calibration_file))
+            for cam in self.cameras
+        )
+        return dataclasses.replace(self, cameras=cameras)
 
 
 # --------------------------------------------------------------------------------------------
@@ -638,8 +650,6 @@ def load_config(path: str | os.PathLike, cls: type[T]) -> T:
         ConfigError: unreadable file, invalid YAML, unknown/missing key or wrong type, unknown
             built-in name; the message starts with the file name.
     """
-    from voke.builtin import config_path_for_class
-
     path = config_path_for_class(cls.__name__, path)
     try:
         data = yaml.safe_load(read_text(path))
@@ -685,8 +695,14 @@ def load_robot(path: str | os.PathLike) -> RobotConfig:
 
 
 def load_rig(path: str | os.PathLike) -> RigConfig:
-    """Load ``configs/rigs/*.yaml``, or a built-in rig by name."""
-    return load_config(path, RigConfig)
+    """Load ``configs/rigs/*.yaml``, or a built-in rig by name.
+
+    Each camera's relative ``calibration_file`` is resolved against the rig file's folder (see
+    :meth:`RigConfig.with_calibration_files_in`), so the loaded rig gives the same intrinsics
+    from any working folder, and so does a copy of it written into a dataset or a run.
+    """
+    path = config_path("rig", path)
+    return load_config(path, RigConfig).with_calibration_files_in(path.parent)
 
 
 def load_board(path: str | os.PathLike) -> BoardConfig:

@@ -31,7 +31,14 @@ from scipy.spatial.transform import Rotation
 
 from voke.board import board_corners_base, board_image
 from voke.config import BoardConfig, RigConfig, RobotConfig
-from voke.geometry import Intrinsics, invert_T, look_at, make_T, project_world_points
+from voke.geometry import (
+    Intrinsics,
+    invert_T,
+    look_at,
+    make_T,
+    project_world_points,
+    rig_intrinsics,
+)
 from voke.shapes.pcc import fit_pcc_frames, pcc_from_kxy
 from voke.sim.motion import BackboneOptions, backbone_frames, motion_kxy
 
@@ -407,7 +414,7 @@ class SimRig:
         for cam in rig.cameras:
             if cam.sim_pose is None:
                 raise ValueError(f"rig {rig.name!r}: camera {cam.name!r} has no sim_pose")
-        self.intrinsics = {cam.name: Intrinsics.from_config(cam) for cam in rig.cameras}
+        self.intrinsics = rig_intrinsics(rig)
         for name, intr in self.intrinsics.items():
             if (
                 abs(intr.fx - intr.fy) > 1e-6

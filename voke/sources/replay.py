@@ -9,7 +9,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from voke.geometry import Intrinsics
+from voke.geometry import Intrinsics, rig_intrinsics
 from voke.sources.frames import (
     CameraFrame,
     GroundTruth,
@@ -69,13 +69,16 @@ class DatasetSource(SourceBase):
 
     @property
     def intrinsics(self) -> dict[str, Intrinsics] | None:
+        """The intrinsics of the dataset's rig, or None when it holds no rig of its cameras.
+
+        Raises:
+            ConfigError: a calibration file the rig names is missing or does not match.
+        """
         rig = self.dataset.meta.rig
-        if rig is None:
+        if rig is None or not set(self.camera_names) <= set(rig.camera_names):
             return None
-        try:
-            return {name: Intrinsics.from_config(rig.camera(name)) for name in self.camera_names}
-        except (KeyError, OSError, ValueError):
-            return None
+        intrinsics = rig_intrinsics(rig)
+        return {name: intrinsics[name] for name in self.camera_names}
 
     def _wait_recorded(self, t_rec: float) -> None:
         now = time.perf_counter()

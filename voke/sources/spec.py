@@ -80,7 +80,8 @@ def open_source(
         spec: the source spec.
         camera_names: camera names for the file and camera sources (the rig's when given).
         rig: the rig (sim: required; cameras: image size and intrinsics when given).
-        rig_dir: folder that relative calibration files of ``rig`` are resolved against.
+        rig_dir: folder that relative calibration files of ``rig`` are resolved against (a rig
+            loaded with :func:`voke.config.load_rig` holds absolute paths already).
         robot, board: the simulated scene (sim only).
         live: pairing skew, camera timeout and reconnect (defaults: ``LiveConfig()``).
         rate_hz: sim: frame rate (default 30); dataset, video, images: replay rate (default: as

@@ -36,6 +36,7 @@ from voke.config import (
     RobotConfig,
     TrainConfig,
     load_config,
+    load_rig,
 )
 from voke.io import atomic_write_text
 from voke.nets import build_net
@@ -166,7 +167,7 @@ def load_run(run_dir: str | os.PathLike, weights: str = "best", device: str = "c
     train_cfg = load_config(run_dir / "train.yaml", TrainConfig)
     robot = load_config(run_dir / "robot.yaml", RobotConfig)
     rig_path = run_dir / "rig.yaml"
-    rig = load_config(rig_path, RigConfig) if rig_path.is_file() else None
+    rig = load_rig(rig_path) if rig_path.is_file() else None
     codec = TargetCodec.from_dict(json.loads((run_dir / "targets.json").read_text()))
     net = build_net(
         meta["net"],

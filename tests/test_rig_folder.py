@@ -1,0 +1,93 @@
+"""A rig file's relative ``calibration_file`` resolves against the rig file's folder, from any
+working folder, on every path that builds a camera's intrinsics."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from voke.config import dump_config, load_board, load_rig
+from voke.geometry import rig_intrinsics
+
+WIDTH, HEIGHT = 64, 48
+#: fx of camera ``cam<i>`` is FX[i] (pixels): tells the two calibration files apart.
+FX = (50.0, 70.0)
+
+
+def _write_calibration(path: Path, fx: float) -> None:
+    """An OpenCV calibration YAML, as OpenCV's calibration sample writes it."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fs = cv2.FileStorage(str(path), cv2.FILE_STORAGE_WRITE)
+    fs.write("image_width", WIDTH)
+    fs.write("image_height", HEIGHT)
+    fs.write("camera_matrix", np.array([[fx, 0, 31.5], [0, fx, 23.5], [0, 0, 1]], float))
+    fs.write("distortion_coefficients", np.zeros((1, 5)))
+    fs.release()
+
+
+@pytest.fixture
+def rig_file(tmp_path, monkeypatch) -> Path:
+    """``rigs/bench.yaml`` naming ``calib/cam0.yml`` and ``calib/cam1.yml`` relative to itself,
+    with image-folder sources; the working folder is elsewhere."""
+    rig_dir = tmp_path / "rigs"
+    cameras = []
+    for i, fx in enumerate(FX):
+        _write_calibration(rig_dir / "calib" / f"cam{i}.yml", fx)
+        images = tmp_path / f"images{i}"
+        images.mkdir()
+        cv2.imwrite(str(images / "0000.png"), np.zeros((HEIGHT, WIDTH, 3), np.uint8))
+        cameras.append(
+            f"  - name: cam{i}\n    source: images:{images}\n"
+            f"    image_size: [{WIDTH}, {HEIGHT}]\n    calibration_file: calib/cam{i}.yml\n"
+        )
+    path = rig_dir / "bench.yaml"
+    path.write_text("name: bench\ncameras:\n" + "".join(cameras))
+    elsewhere = tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    monkeypatch.chdir(elsewhere)
+    return path
+
+
+def _fx(intrinsics) -> tuple[float, ...]:
+    return tuple(intrinsics[f"cam{i}"].fx for i in range(len(FX)))
+
+
+def test_load_rig_resolves_calibration_files_against_the_rig_folder(rig_file):
+    rig = load_rig(rig_file)
+    for i, cam in enumerate(rig.cameras):
+        assert Path(cam.calibration_file) == rig_file.parent / "calib" / f"cam{i}.yml"
+    assert _fx(rig_intrinsics(rig)) == FX
+
+
+def test_a_written_copy_of_the_rig_keeps_resolving(rig_file, tmp_path):
+    """A dataset or a run stores the loaded rig; the copy finds the same calibration files."""
+    copy = tmp_path / "run" / "rig.yaml"
+    dump_config(load_rig(rig_file), copy)
+    assert _fx(rig_intrinsics(load_rig(copy))) == FX
+
+
+def test_sources_get_the_rig_intrinsics(rig_file, tmp_path, robot):
+    from voke.data.dataset import DatasetMeta, DatasetWriter
+    from voke.sources import DatasetSource, open_source, source_spec
+
+    rig = load_rig(rig_file)
+    with open_source(source_spec(rig), rig=rig) as source:
+        assert _fx(source.intrinsics) == FX
+
+    meta = DatasetMeta(
+        name="bench",
+        robot=robot,
+        cameras=rig.camera_names,
+        image_size=(WIDTH, HEIGHT),
+        keypoints=robot.keypoint_names,
+        rate_hz=30.0,
+        rig=rig,
+    )
+    image = np.zeros((HEIGHT, WIDTH, 3), np.uint8)
+    with DatasetWriter(tmp_path / "dataset", meta) as writer:
+        writer.add(dict.fromkeys(rig.camera_names, image), 0.0)
+    with DatasetSource(tmp_path / "dataset") as source:
+        assert _fx(source.intrinsics) == FX
