@@ -252,51 +252,42 @@ def _add_dataset(sub: argparse._SubParsersAction) -> None:
 
 
 def _cmd_dataset_import(args: argparse.Namespace) -> int:
-    from pathlib import Path
-
-    from voke.config import load_rig, load_robot
     from voke.data.importer import (
         fit_recording,
         import_dataset,
-        parse_image_specs,
+        import_inputs,
         parse_sync,
-        session_inputs,
         write_mocap_fits,
     )
-    from voke.data.mocap import load_column_map, read_mocap
-    from voke.data.rings import load_markers
+    from voke.data.mocap import read_mocap
     from voke.record import read_session
 
     parse_sync(args.sync)
     session = read_session(args.session) if args.session else None
-    if sum(map(bool, (args.images, session, args.mocap_only))) != 1:
-        raise CommandError("give exactly one of --images (repeated), --session and --mocap-only")
-    if session is None and not args.mocap:
-        raise CommandError("--mocap FILE is required without --session")
-    root = Path(args.session) if session else None
-    robot = load_robot(args.robot) if args.robot else (session.meta.robot if session else None)
-    if robot is None:
-        raise CommandError("--robot is required (the session does not name a robot)")
-    markers_path = args.markers or (
-        str(root / session.meta.markers) if session and session.meta.markers else None
+    inputs = import_inputs(
+        session,
+        images=args.images or (),
+        mocap_only=args.mocap_only,
+        mocap=args.mocap or (),
+        robot=args.robot,
+        markers=args.markers,
+        columns=args.columns,
+        rig=args.rig,
+        fps=args.fps,
     )
-    if markers_path is None:
-        raise CommandError("--markers MARKERS.yaml is required (which markers form which ring)")
-    markers = load_markers(markers_path)
-    columns = load_column_map(args.columns) if args.columns else None
-    mocap_files = args.mocap or ([str(root / session.meta.mocap)] if session.meta.mocap else [])
-    if not mocap_files:
-        raise CommandError(f"{args.session}: the session has no mocap recording; give --mocap")
-    if session is not None and not args.mocap and session.meta.mocap_columns:
-        columns = load_column_map(root / session.meta.mocap_columns)
     if args.mocap_only:
         fits = [
             fit_recording(
-                read_mocap(f, columns), markers, robot, markers_path, args.fixed_length, True
+                read_mocap(f, inputs.columns),
+                inputs.markers,
+                inputs.robot,
+                inputs.markers_path,
+                args.fixed_length,
+                True,
             )
-            for f in mocap_files
+            for f in inputs.mocap_files
         ]
-        out = write_mocap_fits(args.out, fits, robot, markers)
+        out = write_mocap_fits(args.out, fits, inputs.robot, inputs.markers)
         for mf in fits:
             s = mf.summary
             print(
@@ -309,28 +300,23 @@ def _cmd_dataset_import(args: argparse.Namespace) -> int:
                 print(f"  note: {note}")
         print(f"wrote {out}/report.json, {out}/curvature.png and one *-fit.csv per file")
         return EXIT_OK
-    if len(mocap_files) != 1:
-        raise CommandError("give one --mocap file when importing cameras")
-    cameras = session_inputs(session) if session else parse_image_specs(args.images, args.fps)
     for note in session.notes if session else []:
         print(f"note: {note}")
-    rig = load_rig(args.rig) if args.rig else (session.meta.rig if session else None)
-    unfinished = session is not None and not session.meta.complete and not args.mocap
-    if unfinished:
+    if inputs.unfinished:
         print(
             f"note: {args.session} was not closed cleanly; an unfinished last mocap row is skipped"
         )
     report = import_dataset(
         args.out,
-        robot,
-        cameras,
-        read_mocap(mocap_files[0], columns, skip_partial_last_line=unfinished),
-        markers,
-        markers_path,
+        inputs.robot,
+        inputs.cameras,
+        read_mocap(inputs.mocap_files[0], inputs.columns, skip_partial_last_line=inputs.unfinished),
+        inputs.markers,
+        inputs.markers_path,
         sync=args.sync,
         max_offset_s=args.max_offset,
         fixed_length=args.fixed_length,
-        rig=rig,
+        rig=inputs.rig,
     )
     print("\n".join(report.describe()))
     return EXIT_OK
@@ -1119,8 +1105,8 @@ def _add_compare(sub: argparse._SubParsersAction) -> None:
 
 
 def _cmd_bench_accuracy(args: argparse.Namespace) -> int:
+    from voke.benchmarks.accuracy import bench_accuracy, bench_search
     from voke.builtin import config_path
-    from voke.training.bench import bench_accuracy, bench_search
 
     if args.search:
         if args.epochs is None:
@@ -1395,8 +1381,8 @@ def _bench_training(args: argparse.Namespace) -> int:
 
     import torch
 
+    from voke.benchmarks.training_speed import bench_training, format_training_bench
     from voke.config import TrainConfig, load_config
-    from voke.training.speed import bench_training, format_training_bench
 
     if args.threads:
         torch.set_num_threads(args.threads)

@@ -27,9 +27,9 @@ import cv2
 import numpy as np
 import yaml
 
-from voke.config import RigConfig, RobotConfig, config_to_dict
-from voke.data.mocap import MocapError, MocapRecording
-from voke.data.rings import MarkerConfig, RingModel, SectionFit, fit_sections
+from voke.config import RigConfig, RobotConfig, config_to_dict, load_rig, load_robot
+from voke.data.mocap import CsvColumnMap, MocapError, MocapRecording, load_column_map
+from voke.data.rings import MarkerConfig, RingModel, SectionFit, fit_sections, load_markers
 from voke.data.sync import (
     SyncResult,
     estimate_offset_motion,
@@ -123,6 +123,97 @@ def session_inputs(session) -> list[CameraInput]:
         CameraInput(cam, session.root, None, session.images[cam], session.time_s)
         for cam in session.meta.cameras
     ]
+
+
+@dataclass(frozen=True)
+class ImportInputs:
+    """What ``voke dataset import`` reads, once a session's defaults fill in the options left out.
+
+    Attributes:
+        robot: the robot (``--robot``, else the session's).
+        markers_path: the marker ring file (``--markers``, else the session's).
+        markers: its rings.
+        columns: the mocap column map (``--columns``; for the session's own recording its map
+            file), or None for the file's own header.
+        mocap_files: the mocap recordings (``--mocap``, else the session's one).
+        cameras: the camera inputs (the session's, else ``--images``); empty with mocap only.
+        rig: the rig to store (``--rig``, else the session's; None with mocap only).
+        unfinished: the session was not closed cleanly and its own mocap recording is read:
+            its unfinished last row is skipped.
+    """
+
+    robot: RobotConfig
+    markers_path: str
+    markers: MarkerConfig
+    columns: CsvColumnMap | None
+    mocap_files: list[str]
+    cameras: list[CameraInput]
+    rig: RigConfig | None
+    unfinished: bool
+
+
+def import_inputs(
+    session,
+    *,
+    images: Sequence[str] = (),
+    mocap_only: bool = False,
+    mocap: Sequence[str] = (),
+    robot: str | None = None,
+    markers: str | None = None,
+    columns: str | None = None,
+    rig: str | None = None,
+    fps: float | None = None,
+) -> ImportInputs:
+    """The inputs of an import from the command line's options and a recorded session.
+
+    Exactly one of ``session``, ``images`` and ``mocap_only`` says where the frames come from.
+    Each option left out is taken from the session where it has one.
+
+    Args:
+        session: a ``voke record`` session (:class:`voke.record.Session`), or None.
+        images: ``CAMERA=DIR_OR_VIDEO`` specs (:func:`parse_image_specs`).
+        mocap_only: only fit the mocap recordings, no cameras.
+        mocap: mocap files (default: the session's recording).
+        robot, markers, columns, rig: config files or built-in names (defaults: the session's).
+        fps: frame rate of image folders.
+
+    Raises:
+        ValueError: a required input is missing, or one of the files is invalid.
+    """
+    if sum(map(bool, (images, session, mocap_only))) != 1:
+        raise ValueError("give exactly one of --images (repeated), --session and --mocap-only")
+    if session is None and not mocap:
+        raise ValueError("--mocap FILE is required without --session")
+    meta = session.meta if session else None
+    robot_config = load_robot(robot) if robot else (meta.robot if meta else None)
+    if robot_config is None:
+        raise ValueError("--robot is required (the session does not name a robot)")
+    markers_path = markers or (str(session.root / meta.markers) if meta and meta.markers else None)
+    if markers_path is None:
+        raise ValueError("--markers MARKERS.yaml is required (which markers form which ring)")
+    marker_config = load_markers(markers_path)
+    column_map = load_column_map(columns) if columns else None
+    mocap_files = list(mocap) or ([str(session.root / meta.mocap)] if meta.mocap else [])
+    if not mocap_files:
+        raise ValueError(f"{session.root}: the session has no mocap recording; give --mocap")
+    if meta is not None and not mocap and meta.mocap_columns:
+        column_map = load_column_map(session.root / meta.mocap_columns)
+    cameras, rig_config = [], None
+    if not mocap_only:
+        if len(mocap_files) != 1:
+            raise ValueError("give one --mocap file when importing cameras")
+        cameras = session_inputs(session) if session else parse_image_specs(images, fps)
+        rig_config = load_rig(rig) if rig else (meta.rig if meta else None)
+    return ImportInputs(
+        robot=robot_config,
+        markers_path=markers_path,
+        markers=marker_config,
+        columns=column_map,
+        mocap_files=mocap_files,
+        cameras=cameras,
+        rig=rig_config,
+        unfinished=meta is not None and not meta.complete and not mocap,
+    )
 
 
 # --------------------------------------------------------------------------------------------
