@@ -461,9 +461,8 @@ def _cmd_record(args: argparse.Namespace) -> int:
     from voke.config import load_board, load_rig, load_robot
     from voke.record import (
         QtmStream,
-        SessionMeta,
         SimMocapStream,
-        now_iso,
+        new_session_meta,
         record,
         record_mcap,
         sim_marker_config,
@@ -495,25 +494,13 @@ def _cmd_record(args: argparse.Namespace) -> int:
         print(report.describe())
         return EXIT_OK
     with source:
+        meta = new_session_meta(args.source, source.camera_names, args.rate, robot, rig)
         mocap, markers = None, None
         if args.qtm:
             mocap = QtmStream(args.qtm, args.qtm_data)
         elif is_sim and args.sim_mocap_rate > 0:
             markers = sim_marker_config(robot)
             mocap = SimMocapStream(source.sim, markers, args.sim_mocap_rate, args.sim_mocap_offset)
-        first = rig.cameras[0].image_size if rig else None
-        meta = SessionMeta(
-            source=args.source,
-            cameras=tuple(source.camera_names),
-            image_size=tuple(first) if first else (0, 0),
-            rate_hz=float(args.rate),
-            clock="simulated time, s" if is_sim else "host wall clock time.time(), s",
-            started=now_iso(),
-            robot=robot,
-            rig=rig,
-        )
-        if first is None:
-            raise CommandError("--rig is required to know the image size")
         try:
             report = record(
                 source, args.out, meta, mocap, args.frames, args.duration, markers=markers

@@ -100,6 +100,40 @@ class SessionMeta:
     format: Literal["voke-session/1"] = SESSION_FORMAT
 
 
+def new_session_meta(
+    source: str,
+    cameras: Sequence[str],
+    rate_hz: float,
+    robot: RobotConfig | None,
+    rig: RigConfig | None,
+) -> SessionMeta:
+    """The ``session.yaml`` of a recording that starts now.
+
+    Args:
+        source: the frame source spec (``sim`` records simulated time, any other source the
+            host's wall clock).
+        cameras: the source's camera names, in order.
+        rate_hz: the requested frame rate, Hz.
+        robot: the robot, when known.
+        rig: the rig; its first camera gives the image size.
+
+    Raises:
+        SessionError: no rig (the image size is unknown).
+    """
+    if rig is None:
+        raise SessionError("--rig is required to know the image size")
+    return SessionMeta(
+        source=source,
+        cameras=tuple(cameras),
+        image_size=tuple(rig.cameras[0].image_size),
+        rate_hz=float(rate_hz),
+        clock="simulated time, s" if source == "sim" else "host wall clock time.time(), s",
+        started=now_iso(),
+        robot=robot,
+        rig=rig,
+    )
+
+
 def _write_meta(root: Path, meta: SessionMeta) -> None:
     atomic_write_text(root / "session.yaml", yaml.safe_dump(config_to_dict(meta), sort_keys=False))
 
