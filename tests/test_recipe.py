@@ -9,9 +9,9 @@ import pytest
 import torch
 from torch import nn
 
+from voke.benchmarks.search import read_variants, results_markdown, variant_config
 from voke.config import ConfigError, TrainConfig
 from voke.training import recipe
-from voke.training.search import read_variants, results_markdown, variant_config
 from voke.training.splits import block_split, resolve_split, shuffled_split
 
 

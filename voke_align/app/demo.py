@@ -375,7 +375,7 @@ class DemoPreparation:
         return self.dataset_dir
 
     def _crop(self, dataset: Path) -> Path:
-        from voke.training.bench import ensure_autocrop_rig
+        from voke.benchmarks.accuracy import ensure_autocrop_rig
 
         return ensure_autocrop_rig(dataset, self.cache / "rig-autocrop.yaml", DEMO_CROP_MARGIN)
 

@@ -203,7 +203,7 @@ def _apply_demo(args: argparse.Namespace):
 
 def build_app(args: argparse.Namespace):
     """A :class:`~voke_align.app.app.VokeApp` from parsed ``serve`` options (not started)."""
-    from voke.training.bench import preload_triton
+    from voke.sim.rig import preload_triton
 
     preload_triton()  # before anything renders: see voke.training.bench.preload_triton
     from voke.config import (

@@ -12,7 +12,7 @@ folder (default ``.cache/bench-accuracy``):
   and ``learning_curve.png``; ``run-shuffled/`` the same with the paper's shuffled frame split;
 - ``summary.md``, ``summary.json`` (``summary-shuffled.*``): the figures and whether the goals
   were met (mean tip error at most 0.5 % of the robot length, maximum below 3 %);
-- ``search-<file>-<N>ep/``: a recipe search (:mod:`voke.training.search`) on this dataset,
+- ``search-<file>-<N>ep/``: a recipe search (:mod:`voke.benchmarks.search`) on this dataset,
   when asked for.
 """
 
@@ -31,7 +31,6 @@ import torch
 from voke.config import TrainConfig, dump_config, load_board, load_config, load_rig, load_robot
 from voke.data.dataset import read_dataset
 from voke.io import atomic_write_text
-from voke.sim.rig import preload_triton  # noqa: F401 (voke_align/app/serve.py imports it here)
 from voke.training.run import read_run_meta
 
 GOAL_MEAN_PCT = 0.5
@@ -250,12 +249,12 @@ def bench_search(
     margin_frac: float = 0.1,
     progress: bool = True,
 ) -> Path:
-    """A recipe search (:mod:`voke.training.search`) on the benchmark's dataset.
+    """A recipe search (:mod:`voke.benchmarks.search`) on the benchmark's dataset.
 
     The variants file's ``base`` wins over ``config``. Writes ``WORKDIR/search-<name>/``
     (``results.md``, ``results.csv``, ``curves.png``, ``runs/``) and returns that folder.
     """
-    from voke.training.search import read_variants, recipe_search
+    from voke.benchmarks.search import read_variants, recipe_search
 
     workdir = Path(workdir)
     base_path, variants = read_variants(variants_path)
