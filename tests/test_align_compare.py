@@ -60,7 +60,7 @@ def test_sign_conventions(points):
     # A camera panned right by 0.5 degrees must be told to pan left.
     T_cur = _moved(pan_tilt_roll_deg=(0.5, 0, 0))
     d = pose_delta(T_REF, T_cur, INTR, points)
-    steps = guidance_steps(d, T_cur, INTR, points, Tolerances())
+    steps = guidance_steps(d, T_cur, INTR, points, tolerances=Tolerances())
     assert [s.text for s in steps] == ["pan 0.50 degrees left"]
 
 
@@ -68,7 +68,7 @@ def test_guidance_puts_what_moves_the_image_most_first(points):
     # 3 mm to the right moves the board's image about 2.7 px; a 0.4 degree tilt about 3.9 px.
     T_cur = _moved((0.003, 0, 0), (0, 0.4, 0))
     d = pose_delta(T_REF, T_cur, INTR, points)
-    steps = guidance_steps(d, T_cur, INTR, points, Tolerances())
+    steps = guidance_steps(d, T_cur, INTR, points, tolerances=Tolerances())
     assert [s.axis for s in steps] == ["tilt", "right"]
     assert guidance_text(steps, Tolerances()) == "Tilt 0.40 degrees down, then move 3.0 mm left."
     assert guidance_sentences(steps, Tolerances()) == [
@@ -81,11 +81,11 @@ def test_guidance_puts_what_moves_the_image_most_first(points):
 def test_small_axes_are_left_out_and_aligned_says_so(points):
     T_cur = _moved((0.0001, 0.002, 0.0), (0.01, 0, 0))
     d = pose_delta(T_REF, T_cur, INTR, points)
-    steps = guidance_steps(d, T_cur, INTR, points, Tolerances())
+    steps = guidance_steps(d, T_cur, INTR, points, tolerances=Tolerances())
     assert [s.text for s in steps] == ["move 2.0 mm up"]
     T_ok = _moved((0.0002, 0.0001, 0.0), (0.01, 0.01, 0))
     d = pose_delta(T_REF, T_ok, INTR, points)
-    assert guidance_steps(d, T_ok, INTR, points, Tolerances()) == []
+    assert guidance_steps(d, T_ok, INTR, points, tolerances=Tolerances()) == []
     assert guidance_sentences([], Tolerances())[0].startswith(
         "Aligned within 0.50 mm and 0.05 degrees"
     )
@@ -104,10 +104,10 @@ def test_following_the_guidance_brings_the_camera_back(board, move, ptr):
     T = T_cur
     translations = [
         s
-        for s in guidance_steps(d, T_cur, INTR, points, tol)
+        for s in guidance_steps(d, T_cur, INTR, points, tolerances=tol)
         if s.axis in ("right", "down", "forward")
     ]
-    rotations = {s.axis: s.amount for s in guidance_steps(d, T_cur, INTR, points, tol)}
+    rotations = {s.axis: s.amount for s in guidance_steps(d, T_cur, INTR, points, tolerances=tol)}
     step = np.zeros(3)
     for s in translations:
         step[("right", "down", "forward").index(s.axis)] = s.amount

@@ -19,8 +19,10 @@ from voke_align.pose import (
     check_image_size,
     detections_from_corners,
     estimate_board_pose,
+    match_board,
     measure_camera_pose,
     median_pose,
+    solve_pose,
     stable_tags,
 )
 
@@ -55,7 +57,8 @@ def test_exact_corners_give_the_exact_pose(board):
     assert pose.rms_px < 1e-5
     assert pose.tag_scale == pytest.approx(1.0, abs=1e-7)
     assert pose.tag_ids == board.tag_ids
-    assert not pose.ambiguous and pose.second_rms_px > 5
+    second_rms_px = solve_pose(match_board(_view(board, T), board), INTR)[2]
+    assert not pose.ambiguous and second_rms_px > 5
     assert pose.warnings == ()
 
 
@@ -118,7 +121,7 @@ def test_non_planar_board_uses_sqpnp(board):
     T = _camera()
     pose = estimate_board_pose(_view(tilted, T), tilted, INTR)
     assert np.linalg.norm(pose.T_base_cam[:3, 3] - T[:3, 3]) < 1e-6
-    assert pose.second_rms_px == np.inf
+    assert solve_pose(match_board(_view(tilted, T), tilted), INTR)[2] == np.inf
 
 
 def test_frames_above_the_rms_limit_are_rejected(board):
@@ -126,7 +129,7 @@ def test_frames_above_the_rms_limit_are_rejected(board):
     good = [_view(board, T, noise_px=0.1, seed=s) for s in range(4)]
     bad = _view(board, T, noise_px=3.0, seed=9)
     m = measure_camera_pose([*good, bad], board, INTR)
-    assert m.n_frames == 4 and m.n_rejected == 1
+    assert m.n_frames == 4
     assert any("1 of 5 frame(s) rejected" in w for w in m.warnings)
     with pytest.raises(PoseError, match="all 1 frame"):
         measure_camera_pose([bad], board, INTR)
@@ -143,7 +146,7 @@ def test_a_flickering_tag_is_left_out_of_every_frame(board):
     assert stable_tags(frames, board, None) == (0, 1, 2, 3, 4)
     m = measure_camera_pose(frames, board, INTR)
     assert m.tag_ids == (0, 1, 2, 3, 4)
-    assert m.n_frames == 4 and m.n_rejected == 1
+    assert m.n_frames == 4 and any("1 of 5 frame(s) rejected" in w for w in m.warnings)
     assert sorted(m.tag_corners_px) == [0, 1, 2, 3, 4]
     assert measure_camera_pose(frames, board, INTR, only_tags=(1, 2, 3)).tag_ids == (1, 2, 3)
 
@@ -152,7 +155,8 @@ def test_median_over_noisy_frames_beats_one_frame(board):
     T = _camera()
     frames = [_view(board, T, noise_px=0.3, seed=s) for s in range(15)]
     m = measure_camera_pose(frames, board, INTR)
-    single = [np.linalg.norm(p[:3, 3] - T[:3, 3]) for p in m.frame_poses]
+    poses = [estimate_board_pose(f, board, INTR).T_base_cam for f in frames]
+    single = [np.linalg.norm(p[:3, 3] - T[:3, 3]) for p in poses]
     assert np.linalg.norm(m.T_base_cam[:3, 3] - T[:3, 3]) < np.median(single)
 
 

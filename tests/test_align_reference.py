@@ -33,7 +33,18 @@ def _reference(path, board, cameras=("cam0", "cam1")) -> Reference:
         image = np.full((480, 640, 3), 40 * k, np.uint8)
         snapshot = write_snapshot(path, name, image, stamp)
         corners = {0: np.array([[1.0, 2.0], [3.0, 2.0], [3.0, 4.0], [1.0, 4.0]]) + k}
-        cams.append(make_camera_reference(name, T, 0.05, corners, (640, 480), 10, stamp, snapshot))
+        cams.append(
+            make_camera_reference(
+                name,
+                T,
+                rms_px=0.05,
+                tag_corners_px=corners,
+                image_size=(640, 480),
+                n_frames=10,
+                time=stamp,
+                snapshot=snapshot,
+            )
+        )
     return Reference(FORMAT, "sim", ReferenceBoard.of(board), tuple(cams))
 
 

@@ -27,11 +27,11 @@ from voke.live.pipeline import Estimate
 from voke.sources import CameraFrame, GroundTruth, SimSource, SyncedSource
 from voke_align.app.app import AppOptions, VokeApp, network_warning, warn_if_public
 from voke_align.app.live_view import ViserViewSink, backbone_curve, drift_markdown
-from voke_align.app.monitor import AlignmentMonitor
 from voke_align.app.overlay import CURRENT_RGB, SAVED_RGB, draw_tag_overlay
 from voke_align.app.realign_view import MOVE_OPTIONS, TURN_OPTIONS, nudge_motion, status_line
 from voke_align.app.scene import fit_view, frustum_points, pose_from_wxyz_position
 from voke_align.compare import Tolerances, guidance_steps, pose_delta
+from voke_align.monitor import AlignmentMonitor
 from voke_align.reference import load_reference
 
 WAIT_S = 60.0
@@ -63,7 +63,7 @@ def test_nudge_buttons_are_undone_by_the_button_the_guidance_names(option, board
     T_cur = T_ref @ make_T(Rotation.from_rotvec(rotvec).as_matrix(), translation)
     points = np.concatenate(list(board_corners_base(board).values()))
     delta = pose_delta(T_ref, T_cur, intr, points)
-    steps = guidance_steps(delta, T_cur, intr, points, Tolerances())
+    steps = guidance_steps(delta, T_cur, intr, points, tolerances=Tolerances())
     assert len(steps) == 1, [s.text for s in steps]
     opposite = {
         "left": "right", "right": "left", "up": "down", "down": "up", "forward": "back",
@@ -389,8 +389,8 @@ def test_live_sink_plots_the_tip_error_against_the_ground_truth(app, robot):
 
 
 def test_drift_check_text_names_the_camera_that_moved():
-    from voke_align.app.monitor import CameraStatus
     from voke_align.compare import PoseDelta
+    from voke_align.monitor import CameraStatus
 
     delta = PoseDelta(
         np.eye(4), 0.0021, np.array([0.0021, 0, 0]), math.radians(0.2), np.zeros(3), 4.0

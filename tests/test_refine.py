@@ -429,7 +429,14 @@ def test_live_refiner_takes_poses_from_a_reference_file(tmp_path, robot, rig, bo
     moved[:3, 3] += [0.002, 0.0, 0.0]
     cams = tuple(
         make_camera_reference(
-            name, T, 0.1, {0: np.zeros((4, 2))}, (640, 480), 1, now_iso(), f"{name}.png"
+            name,
+            T,
+            rms_px=0.1,
+            tag_corners_px={0: np.zeros((4, 2))},
+            image_size=(640, 480),
+            n_frames=1,
+            time=now_iso(),
+            snapshot=f"{name}.png",
         )
         for name, T in (("cam0", moved), ("cam1", simulated[1].T_base_cam))
     )

@@ -54,6 +54,7 @@ def check_alignment(
     board: str | os.PathLike,
     reference: str | os.PathLike,
     images: Mapping[str, np.ndarray | Sequence[np.ndarray]],
+    *,
     tolerances: Tolerances | None = None,
 ) -> AlignmentResult:
     """Compare each camera's pose, measured from its images, with the saved reference.
@@ -72,31 +73,21 @@ def check_alignment(
         PoseError: a camera without a usable measurement (no board tag seen).
         ValueError: a camera of the reference has no images.
     """
-    from voke.builtin import config_path
     from voke.config import load_board, load_rig
-    from voke.geometry import Intrinsics
-    from voke_align.compare import check_camera
-    from voke_align.pose import detect_board_tags
-    from voke_align.reference import check_reference_matches, load_reference
+    from voke.geometry import rig_intrinsics
+    from voke_align.realign import check_rig, detect_frames, load_rig_reference
 
     rig_cfg, board_cfg = load_rig(rig), load_board(board)
-    saved = load_reference(reference)
-    check_reference_matches(saved, reference, rig_cfg, board_cfg)
-    rig_dir = config_path("rig", rig).parent
-    checks = {}
+    saved = load_rig_reference(reference, rig_cfg, board_cfg)
     for name in saved.camera_names:
         if name not in images:
             raise ValueError(f"no images of camera {name!r} (given: {sorted(images)})")
-        intr = Intrinsics.from_config(rig_cfg.camera(name), rig_dir)
-        frames = [
-            detect_board_tags(image, board_cfg, intr, f"{name} (frame {i})")
-            for i, image in enumerate(_as_frames(images[name]))
-        ]
-        camera = saved.camera(name)
-        checks[name] = check_camera(
-            name, camera.pose, camera.corners, frames, board_cfg, intr, tolerances
-        )
-    return AlignmentResult(checks)
+    every = rig_intrinsics(rig_cfg)
+    intrinsics = {name: every[name] for name in saved.camera_names}
+    frames = detect_frames(
+        {name: _as_frames(images[name]) for name in saved.camera_names}, board_cfg, intrinsics
+    )
+    return AlignmentResult(check_rig(saved, frames, board_cfg, intrinsics, tolerances=tolerances))
 
 
 __all__ = ["AlignmentResult", "check_alignment"]

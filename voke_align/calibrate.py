@@ -236,6 +236,7 @@ def collect_views(
 def calibrate(
     views: Sequence[View],
     image_size: tuple[int, int],
+    *,
     flags: int = 0,
     aspect_ratio: float | None = None,
     skipped: Sequence[str] = (),

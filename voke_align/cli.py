@@ -12,15 +12,14 @@ visible, unknown camera, unreadable or edited reference ...).
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import math
-import os
 import sys
 import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
-from voke.builtin import config_path
 from voke.cli import CommandError, command_parser, run_command
 
 EXIT_OK, EXIT_PROBLEMS, EXIT_BAD_INPUT = 0, 1, 2
@@ -71,7 +70,9 @@ def _cmd_detect(args: argparse.Namespace) -> int:
         refine_edges=args.refine_edges,
         decode_sharpening=args.sharpening,
     )
-    detections = detect_tags(read_image_gray(args.image), args.family, settings, what=args.image)
+    detections = detect_tags(
+        read_image_gray(args.image), args.family, settings=settings, what=args.image
+    )
     if args.json:
         print(
             json.dumps(
@@ -213,7 +214,9 @@ def _cmd_calibrate(args: argparse.Namespace) -> int:
         flags |= cal.cv2.CALIB_ZERO_TANGENT_DIST
     if args.fix_principal_point:
         flags |= cal.cv2.CALIB_FIX_PRINCIPAL_POINT
-    result = cal.calibrate(views, size, flags, args.fix_aspect_ratio, skipped)
+    result = cal.calibrate(
+        views, size, flags=flags, aspect_ratio=args.fix_aspect_ratio, skipped=skipped
+    )
     cal.write_calibration(args.out, cal.opencv_yaml(result.intrinsics, result, target), args.force)
     i = result.intrinsics
     print(
@@ -283,23 +286,22 @@ def _add_calibrate(sub: argparse._SubParsersAction) -> None:
 
 
 # --------------------------------------------------------------------------------------------
-# Frames for save / check: still images or live sources
+# Frames for save / check: still images or live sources (voke_align.realign)
 # --------------------------------------------------------------------------------------------
 
 
 def _load_rig_and_board(args: argparse.Namespace):
     from voke.config import load_board, load_rig
-    from voke.geometry import Intrinsics
+    from voke.geometry import rig_intrinsics
 
     rig = load_rig(args.rig)
     board = load_board(args.board)
-    rig_dir = config_path("rig", args.rig).parent
-    intrinsics = {cam.name: Intrinsics.from_config(cam, rig_dir) for cam in rig.cameras}
-    return rig, board, intrinsics
+    return rig, board, rig_intrinsics(rig)
 
 
 def _parse_images(specs: Sequence[str], rig) -> dict[str, list[str]]:
-    """``["cam0=a.png", "cam1=b.png", "cam0=c.png"]`` -> ``{cam0: [a, c], cam1: [b]}``."""
+    """``["cam0=a.png", "cam1=b.png", "cam0=c.png"]`` -> ``{cam0: [a, c], cam1: [b]}``: an image
+    for every camera of the rig (or none at all), the same number for each."""
     out: dict[str, list[str]] = {}
     for spec in specs:
         name, sep, path = spec.partition("=")
@@ -317,126 +319,36 @@ def _parse_images(specs: Sequence[str], rig) -> dict[str, list[str]]:
             f"--image is given for {', '.join(out)} but not for {', '.join(missing)}: give an "
             "image for every camera of the rig (or none, to use the live sources)"
         )
-    return out
-
-
-def _read_rgb(path: str):
-    import cv2
-
-    if not os.path.isfile(path):
-        raise FileNotFoundError(f"{path}: image not found")
-    bgr = cv2.imread(path, cv2.IMREAD_COLOR)
-    if bgr is None:
-        raise FileNotFoundError(f"{path}: not an image OpenCV can read")
-    return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
-
-
-def _source_spec(rig) -> str:
-    """The live-source spec of a rig whose cameras all have the same kind of source."""
-    kinds = {cam.source.split(":", 1)[0] for cam in rig.cameras}
-    if len(kinds) != 1:
-        raise CommandError(
-            f"rig {rig.name!r} mixes camera sources ({', '.join(c.source for c in rig.cameras)}); "
-            "measure from still images with --image CAM=PATH"
-        )
-    kind = kinds.pop()
-    if kind == "sim":
-        return "sim"
-    targets = [cam.source.split(":", 1)[1] if ":" in cam.source else "" for cam in rig.cameras]
-    return f"{kind}:{','.join(targets)}"
-
-
-def _open_live(args: argparse.Namespace, rig, board):
-    """The rig's live frame source (voke.live.sources)."""
-    from voke.config import load_robot
-    from voke.sources import open_source
-
-    spec = _source_spec(rig)
-    robot = None
-    if spec == "sim":
-        if args.robot is None:
-            raise CommandError(
-                f"rig {rig.name!r} is simulated: give --robot (a robot config or built-in name) for the "
-                "simulated scene, or measure from still images with --image CAM=PATH"
-            )
-        robot = load_robot(args.robot)
-    return open_source(
-        spec,
-        rig=rig,
-        rig_dir=config_path("rig", args.rig).parent,
-        robot=robot,
-        board=board,
-        realtime=False,
-    )
-
-
-def _live_frames(source, n: int, progress: bool) -> list[dict]:
-    """``n`` frames ``{camera: RGB image}`` from an open source."""
-    from voke.progress import progress_bar
-
-    frames = []
-    for _ in progress_bar(range(n), desc="reading frames", unit="frame", disable=not progress):
-        frame = source.read()
-        if frame is None:
-            break
-        frames.append(dict(frame.images))
-    if not frames:
-        raise CommandError("the live source delivered no frames")
-    return frames
-
-
-def _still_frames(images: dict[str, list[str]]) -> list[dict]:
-    """Frames ``{camera: RGB image}`` from ``--image`` files (frame i: each camera's i-th)."""
-    counts = {cam: len(paths) for cam, paths in images.items()}
-    if len(set(counts.values())) != 1:
+    counts = {cam: len(paths) for cam, paths in out.items()}
+    if len(set(counts.values())) > 1:
         raise CommandError(f"give the same number of --image files for every camera, got {counts}")
-    n = next(iter(counts.values()))
-    return [{cam: _read_rgb(paths[i]) for cam, paths in images.items()} for i in range(n)]
-
-
-def _detections(frames: list[dict], board, intrinsics, sources: dict[str, list[str]] | None):
-    """Per camera, per frame, the refined detections of the board's tags."""
-    from voke_align.pose import detect_board_tags
-
-    out = {}
-    for cam, intr in intrinsics.items():
-        per_frame = []
-        for i, frame in enumerate(frames):
-            what = f"{cam} ({sources[cam][i]})" if sources else f"{cam} (live frame {i})"
-            per_frame.append(detect_board_tags(frame[cam], board, intr, what))
-        out[cam] = per_frame
     return out
 
 
-def _measured_from(images: dict[str, list[str]], cameras: Sequence[str], n_frames: int):
-    """``{camera: label}`` naming what each camera was measured from in messages:
-    ``cam0 (a.png, c.png)`` for still images, ``cam0 (10 live frames)`` otherwise."""
-    if images:
-        return {cam: f"{cam} ({', '.join(images[cam])})" for cam in cameras}
-    return {cam: f"{cam} ({n_frames} live frame(s))" for cam in cameras}
-
-
-def _gather(args: argparse.Namespace, rig, board, intrinsics, n_frames: int):
-    """(frames, detections, labels) from --image or the live sources; ``labels`` is
-    :func:`_measured_from`'s."""
+@contextlib.contextmanager
+def _live_source(args: argparse.Namespace, rig, board):
+    """The rig's live source (:func:`voke_align.realign.open_rig_source`); a source that fails
+    is bad input naming the rig."""
     from voke.sources import SourceError
+    from voke_align.realign import open_rig_source
+
+    try:
+        with open_rig_source(rig, board, robot=args.robot) as source:
+            yield source
+    except SourceError as err:
+        raise CommandError(f"live source of rig {rig.name!r}: {err}") from None
+
+
+def _gather(args: argparse.Namespace, rig, board, intrinsics):
+    """The frames to measure from (:class:`voke_align.realign.RigFrames`): the --image files,
+    else --frames frames of the live sources."""
+    from voke_align.realign import read_image_files, read_live_frames
 
     images = _parse_images(args.image or [], rig)
     if images:
-        frames = _still_frames(images)
-    else:
-        try:
-            with _open_live(args, rig, board) as source:
-                frames = _live_frames(source, n_frames, progress=True)
-        except SourceError as err:
-            raise CommandError(f"live source of rig {rig.name!r}: {err}") from None
-    labels = _measured_from(images, list(intrinsics), len(frames))
-    return frames, _detections(frames, board, intrinsics, images or None), labels
-
-
-# --------------------------------------------------------------------------------------------
-# voke-align save
-# --------------------------------------------------------------------------------------------
+        return read_image_files(images, board, intrinsics)
+    with _live_source(args, rig, board) as source:
+        return read_live_frames(source, args.frames, board, intrinsics, progress=True)
 
 
 def _pose_options(args: argparse.Namespace):
@@ -445,57 +357,29 @@ def _pose_options(args: argparse.Namespace):
     return PoseOptions(max_rms_px=args.max_rms)
 
 
+# --------------------------------------------------------------------------------------------
+# voke-align save
+# --------------------------------------------------------------------------------------------
+
+
 def _cmd_save(args: argparse.Namespace) -> int:
-    from voke_align.pose import PoseError, measure_camera_pose
-    from voke_align.reference import (
-        FORMAT,
-        Reference,
-        ReferenceBoard,
-        make_camera_reference,
-        now_iso,
-        save_reference,
-        write_snapshot,
-    )
+    from voke_align.realign import measure_rig, save_rig_reference
 
     rig, board, intrinsics = _load_rig_and_board(args)
-    frames, detections, labels = _gather(args, rig, board, intrinsics, args.frames)
-    measurements = {}
-    for cam, intr in intrinsics.items():
-        try:
-            measurements[cam] = measure_camera_pose(
-                detections[cam], board, intr, _pose_options(args)
-            )
-        except PoseError as err:
-            raise CommandError(f"{labels[cam]}: {err}") from None
-    stamp = now_iso()
-    cameras = []
+    frames = _gather(args, rig, board, intrinsics)
+    measurements = measure_rig(frames, board, intrinsics, options=_pose_options(args))
     for cam, m in measurements.items():
         for warning in m.warnings:
             _warn(f"{cam}: {warning}")
-        snapshot = write_snapshot(args.out, cam, frames[-1][cam], stamp)
-        intr = intrinsics[cam]
-        cameras.append(
-            make_camera_reference(
-                cam,
-                m.T_base_cam,
-                m.rms_px,
-                m.tag_corners_px,
-                (intr.width, intr.height),
-                m.n_frames,
-                stamp,
-                snapshot,
-            )
-        )
-    reference = Reference(FORMAT, rig.name, ReferenceBoard.of(board), tuple(cameras))
-    backup = save_reference(args.out, reference)
+    saved = save_rig_reference(args.out, rig, board, measurements, frames)
     for cam, m in measurements.items():
         x, y, z = m.T_base_cam[:3, 3] * 1000
         print(
             f"{cam}: at ({x:.1f}, {y:.1f}, {z:.1f}) mm in the base frame from tags "
             f"{list(m.tag_ids)}, {m.n_frames} frame(s), RMS {m.rms_px:.3f} px"
         )
-    if backup is not None:
-        print(f"kept the previous reference as {backup}")
+    if saved.backup is not None:
+        print(f"kept the previous reference as {saved.backup}")
     print(f"wrote {args.out}")
     return EXIT_OK
 
@@ -550,40 +434,15 @@ def _add_save(sub: argparse._SubParsersAction) -> None:
 
 def _tolerances(args: argparse.Namespace):
     """The check's tolerances: the flags, else the run's camera-offset sweep, else the
-    defaults (:func:`voke_align.compare.resolve_tolerances`); says where they came from."""
-    from voke_align.compare import Tolerances, resolve_tolerances
+    defaults (:func:`voke_align.compare.alignment_tolerances`); says where they came from."""
+    from voke_align.compare import alignment_tolerances
 
-    mm, deg, source = resolve_tolerances(args.tolerance_mm, args.tolerance_deg, args.run)
+    tolerances, source = alignment_tolerances(
+        args.tolerance_mm, args.tolerance_deg, args.run, hysteresis=args.hysteresis
+    )
     if not args.json:
         print(source)
-    return Tolerances(
-        translation_m=mm / 1000, rotation_rad=math.radians(deg), hysteresis=args.hysteresis
-    )
-
-
-def _check_all(reference, detections, labels, board, intrinsics, tolerances, options):
-    """Per camera the check against the reference; a camera without a measurement is a
-    CommandError naming it and its images (``labels``, :func:`_measured_from`)."""
-    from voke_align.compare import check_camera
-    from voke_align.pose import PoseError
-
-    checks = {}
-    for cam in reference.camera_names:
-        saved = reference.camera(cam)
-        try:
-            checks[cam] = check_camera(
-                cam,
-                saved.pose,
-                saved.corners,
-                detections[cam],
-                board,
-                intrinsics[cam],
-                tolerances,
-                options,
-            )
-        except PoseError as err:
-            raise CommandError(f"{labels[cam]}: {err}") from None
-    return checks
+    return tolerances
 
 
 def _format_check(check, aligned: bool) -> list[str]:
@@ -603,30 +462,19 @@ def _format_check(check, aligned: bool) -> list[str]:
     return lines
 
 
-def _verify_reference_cameras(reference, rig, path) -> None:
-    missing = [c for c in rig.camera_names if c not in reference.camera_names]
-    if missing:
-        raise CommandError(
-            f"{path}: no saved pose for camera(s) {', '.join(missing)} of rig {rig.name!r} "
-            f"(saved: {', '.join(reference.camera_names)}); save the reference again"
-        )
-
-
 def _cmd_check(args: argparse.Namespace) -> int:
-    from voke_align.reference import check_reference_matches, load_reference
+    from voke_align.realign import check_rig, load_rig_reference
 
     rig, board, intrinsics = _load_rig_and_board(args)
-    reference = load_reference(args.reference)
-    check_reference_matches(reference, args.reference, rig, board)
-    _verify_reference_cameras(reference, rig, args.reference)
+    reference = load_rig_reference(args.reference, rig, board, every_camera=True)
     tolerances = _tolerances(args)
     if args.watch:
         if args.image:
             raise CommandError("--watch measures from the live sources; leave out --image")
         return _watch(args, rig, board, intrinsics, reference, tolerances)
-    _, detections, labels = _gather(args, rig, board, intrinsics, args.frames)
-    checks = _check_all(
-        reference, detections, labels, board, intrinsics, tolerances, _pose_options(args)
+    frames = _gather(args, rig, board, intrinsics)
+    checks = check_rig(
+        reference, frames, board, intrinsics, tolerances=tolerances, options=_pose_options(args)
     )
     all_aligned = all(c.aligned for c in checks.values())
     if args.json:
@@ -642,32 +490,16 @@ def _cmd_check(args: argparse.Namespace) -> int:
     return EXIT_OK if all_aligned else EXIT_PROBLEMS
 
 
-def _watch_update(frames, reference, board, intrinsics, tolerances, options, states):
-    """One --watch update: (text lines, JSON payload per camera)."""
-    from voke_align.compare import check_camera
-    from voke_align.pose import PoseError
-
-    detections = _detections(frames, board, intrinsics, None)
+def _format_update(update) -> tuple[list[str], dict]:
+    """One --watch update (:class:`voke_align.realign.WatchUpdate`): (text lines, JSON payload
+    per camera)."""
     lines, payload = [], {}
-    for cam in reference.camera_names:
-        saved = reference.camera(cam)
-        try:
-            check = check_camera(
-                cam,
-                saved.pose,
-                saved.corners,
-                detections[cam],
-                board,
-                intrinsics[cam],
-                tolerances,
-                options,
-            )
-        except PoseError as err:  # a hand in front of the board: report it and keep watching
-            states[cam].aligned = False
-            lines.append(f"{cam}: no measurement: {err}")
-            payload[cam] = {"aligned": False, "error": str(err)}
+    for cam, check in update.checks.items():
+        if isinstance(check, Exception):  # a hand in front of the board: say so, keep watching
+            lines.append(f"{cam}: no measurement: {check}")
+            payload[cam] = {"aligned": False, "error": str(check)}
             continue
-        aligned = states[cam].update(check.delta)
+        aligned = update.aligned[cam]
         lines += _format_check(check, aligned)
         payload[cam] = {**check.to_json(), "aligned": aligned}
     return lines, payload
@@ -675,26 +507,31 @@ def _watch_update(frames, reference, board, intrinsics, tolerances, options, sta
 
 def _watch(args, rig, board, intrinsics, reference, tolerances) -> int:
     """Measure again and again from the live sources and redraw the result in place."""
-    from voke.sources import SourceError
-    from voke_align.compare import AlignmentState
+    from voke_align.realign import watch_rig
 
-    states = {cam: AlignmentState(tolerances) for cam in reference.camera_names}
     redraw = sys.stdout.isatty() and not args.json
-    drawn = updates = 0
-    options = _pose_options(args)
+    drawn = 0
+    last = None
     try:
-        with _open_live(args, rig, board) as source:
-            while args.updates == 0 or updates < args.updates:
-                frames = _live_frames(source, args.frames, progress=False)
-                lines, payload = _watch_update(
-                    frames, reference, board, intrinsics, tolerances, options, states
-                )
-                all_aligned = all(s.aligned for s in states.values())
-                updates += 1
+        with _live_source(args, rig, board) as source:
+            updates = watch_rig(
+                source,
+                reference,
+                board,
+                intrinsics,
+                n_frames=args.frames,
+                tolerances=tolerances,
+                options=_pose_options(args),
+                updates=args.updates,
+            )
+            for last in updates:
+                lines, payload = _format_update(last)
                 if args.json:
-                    print(json.dumps({"aligned": all_aligned, "cameras": payload}), flush=True)
+                    print(json.dumps({"aligned": last.all_aligned, "cameras": payload}), flush=True)
                     continue
-                status = "all cameras aligned" if all_aligned else "some cameras are not aligned"
+                status = (
+                    "all cameras aligned" if last.all_aligned else "some cameras are not aligned"
+                )
                 lines.append(f"{time.strftime('%H:%M:%S')}  {status}  (Ctrl-C to stop)")
                 if redraw and drawn:
                     sys.stdout.write(f"\x1b[{drawn}F\x1b[J")  # back to the first line, clear
@@ -702,9 +539,7 @@ def _watch(args, rig, board, intrinsics, reference, tolerances) -> int:
                 drawn = len(lines)
     except KeyboardInterrupt:
         pass
-    except SourceError as err:
-        raise CommandError(f"live source of rig {rig.name!r}: {err}") from None
-    return EXIT_OK if all(s.aligned for s in states.values()) else EXIT_PROBLEMS
+    return EXIT_OK if last is not None and last.all_aligned else EXIT_PROBLEMS
 
 
 def _add_check(sub: argparse._SubParsersAction) -> None:

@@ -118,6 +118,28 @@ def resolve_tolerances(
     return mm, deg, " ".join(sources)
 
 
+def alignment_tolerances(
+    tolerance_mm: float | None,
+    tolerance_deg: float | None,
+    run_dir: str | None = None,
+    *,
+    hysteresis: float = Tolerances.hysteresis,
+) -> tuple[Tolerances, str]:
+    """:func:`resolve_tolerances` as :class:`Tolerances`, and the sentence naming their source.
+
+    Args:
+        tolerance_mm: ``--tolerance-mm``, or None.
+        tolerance_deg: ``--tolerance-deg``, or None.
+        run_dir: the trained run (``--run``), or None.
+        hysteresis: see :class:`Tolerances`.
+    """
+    mm, deg, source = resolve_tolerances(tolerance_mm, tolerance_deg, run_dir)
+    tolerances = Tolerances(
+        translation_m=mm / 1000, rotation_rad=math.radians(deg), hysteresis=hysteresis
+    )
+    return tolerances, source
+
+
 @dataclass(frozen=True)
 class PoseDelta:
     """The difference between a camera's saved and current pose.
@@ -260,6 +282,7 @@ def guidance_steps(
     T_base_camcur: np.ndarray,
     intr: Intrinsics,
     points_base: np.ndarray,
+    *,
     tolerances: Tolerances,
 ) -> list[GuidanceStep]:
     """The corrections that bring the camera back to its saved pose, most important first.
@@ -375,6 +398,7 @@ def check_camera(
     T_base_camref: np.ndarray,
     reference_corners_px: Mapping[int, np.ndarray],
     frames: Sequence[Sequence[TagDetection]],
+    *,
     board: BoardConfig,
     intr: Intrinsics,
     tolerances: Tolerances | None = None,
@@ -402,7 +426,7 @@ def check_camera(
         PoseError: no usable measurement, or no tag both in the reference and now.
     """
     tolerances = tolerances or Tolerances()
-    current = measure_camera_pose(frames, board, intr, options)
+    current = measure_camera_pose(frames, board, intr, options=options)
     saved, now = set(reference_corners_px), set(current.tag_ids)
     notes = list(current.warnings)
     common = tuple(sorted(saved & now))
@@ -417,14 +441,14 @@ def check_camera(
         T_ref = estimate_board_pose(
             detections_from_corners(shared, board.family), board, intr, options
         ).T_base_cam
-        current = measure_camera_pose(frames, board, intr, options, only_tags=common)
+        current = measure_camera_pose(frames, board, intr, options=options, only_tags=common)
         notes.append(
             f"compared on tags {list(common)}, seen both in the reference {sorted(saved)} and now "
             f"{sorted(now)}"
         )
     points = np.concatenate(list(board_corners_base(board).values()))
     delta = pose_delta(T_ref, current.T_base_cam, intr, points)
-    steps = guidance_steps(delta, current.T_base_cam, intr, points, tolerances)
+    steps = guidance_steps(delta, current.T_base_cam, intr, points, tolerances=tolerances)
     return CameraCheck(
         camera=camera,
         delta=delta,

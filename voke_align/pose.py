@@ -88,7 +88,6 @@ class BoardPose:
         rms_px: reprojection RMS over all used corners, pixels.
         tag_ids: board tags used, sorted.
         ambiguous: the planar pose's two IPPE solutions explain the corners about equally well.
-        second_rms_px: RMS of the other IPPE solution (inf for non-planar or SQPnP).
         tag_scale: apparent size of the black squares over the board file's ``tag_size_m``,
             fitted with the pose when two or more tags are seen (1 with one tag). Ink spread on a
             print, or blooming of an overexposed white, makes it differ from 1 by about a percent;
@@ -100,7 +99,6 @@ class BoardPose:
     rms_px: float
     tag_ids: tuple[int, ...]
     ambiguous: bool
-    second_rms_px: float
     tag_scale: float
     warnings: tuple[str, ...]
 
@@ -113,9 +111,7 @@ class CameraPoseMeasurement:
         T_base_cam: (4, 4) median pose of the accepted frames, metres.
         rms_px: median reprojection RMS of the accepted frames, pixels.
         tag_ids: board tags used in any accepted frame, sorted.
-        n_frames: frames accepted.
-        n_rejected: frames rejected (no board tag or RMS above the threshold).
-        frame_poses: (n_frames, 4, 4) the accepted per-frame poses.
+        n_frames: frames accepted (the warnings say why the others were rejected).
         tag_corners_px: ``{id: (4, 2)}`` median corners of the used tags over the accepted
             frames, OpenCV pixel convention, with distortion (stored in a reference so that a
             later check can re-solve the reference pose on a subset of its tags).
@@ -126,8 +122,6 @@ class CameraPoseMeasurement:
     rms_px: float
     tag_ids: tuple[int, ...]
     n_frames: int
-    n_rejected: int
-    frame_poses: np.ndarray
     tag_corners_px: dict[int, np.ndarray]
     warnings: tuple[str, ...]
 
@@ -147,6 +141,7 @@ def detect_board_tags(
     board: BoardConfig,
     intr: Intrinsics,
     what: str = "image",
+    *,
     settings: DetectorSettings | None = None,
     refine: RefineSettings | None = None,
 ) -> list[TagDetection]:
@@ -157,8 +152,8 @@ def detect_board_tags(
             tag (``what`` names it).
     """
     check_image_size(np.shape(image), intr, what)
-    detections = detect_tags(image, board.family, settings, what=what)
-    return refine_corners(image, detections, intr, refine)
+    detections = detect_tags(image, board.family, settings=settings, what=what)
+    return refine_corners(image, detections, intr, settings=refine)
 
 
 def match_board(detections: Sequence[TagDetection], board: BoardConfig) -> BoardCorrespondences:
@@ -320,7 +315,6 @@ def estimate_board_pose(
         rms_px=rms,
         tag_ids=corr.tag_ids,
         ambiguous=bool(ambiguous),
-        second_rms_px=second,
         tag_scale=tag_scale,
         warnings=tuple(warnings),
     )
@@ -372,6 +366,7 @@ def measure_camera_pose(
     frames: Sequence[Sequence[TagDetection]],
     board: BoardConfig,
     intr: Intrinsics,
+    *,
     options: PoseOptions | None = None,
     only_tags: Collection[int] | None = None,
 ) -> CameraPoseMeasurement:
@@ -440,8 +435,6 @@ def measure_camera_pose(
         rms_px=float(np.median([p.rms_px for p in accepted])),
         tag_ids=tags,
         n_frames=len(accepted),
-        n_rejected=len(reasons),
-        frame_poses=poses,
         tag_corners_px=dict(zip(tags, np.median(corners, axis=0))),
         warnings=tuple(dict.fromkeys(warnings)),
     )

@@ -1,6 +1,6 @@
 """Reference camera poses: the file ``voke-align save`` writes and ``voke-align check`` reads.
 
-The reference is YAML (DESIGN.md section 5)::
+The reference is YAML (ARCHITECTURE.md section 6)::
 
     format: voke-reference/1
     rig: sim
@@ -186,6 +186,7 @@ def _stamp(iso_time: str) -> str:
 def make_camera_reference(
     name: str,
     T_base_cam: np.ndarray,
+    *,
     rms_px: float,
     tag_corners_px: dict[int, np.ndarray],
     image_size: tuple[int, int],
@@ -244,6 +245,44 @@ def write_snapshot(
         raise ValueError(f"{camera}: the snapshot image could not be encoded as PNG")
     atomic_write_bytes(path, png.tobytes())
     return path.relative_to(Path(reference_path).parent).as_posix()
+
+
+def read_snapshot(
+    reference_path: str | os.PathLike, snapshot: str, *, max_width: int | None = None
+) -> np.ndarray | None:
+    """A camera's snapshot image (what :func:`write_snapshot` wrote) as RGB uint8.
+
+    Args:
+        reference_path: the reference file.
+        snapshot: the snapshot's path relative to the reference file's folder
+            (:attr:`ReferenceCamera.snapshot`).
+        max_width: shrink a wider image to this width, pixels (None: as saved).
+
+    Returns:
+        (H, W, 3) RGB, or None when the file is missing or unreadable.
+    """
+    bgr = cv2.imread(str(Path(reference_path).parent / snapshot), cv2.IMREAD_COLOR)
+    if bgr is None:
+        return None
+    scale = 1.0 if max_width is None else min(1.0, max_width / bgr.shape[1])
+    if scale < 1:
+        size = (round(bgr.shape[1] * scale), round(bgr.shape[0] * scale))
+        bgr = cv2.resize(bgr, size, interpolation=cv2.INTER_AREA)
+    return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
+
+
+def default_reference_path(rig: str | os.PathLike) -> Path:
+    """Where a rig's reference goes when no path is given: ``RIG-reference.yaml`` beside the rig
+    file ``RIG.yaml``, or in the current folder for a built-in rig (never into the package).
+
+    Args:
+        rig: the rig config, a file or a built-in name (``sim``).
+    """
+    from voke.builtin import config_path, is_builtin
+
+    rig_path = config_path("rig", rig)
+    name = f"{rig_path.stem}-reference.yaml"
+    return Path(name) if is_builtin(rig_path) else rig_path.with_name(name)
 
 
 def backup_path(path: str | os.PathLike, time: str | None = None) -> Path:

@@ -199,6 +199,7 @@ def check_detectable(gray: np.ndarray, what: str = "image") -> None:
 def detect_tags(
     image: np.ndarray,
     family: str = "tag36h11",
+    *,
     settings: DetectorSettings | None = None,
     order: str = "rgb",
     what: str = "image",
@@ -248,6 +249,20 @@ def read_image_gray(path: str | os.PathLike) -> np.ndarray:
     if gray is None:
         raise FileNotFoundError(f"{path}: not an image OpenCV can read")
     return gray
+
+
+def read_image_rgb(path: str | os.PathLike) -> np.ndarray:
+    """Read an image file as (H, W, 3) uint8 RGB.
+
+    Raises:
+        FileNotFoundError: the file is missing or is not an image OpenCV can decode.
+    """
+    if not os.path.isfile(path):
+        raise FileNotFoundError(f"{path}: image not found")
+    bgr = cv2.imread(str(path), cv2.IMREAD_COLOR)
+    if bgr is None:
+        raise FileNotFoundError(f"{path}: not an image OpenCV can read")
+    return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
 
 
 #: Iterations of OpenCV's iterative undistortion (its default of 5 leaves tenths of a pixel near
@@ -350,6 +365,7 @@ def refine_corners(
     image: np.ndarray,
     detections: list[TagDetection],
     intr: Intrinsics | None = None,
+    *,
     settings: RefineSettings | None = None,
     order: str = "rgb",
 ) -> list[TagDetection]:

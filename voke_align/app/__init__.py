@@ -4,8 +4,9 @@ The only code in VOKE that imports viser. Modules:
 
 - :mod:`~voke_align.app.serve`: the command's options and handler (light to import);
 - :mod:`~voke_align.app.app`: :class:`~voke_align.app.app.VokeApp`, which wires a frame source,
-  the realignment monitor, the viser server, both views and the hand-over together;
-- :mod:`~voke_align.app.monitor`: tag detection, board pose and comparison off the UI thread;
+  the realignment monitor (:mod:`voke_align.monitor`: tag detection, board pose and comparison
+  off the UI thread, without viser), the viser server, both views and the hand-over together;
+  saving and reading the reference go through :mod:`voke_align.realign`;
 - :mod:`~voke_align.app.scene`: the 3D scene in the base frame (board, robot, frustums, key
   points);
 - :mod:`~voke_align.app.realign_view`, :mod:`~voke_align.app.live_view`: the two control panels,

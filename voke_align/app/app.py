@@ -4,8 +4,9 @@
 
 - a frame source (the simulated rig or the rig's cameras), lent through :class:`SharedSource`
   to the realignment monitor or to the live pipeline, one at a time;
-- :class:`~voke_align.app.monitor.AlignmentMonitor`: tag detection, board pose and comparison
-  in background threads;
+- :class:`~voke_align.monitor.AlignmentMonitor`: tag detection, board pose and comparison
+  in background threads (saving a reference and reading it go through
+  :mod:`voke_align.realign`);
 - a viser server (bound to 127.0.0.1 unless told otherwise) with :class:`RigScene`,
   :class:`RealignPanel` and :class:`LivePanel`;
 - a UI thread that pushes the monitor's latest statuses to the browser at most at
@@ -35,32 +36,22 @@ from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import cv2
 import numpy as np
 import viser
 
 from voke.cli import BAD_INPUT_ERRORS, error_line
 from voke.config import BoardConfig, LiveConfig, RigConfig, RobotConfig
-from voke.geometry import Intrinsics, look_at
+from voke.geometry import Intrinsics, look_at, rig_intrinsics
 from voke.sources import FrameSource, SourceBase, StereoFrame
 from voke_align import assets
 from voke_align.app.live_view import LivePanel, ViserViewSink
-from voke_align.app.monitor import AlignmentMonitor, CameraStatus, Sample
 from voke_align.app.realign_view import RealignPanel
 from voke_align.app.scene import RigScene, offset_label
 from voke_align.compare import Tolerances
-from voke_align.pose import PoseError, PoseOptions, measure_camera_pose
-from voke_align.reference import (
-    FORMAT,
-    Reference,
-    ReferenceBoard,
-    check_reference_matches,
-    load_reference,
-    make_camera_reference,
-    now_iso,
-    save_reference,
-    write_snapshot,
-)
+from voke_align.monitor import AlignmentMonitor, CameraStatus
+from voke_align.pose import PoseOptions
+from voke_align.realign import load_rig_reference, measure_rig, save_rig_reference
+from voke_align.reference import Reference, read_snapshot
 
 #: Hosts that only this machine can reach.
 LOCAL_HOSTS = ("127.0.0.1", "localhost", "::1")
@@ -153,48 +144,6 @@ class SharedSource(SourceBase):
         self._thread.shutdown(wait=True)
 
 
-def reference_from_samples(
-    path: Path,
-    rig: RigConfig,
-    board: BoardConfig,
-    intrinsics: dict[str, Intrinsics],
-    samples: dict[str, list[Sample]],
-    pose_options: PoseOptions,
-) -> Reference:
-    """Measure every camera's pose from its samples and build the reference (writes the
-    snapshot images beside ``path``).
-
-    Raises:
-        PoseError: a camera has no usable pose (the message names it); nothing is written.
-    """
-    when = now_iso()
-    measured = {}
-    for name, frames in samples.items():
-        try:
-            measured[name] = measure_camera_pose(
-                [list(s.detections) for s in frames], board, intrinsics[name], pose_options
-            )
-        except PoseError as err:
-            raise PoseError(f"{name}: {err}") from None
-    cameras = []
-    for name, m in measured.items():
-        frames = samples[name]
-        image = frames[-1].image
-        cameras.append(
-            make_camera_reference(
-                name,
-                m.T_base_cam,
-                m.rms_px,
-                m.tag_corners_px,
-                (image.shape[1], image.shape[0]),
-                m.n_frames,
-                when,
-                write_snapshot(path, name, image, when),
-            )
-        )
-    return Reference(FORMAT, rig.name, ReferenceBoard.of(board), tuple(cameras))
-
-
 def exported_model(run_dir: Path, backend: str) -> Path | None:
     """The run's model exported for ``backend`` by ``voke export``, or None (the back-end then
     exports in memory)."""
@@ -205,20 +154,6 @@ def exported_model(run_dir: Path, backend: str) -> Path | None:
         return None
     path = default_export_path(run_dir, fmt)
     return path if path.is_file() else None
-
-
-def read_snapshot(
-    reference_path: Path, relative: str, width: int = SNAPSHOT_WIDTH
-) -> np.ndarray | None:
-    """A reference's snapshot image as RGB shrunk to ``width``, or None when it is missing."""
-    bgr = cv2.imread(str(reference_path.parent / relative), cv2.IMREAD_COLOR)
-    if bgr is None:
-        return None
-    scale = min(1.0, width / bgr.shape[1])
-    if scale < 1:
-        size = (round(bgr.shape[1] * scale), round(bgr.shape[0] * scale))
-        bgr = cv2.resize(bgr, size, interpolation=cv2.INTER_AREA)
-    return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
 
 
 class VokeApp:
@@ -237,7 +172,6 @@ class VokeApp:
         sim: the simulated rig behind ``source``, for the practice controls, or None (the
             source closes it, or its owner does).
         options: how the app runs.
-        rig_dir: folder of the rig file (relative calibration files).
         preparation: makes the run in ``run_dir`` in the background, or None (the run exists).
             It needs ``state`` (a :class:`~voke_align.app.demo.PrepState`), ``markdown()``,
             ``start()`` and ``stop()``; the app starts and stops it.
@@ -250,10 +184,10 @@ class VokeApp:
         robot: RobotConfig,
         source: FrameSource,
         reference_path: str | Path,
+        *,
         run_dir: str | Path | None = None,
         sim=None,
         options: AppOptions | None = None,
-        rig_dir: str | Path = ".",
         preparation=None,
     ) -> None:
         self.rig, self.board, self.robot = rig, board, robot
@@ -263,7 +197,7 @@ class VokeApp:
         self.run_dir = None if run_dir is None else Path(run_dir)
         self.sim = sim
         # The rig file's intrinsics, as `voke-align save` and `check` use them.
-        self.intrinsics = {c.name: Intrinsics.from_config(c, rig_dir) for c in rig.cameras}
+        self.intrinsics = rig_intrinsics(rig)
         self.source = SharedSource(source)
         self.camera_names = self.source.camera_names
         self.reference: Reference | None = None
@@ -469,9 +403,7 @@ class VokeApp:
         return f"Reloaded {self.reference_path} ({', '.join(reference.camera_names)})."
 
     def _read_reference(self) -> Reference:
-        reference = load_reference(self.reference_path)
-        check_reference_matches(reference, self.reference_path, self.rig, self.board)
-        return reference
+        return load_rig_reference(self.reference_path, self.rig, self.board)
 
     def _use_reference(self, reference: Reference) -> None:
         self.reference = reference
@@ -479,7 +411,9 @@ class VokeApp:
         for name in self.camera_names:
             if name in reference.camera_names:
                 cam = reference.camera(name)
-                snapshot = read_snapshot(self.reference_path, cam.snapshot)
+                snapshot = read_snapshot(
+                    self.reference_path, cam.snapshot, max_width=SNAPSHOT_WIDTH
+                )
                 self.scene.set_saved(name, cam.pose, snapshot)
             else:
                 self.scene.set_saved(name, None, None)
@@ -499,18 +433,13 @@ class VokeApp:
         if self.mode != "realign":
             raise ValueError("go back to the realign view to save a reference")
         n = self.options.save_frames
-        samples = self.monitor.collect(n, timeout_s=10.0 + 2.0 * n)
-        self.reference_path.parent.mkdir(parents=True, exist_ok=True)
-        reference = reference_from_samples(
-            self.reference_path,
-            self.rig,
-            self.board,
-            self.intrinsics,
-            samples,
-            self.options.pose_options,
+        frames = self.monitor.collect(n, timeout_s=10.0 + 2.0 * n)
+        measurements = measure_rig(
+            frames, self.board, self.intrinsics, options=self.options.pose_options
         )
-        backup = save_reference(self.reference_path, reference)
-        self._use_reference(reference)
+        saved = save_rig_reference(self.reference_path, self.rig, self.board, measurements, frames)
+        self._use_reference(saved.reference)
+        backup = saved.backup
         kept = f"; the previous one is kept as {backup}" if backup else ""
         return f"Saved the reference to {self.reference_path}{kept}."
 
@@ -730,7 +659,9 @@ class VokeApp:
                         status.delta.translation_m * 1000, math.degrees(status.delta.rotation_rad)
                     )
                 ref = self.monitor.reference_poses.get(name)
-                self.scene.set_current(name, status.T_base_cam, status.aligned, ref, label)
+                self.scene.set_current(
+                    name, status.T_base_cam, status.aligned, T_base_camref=ref, label=label
+                )
 
     def _show_rates(self) -> None:
         pipeline = self.pipeline

@@ -251,6 +251,7 @@ class DemoPreparation:
         robot,
         rig,
         board,
+        *,
         frames: int = DEMO_FRAMES,
         train_minutes: float = DEMO_TRAIN_MINUTES,
         epochs_at_most: int | None = None,
@@ -479,28 +480,25 @@ def _fresh(partial: Path) -> Path:
     return partial
 
 
-def ensure_reference(path: Path, robot, rig, board, n_frames: int = DEMO_REFERENCE_FRAMES) -> Path:
+def ensure_reference(
+    path: Path, robot, rig, board, *, n_frames: int = DEMO_REFERENCE_FRAMES
+) -> Path:
     """The simulated cameras' reference poses in ``path``, measured when it is missing."""
-    from voke.geometry import Intrinsics
+    from voke.geometry import rig_intrinsics
     from voke.sim.rig import SimRig
-    from voke_align.app.app import reference_from_samples
-    from voke_align.app.monitor import Sample
-    from voke_align.pose import PoseOptions, detect_board_tags
-    from voke_align.reference import save_reference
+    from voke_align.realign import detect_frames, measure_rig, save_rig_reference
 
     if path.is_file():
         return path
-    path.parent.mkdir(parents=True, exist_ok=True)
-    intrinsics = {cam.name: Intrinsics.from_config(cam) for cam in rig.cameras}
-    samples = {name: [] for name in intrinsics}
+    intrinsics = rig_intrinsics(rig)
+    images = {name: [] for name in intrinsics}
     with SimRig(robot, rig, board) as sim:
         for i in range(n_frames):
             frame = sim.render(i / 30.0)
-            for name, image in frame.images.items():
-                detections = detect_board_tags(image, board, intrinsics[name], name)
-                samples[name].append(Sample(image, tuple(detections)))
-    reference = reference_from_samples(path, rig, board, intrinsics, samples, PoseOptions())
-    save_reference(path, reference)
+            for name in intrinsics:
+                images[name].append(frame.images[name])
+    frames = detect_frames(images, board, intrinsics, labels={name: name for name in intrinsics})
+    save_rig_reference(path, rig, board, measure_rig(frames, board, intrinsics), frames)
     print(f"demo: saved the simulated cameras' poses as the reference {path}", flush=True)
     return path
 
@@ -509,6 +507,7 @@ def demo_setup(
     cache: Path,
     rig_path: Path,
     board_path: Path,
+    *,
     robot_path: Path | None = None,
     frames: int = DEMO_FRAMES,
     train_minutes: float = DEMO_TRAIN_MINUTES,
@@ -532,7 +531,14 @@ def demo_setup(
     cache.mkdir(parents=True, exist_ok=True)
     reference = ensure_reference(cache / "reference.yaml", robot, rig, board)
     preparation = DemoPreparation(
-        cache, robot, rig, board, frames, train_minutes, epochs_at_most, progress_bars
+        cache,
+        robot,
+        rig,
+        board,
+        frames=frames,
+        train_minutes=train_minutes,
+        epochs_at_most=epochs_at_most,
+        progress_bars=progress_bars,
     )
     setup = DemoSetup(rig_path, board_path, robot_path, reference, preparation.run_dir)
     return setup, preparation

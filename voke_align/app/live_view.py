@@ -24,10 +24,10 @@ import viser
 
 from voke.config import RobotConfig
 from voke.shapes.pcc import pcc_points
-from voke_align.app.monitor import CameraStatus
 from voke_align.app.overlay import image_with_mask
 from voke_align.app.scene import RigScene
 from voke_align.app.scene import _show_points as show_points
+from voke_align.monitor import CameraStatus
 
 #: Image width in the panel, pixels (image and mask side by side).
 PANEL_IMAGE_WIDTH = 400
@@ -198,6 +198,7 @@ class ViserViewSink:
         panel: LivePanel,
         robot: RobotConfig,
         camera_names: Sequence[str],
+        *,
         max_rate_hz: float = 30.0,
         image_rate_hz: float = 10.0,
     ) -> None:

@@ -39,6 +39,7 @@ def draw_tag_overlay(
     image_rgb: np.ndarray,
     current_px: Mapping[int, np.ndarray],
     saved_px: Mapping[int, np.ndarray] | None,
+    *,
     max_width: int = 480,
     aligned: bool = False,
 ) -> np.ndarray:

@@ -1,7 +1,7 @@
 """The realign view's control panel: per-camera status, guidance, images, and the buttons.
 
 :class:`RealignPanel` builds the GUI elements once and :meth:`RealignPanel.show` updates them
-from the monitor's :class:`~voke_align.app.monitor.CameraStatus` es. The elements are shared by
+from the monitor's :class:`~voke_align.monitor.CameraStatus` es. The elements are shared by
 every browser tab (viser's server-wide GUI), so all tabs show the same state.
 
 Texts the browser tests look for: each camera's status line is ``"<camera>: <state>"`` in bold
@@ -21,8 +21,8 @@ from dataclasses import dataclass
 import numpy as np
 import viser
 
-from voke_align.app.monitor import CameraStatus
 from voke_align.app.overlay import draw_tag_overlay
+from voke_align.monitor import CameraStatus
 
 #: Image width in the panel, pixels.
 PANEL_IMAGE_WIDTH = 400
@@ -159,6 +159,7 @@ class RealignPanel:
         gui: viser.GuiApi,
         camera_names: Sequence[str],
         image_sizes: Mapping[str, tuple[int, int]],
+        *,
         on_save: Callable[[viser.ClientHandle | None], None],
         on_reload: Callable[[viser.ClientHandle | None], None],
         on_start_live: Callable[[viser.ClientHandle | None], None],

@@ -96,6 +96,7 @@ def fit_view(
     direction: np.ndarray,
     vfov_rad: float,
     aspect: float,
+    *,
     margin: float = VIEW_MARGIN,
 ) -> tuple[np.ndarray, np.ndarray]:
     """The eye and look-at point (3,) of a camera (up = base +z) that sees every point.
@@ -160,6 +161,7 @@ class RigScene:
         robot: RobotConfig,
         board: BoardConfig,
         intrinsics: Mapping[str, Intrinsics],
+        *,
         frustum_scale_m: float = 0.1,
     ) -> None:
         self.scene = scene
@@ -308,6 +310,7 @@ class RigScene:
         name: str,
         T_base_cam: np.ndarray | None,
         aligned: bool = False,
+        *,
         T_base_camref: np.ndarray | None = None,
         label: str | None = None,
     ) -> None:

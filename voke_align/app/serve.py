@@ -11,12 +11,11 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import math
 import signal
 import sys
 from pathlib import Path
 
-from voke.builtin import config_path, is_builtin
+from voke.builtin import config_path
 from voke.cli import CommandError, port_number
 from voke.live.backends import BACKENDS
 from voke_align.app.demo import DEMO_FRAMES, DEMO_TRAIN_MINUTES
@@ -133,21 +132,17 @@ def add_serve_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def _source_spec(rig) -> str:
-    """The source spec of a rig whose cameras all use one kind of source."""
-    kinds = {cam.source.split(":", 1)[0] for cam in rig.cameras}
-    if len(kinds) != 1:
-        raise CommandError(
-            f"rig {rig.name!r} mixes camera sources ({', '.join(c.source for c in rig.cameras)}); "
-            "give --source"
-        )
-    kind = kinds.pop()
-    if kind == "sim":
-        return "sim"
-    targets = [cam.source.split(":", 1)[1] if ":" in cam.source else "" for cam in rig.cameras]
-    return f"{kind}:{','.join(targets)}"
+    """The source spec of a rig whose cameras all use one kind of source
+    (:func:`voke.sources.source_spec`)."""
+    from voke.sources import source_spec
+
+    try:
+        return source_spec(rig)
+    except ValueError as err:
+        raise CommandError(f"{err}; give --source") from None
 
 
-def open_app_source(spec: str, rig, rig_dir: Path, robot, board, rate_hz: float):
+def open_app_source(spec: str, rig, *, robot, board, rate_hz: float):
     """The frame source and, for the simulated rig, the SimRig it owns (for nudging; closed
     with the source).
 
@@ -163,9 +158,7 @@ def open_app_source(spec: str, rig, rig_dir: Path, robot, board, rate_hz: float)
             )
         source = SimSource(robot, rig, board, rate_hz=rate_hz, realtime=True)
         return source, source.sim
-    return open_source(
-        spec, rig=rig, rig_dir=rig_dir, robot=robot, board=board, rate_hz=rate_hz
-    ), None
+    return open_source(spec, rig=rig, robot=robot, board=board, rate_hz=rate_hz), None
 
 
 def _apply_demo(args: argparse.Namespace):
@@ -215,7 +208,8 @@ def build_app(args: argparse.Namespace):
         load_robot,
     )
     from voke_align.app.app import AppOptions, VokeApp
-    from voke_align.compare import Tolerances, resolve_tolerances
+    from voke_align.compare import alignment_tolerances
+    from voke_align.reference import default_reference_path
 
     preparation = _apply_demo(args) if args.demo else None
     if args.rig is None or args.board is None:
@@ -224,7 +218,7 @@ def build_app(args: argparse.Namespace):
         raise CommandError("--live needs a trained run: give --run runs/NAME")
     if any(t is not None and t <= 0 for t in (args.tolerance_mm, args.tolerance_deg)):
         raise CommandError("--tolerance-mm and --tolerance-deg must be > 0")
-    tolerance_mm, tolerance_deg, tolerance_source = resolve_tolerances(
+    tolerances, tolerance_source = alignment_tolerances(
         args.tolerance_mm, args.tolerance_deg, args.run
     )
     print(tolerance_source, flush=True)
@@ -242,21 +236,13 @@ def build_app(args: argparse.Namespace):
     else:
         raise CommandError("give --robot (for the rest shape) or --run")
     spec = args.source or _source_spec(rig)
-    source, sim = open_app_source(spec, rig, rig_path.parent, robot, board, args.rate)
-    reference = (
-        Path(args.reference)
-        if args.reference
-        else Path(f"{rig_path.stem}-reference.yaml")
-        if is_builtin(rig_path)
-        else rig_path.with_name(f"{rig_path.stem}-reference.yaml")
-    )
+    source, sim = open_app_source(spec, rig, robot=robot, board=board, rate_hz=args.rate)
+    reference = Path(args.reference) if args.reference else default_reference_path(rig_path)
     options = AppOptions(
         host=args.host,
         port=args.port,
         image_rate_hz=args.image_rate,
-        tolerances=Tolerances(
-            translation_m=tolerance_mm / 1000, rotation_rad=math.radians(tolerance_deg)
-        ),
+        tolerances=tolerances,
         live=dataclasses.replace(
             LiveConfig(), refine=args.refine, **({"backend": args.backend} if args.backend else {})
         ),
@@ -264,8 +250,8 @@ def build_app(args: argparse.Namespace):
     )
     try:
         return VokeApp(
-            rig, board, robot, source, reference, args.run, sim=sim, options=options,
-            rig_dir=rig_path.parent, preparation=preparation,
+            rig, board, robot, source, reference, run_dir=args.run, sim=sim, options=options,
+            preparation=preparation,
         )  # fmt: skip
     except BaseException:
         source.close()

@@ -1,13 +1,14 @@
 """Realignment measurement off the UI thread: frames -> tags -> board pose -> comparison.
 
-:class:`AlignmentMonitor` reads frame pairs from a :class:`~voke.live.sources.FrameSource` in a
+:class:`AlignmentMonitor` reads frame pairs from a :class:`~voke.sources.FrameSource` in a
 background thread, detects each camera's tags (one worker thread per camera: pupil-apriltags
 releases the GIL while it detects), measures the camera's pose on the board
 (:func:`voke_align.pose.measure_camera_pose`) and compares it with the reference
-(:func:`voke_align.compare.check_camera`, which compares both poses on the tags they share, and
-:class:`voke_align.compare.AlignmentState` for hysteresis per camera). The UI reads :meth:`statuses`, which
-returns the latest :class:`CameraStatus` of every camera, and :attr:`version`, which grows with
-each processed frame.
+(:func:`voke_align.realign.check_saved_camera`, which compares both poses on the tags they
+share, and :class:`voke_align.compare.AlignmentState` for hysteresis per camera). The web app
+(:mod:`voke_align.app`) reads :meth:`statuses`, which returns the latest :class:`CameraStatus`
+of every camera, and :attr:`version`, which grows with each processed frame; the monitor has no
+user interface of its own.
 
 A camera that delivers nothing (the source times out or fails) shows as ``dropped`` and
 recovers with its next frame; a camera that sees no board tag shows as ``no tags``.
@@ -28,7 +29,7 @@ from voke.board import board_corners_base
 from voke.config import BoardConfig
 from voke.geometry import Intrinsics, project_world_points
 from voke.sources import FrameSource, SourceError, StereoFrame
-from voke_align.compare import AlignmentState, PoseDelta, Tolerances, check_camera
+from voke_align.compare import AlignmentState, PoseDelta, Tolerances
 from voke_align.pose import (
     CameraPoseMeasurement,
     PoseError,
@@ -36,6 +37,7 @@ from voke_align.pose import (
     detect_board_tags,
     measure_camera_pose,
 )
+from voke_align.realign import RigFrames, check_saved_camera
 from voke_align.reference import Reference
 from voke_align.tags import DetectorSettings, TagDetection
 
@@ -87,19 +89,6 @@ class CameraStatus:
         return None if self.measurement is None else self.measurement.T_base_cam
 
 
-@dataclass(frozen=True)
-class Sample:
-    """One camera's frame collected for saving a reference.
-
-    Attributes:
-        image: (H, W, 3) uint8 RGB.
-        detections: the board's tags detected (and refined) in it.
-    """
-
-    image: np.ndarray
-    detections: tuple[TagDetection, ...]
-
-
 def saved_corners_px(
     board: BoardConfig, T_base_camref: np.ndarray, intr: Intrinsics
 ) -> dict[int, np.ndarray]:
@@ -129,6 +118,7 @@ class AlignmentMonitor:
         source: FrameSource,
         board: BoardConfig,
         intrinsics: Mapping[str, Intrinsics],
+        *,
         reference: Reference | None = None,
         tolerances: Tolerances | None = None,
         detector: DetectorSettings | None = None,
@@ -148,7 +138,8 @@ class AlignmentMonitor:
         self._changed = threading.Condition(self._lock)
         self._statuses = {c: CameraStatus(c, "waiting") for c in self.camera_names}
         self._version = 0
-        self._collect: dict[str, list[Sample]] | None = None
+        #: While :meth:`collect` waits: per camera, the (image, detections) of each frame.
+        self._collect: dict[str, list[tuple[np.ndarray, list[TagDetection]]]] | None = None
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self._pool = ThreadPoolExecutor(len(self.camera_names), thread_name_prefix="voke-tags")
@@ -198,8 +189,10 @@ class AlignmentMonitor:
                 self._changed.wait(left)
             return self._version
 
-    def collect(self, n_frames: int, timeout_s: float) -> dict[str, list[Sample]]:
-        """Collect the next ``n_frames`` frames of every camera (for saving a reference).
+    def collect(self, n_frames: int, timeout_s: float) -> RigFrames:
+        """Collect the next ``n_frames`` frames of every camera (for saving a reference,
+        :func:`voke_align.realign.measure_rig`); a camera's errors are labelled with its name.
+        A frame whose image has the wrong size is not collected (its status says why).
 
         Raises:
             TimeoutError: fewer frames came within ``timeout_s``; the message says how many.
@@ -219,7 +212,12 @@ class AlignmentMonitor:
                             f"got {counts}"
                         )
                     self._changed.wait(left)
-                return {c: v[:n_frames] for c, v in self._collect.items()}
+                kept = {c: v[:n_frames] for c, v in self._collect.items()}
+                return RigFrames(
+                    images={c: [image for image, _ in v] for c, v in kept.items()},
+                    detections={c: [list(dets) for _, dets in v] for c, v in kept.items()},
+                    labels={c: c for c in kept},
+                )
             finally:
                 self._collect = None
 
@@ -288,8 +286,8 @@ class AlignmentMonitor:
                     )
                     continue
                 self._statuses[name] = self._measure(name, frame, detections[name])
-                if self._collect is not None:
-                    self._collect[name].append(Sample(frame.images[name], tuple(detections[name])))
+                if self._collect is not None and not isinstance(detections[name], ValueError):
+                    self._collect[name].append((frame.images[name], detections[name]))
             self._version += 1
             self._changed.notify_all()
             return dict(self._statuses)
@@ -299,7 +297,7 @@ class AlignmentMonitor:
         size (shown in the camera's status)."""
         try:
             return detect_board_tags(
-                frame.images[name], self.board, self.intrinsics[name], name, self.detector
+                frame.images[name], self.board, self.intrinsics[name], name, settings=self.detector
             )
         except ValueError as err:
             return err
@@ -329,17 +327,15 @@ class AlignmentMonitor:
         ref = self._reference.get(name)
         try:
             if ref is None:
-                m = measure_camera_pose([detections], self.board, intr, self.pose_options)
+                m = measure_camera_pose([detections], self.board, intr, options=self.pose_options)
                 return replace(base, state="measured", measurement=m, notes=m.warnings)
-            check = check_camera(
-                name,
-                ref.pose,
-                ref.corners,
+            check = check_saved_camera(
+                ref,
                 [detections],
                 self.board,
                 intr,
-                self.tolerances,
-                self.pose_options,
+                tolerances=self.tolerances,
+                options=self.pose_options,
             )
         except PoseError as err:
             return replace(base, message=str(err))
