@@ -252,14 +252,14 @@ def _add_dataset(sub: argparse._SubParsersAction) -> None:
 
 
 def _cmd_dataset_import(args: argparse.Namespace) -> int:
-    from voke.data.importer import (
+    from voke.data.mocap import read_mocap
+    from voke.dataset_import import (
         fit_recording,
         import_dataset,
         import_inputs,
         parse_sync,
         write_mocap_fits,
     )
-    from voke.data.mocap import read_mocap
     from voke.record import read_session
 
     parse_sync(args.sync)

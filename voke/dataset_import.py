@@ -13,6 +13,9 @@ only) and the marker config used.
 
 Without cameras (``--mocap-only``) each mocap file is fitted on its own and the output folder
 holds per-file fits (``<name>-fit.csv``), ``report.json`` and one curvature plot for all files.
+
+The module sits above :mod:`voke.data` (the dataset format, mocap, rings, sync) and
+:mod:`voke.sources` (whose video and image-folder readers read the cameras' recordings).
 """
 
 from __future__ import annotations
