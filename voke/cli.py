@@ -810,23 +810,13 @@ def _cmd_train(args: argparse.Namespace) -> int:
     import os
     from pathlib import Path
 
-    from voke.config import TrainConfig, load_config, load_rig
-    from voke.training import apply_overrides, train
-    from voke.training.run import read_run_meta
+    from voke.training import apply_overrides, train, train_inputs
 
     out = Path(args.out)
-    if args.resume:
-        if args.rig:
-            raise CommandError("--rig cannot change a run's crop boxes; --resume keeps the run's")
-        meta = read_run_meta(out)
-        cfg = load_config(args.config or out / "train.yaml", TrainConfig)
-        dataset = args.dataset or meta["dataset"]
-    else:
-        if not args.dataset:
-            raise CommandError("--dataset is required (except with --resume)")
-        cfg, dataset = _load_train_config(args.config), args.dataset
+    cfg, dataset, rig = train_inputs(
+        out, resume=args.resume, config=args.config, dataset=args.dataset, rig=args.rig
+    )
     cfg = apply_overrides(cfg, args.epochs, args.batch_size, args.time_budget_min)
-    rig = load_rig(args.rig) if args.rig else None
     result = train(
         dataset,
         cfg,

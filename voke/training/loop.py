@@ -32,7 +32,14 @@ import torch.distributed as dist
 import yaml
 from torch import nn
 
-from voke.config import RigConfig, TrainConfig, config_to_dict, dump_config, load_config
+from voke.config import (
+    RigConfig,
+    TrainConfig,
+    config_to_dict,
+    dump_config,
+    load_config,
+    load_rig,
+)
 from voke.data.dataset import Dataset, read_dataset
 from voke.io import atomic_torch_save, atomic_write_text
 from voke.nets import build_net, count_parameters
@@ -41,7 +48,7 @@ from voke.progress import progress_bar
 from voke.shapes.points import keypoint_errors_m
 from voke.training import recipe
 from voke.training.masks import load_or_compute_masks, unpack_masks
-from voke.training.run import RUN_FORMAT, load_checkpoint, write_json
+from voke.training.run import RUN_FORMAT, load_checkpoint, read_run_meta, write_json
 from voke.training.splits import recipe_split, split_indices
 from voke.training.targets import TargetCodec, raw_targets, target_names, tip_index
 
@@ -538,6 +545,45 @@ def _write_checkpoint(
         },
         out / "last.pt",
     )
+
+
+def train_inputs(
+    out: str | os.PathLike,
+    *,
+    resume: bool = False,
+    config: str | os.PathLike | None = None,
+    dataset: str | os.PathLike | None = None,
+    rig: str | os.PathLike | None = None,
+) -> tuple[TrainConfig, str | os.PathLike, RigConfig | None]:
+    """The recipe, dataset and rig of ``voke train``, with the defaults of a new or resumed run.
+
+    A new run needs ``dataset``; its recipe is ``config`` (default: :class:`TrainConfig`'s
+    defaults). A resumed run keeps its crop boxes (no ``rig``) and defaults to its own
+    ``train.yaml`` and dataset (``run.yaml``).
+
+    Args:
+        out: the run folder.
+        resume: continue the run in ``out``.
+        config: a training config file or built-in name.
+        dataset: the dataset folder.
+        rig: a rig config whose crop boxes replace the dataset's (new runs only).
+
+    Returns:
+        (recipe, dataset folder, rig or None).
+
+    Raises:
+        ValueError: a missing or contradicting option, or an invalid file.
+    """
+    if resume:
+        if rig:
+            raise ValueError("--rig cannot change a run's crop boxes; --resume keeps the run's")
+        meta = read_run_meta(out)
+        cfg = load_config(config or Path(out) / "train.yaml", TrainConfig)
+        return cfg, dataset or meta["dataset"], None
+    if not dataset:
+        raise ValueError("--dataset is required (except with --resume)")
+    cfg = TrainConfig() if config is None else load_config(config, TrainConfig)
+    return cfg, dataset, load_rig(rig) if rig else None
 
 
 def apply_overrides(
