@@ -753,27 +753,9 @@ def _add_preprocess(sub: argparse._SubParsersAction) -> None:
 def _cmd_nets(args: argparse.Namespace) -> int:
     import json
 
-    import torch
+    from voke.nets import parameter_table
 
-    from voke.nets import build_net, count_parameters, list_nets, net_info
-
-    rows = []
-    for name in list_nets():
-        with torch.device("meta"):
-            params = count_parameters(build_net(name, args.output_size))
-        info = net_info(name)
-        paper = info.paper_params_m
-        diff = None if paper is None else 100 * (params / 1e6 / paper - 1)
-        rows.append(
-            {
-                "name": name,
-                "label": info.label,
-                "params": params,
-                "params_m": params / 1e6,
-                "paper_params_m": paper,
-                "diff_pct": diff,
-            }
-        )
+    rows = parameter_table(args.output_size)
     if args.json:
         print(json.dumps(rows, indent=2))
         return EXIT_OK

@@ -5,6 +5,7 @@ from __future__ import annotations
 from collections.abc import Callable
 from dataclasses import dataclass
 
+import torch
 from torch import nn
 
 from voke.nets.vgg_s_bn import VGGsBN
@@ -103,3 +104,35 @@ def build_net(
 def count_parameters(net: nn.Module) -> int:
     """Number of trainable parameters."""
     return sum(p.numel() for p in net.parameters() if p.requires_grad)
+
+
+def parameter_table(output_size: int) -> list[dict]:
+    """Every registered network's parameter count next to the paper's (``voke nets``).
+
+    The networks are built on the ``meta`` device: no weights are allocated.
+
+    Args:
+        output_size: number of regression outputs.
+
+    Returns:
+        One row per network, in :func:`list_nets` order: ``name``, ``label`` (the paper's
+        name), ``params``, ``params_m`` (millions), ``paper_params_m`` and ``diff_pct`` (ours
+        over the paper's, percent; both None where the paper gives no count).
+    """
+    rows = []
+    for name in list_nets():
+        with torch.device("meta"):
+            params = count_parameters(build_net(name, output_size))
+        info = net_info(name)
+        paper = info.paper_params_m
+        rows.append(
+            {
+                "name": name,
+                "label": info.label,
+                "params": params,
+                "params_m": params / 1e6,
+                "paper_params_m": paper,
+                "diff_pct": None if paper is None else 100 * (params / 1e6 / paper - 1),
+            }
+        )
+    return rows
