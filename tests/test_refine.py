@@ -192,9 +192,8 @@ def synthetic_cases(robot, rig):
 
 
 def test_recovers_known_shapes_from_10_mm_off_despite_blob_and_speckle(robot, synthetic_cases):
-    """The 256 px masks' pixels are 1.7 mm wide here. The median tip error is within 0.1 mm;
-    the worst shape of these (nearly straight, so its last section's curvature barely shows
-    in the outline) is 0.24 mm off."""
+    """The 256 px masks' pixels are 1.8 mm wide here; every shape's tip is recovered within
+    0.1 mm (measured 0.010 to 0.048 mm)."""
     s = np.asarray(robot.keypoint_s_m)
     errors = []
     for kxy, cameras, clean, cluttered, start in synthetic_cases:
@@ -208,8 +207,21 @@ def test_recovers_known_shapes_from_10_mm_off_despite_blob_and_speckle(robot, sy
         assert refined.converged
         assert np.all(refined.residual_px < 1.0)  # image pixels
         assert np.all(refined.matched_fraction > 0.7)
-    assert np.median(errors) <= 0.1, errors
-    assert np.max(errors) <= 0.4, errors
+    assert np.max(errors) <= 0.1, errors
+
+
+def test_the_pixel_labels_recover_what_the_blurred_edge_misses(robot, synthetic_cases):
+    """The nearly straight shape: its edges run almost along the pixel grid, where the blurred
+    mask's 0.5 level is off the true edge by a sawtooth that does not average out (0.24 mm at
+    the tip); the pixel labels put the edge between the pixel centres (0.05 mm)."""
+    kxy, cameras, _, cluttered, start = synthetic_cases[1]
+    truth = backbone_points(kxy, robot, np.asarray(robot.keypoint_s_m))
+    edges_only = refine_silhouette(
+        cluttered, cameras, robot, start, RefineConfig(label_iterations=0)
+    )
+    with_labels = refine_silhouette(cluttered, cameras, robot, start)
+    assert tip_error_mm(edges_only, truth) > 0.15
+    assert tip_error_mm(with_labels, truth) <= 0.1
 
 
 def test_a_shape_that_does_not_fit_shows_in_the_residuals(robot, rig):
@@ -269,6 +281,8 @@ def test_checks_its_inputs(robot, rig):
         refine_silhouette(masks, cameras, robot, np.zeros((2, 2)))
     with pytest.raises(ValueError, match="loss_scale_px"):
         RefineConfig(loss_scale_px=20.0)
+    with pytest.raises(ValueError, match="label_scale_px"):
+        RefineConfig(label_scale_px=0.0)
     real = rig.cameras[0]
     from dataclasses import replace
 

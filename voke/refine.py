@@ -29,7 +29,17 @@ the signed distances from the outline points to their edges. The edges are searc
 every iteration (iterated closest points along the normals), and the loss's scale shrinks from
 ``search_px / 2`` to ``loss_scale_px`` over the first iterations, so that a start several
 pixels off is pulled in before far points (blobs, clutter, another part of the tube) lose their
-weight. The kernels are compiled (numba): a frame pair takes about 2 ms (README, "Refinement").
+weight. Each iteration searches the edges once: the accepted step's edges serve the next.
+
+The last step reads the binary mask itself. Where a blurred staircase crosses 0.5 is off the
+true edge by a sawtooth of up to about half a pixel along an edge that runs nearly along the
+pixel grid, and along such an edge the errors do not average out. The mask's pixel centres
+carry more: each lies on its side of the true edge. So the fit ends with ``label_iterations``
+of Levenberg-Marquardt on the logistic loss of the pixel labels next to the matched outline
+points (a pixel costs ``log(1 + exp(-y d / label_scale_px))``, ``d`` its signed distance to
+the model's edge, ``y`` = +1 outside the mask, -1 inside): with a small scale the edge settles
+midway between the nearest pixel centres of either label. The kernels are compiled (numba):
+a frame pair takes about 2 ms (README, "Refinement").
 
 Results (:class:`Refinement`): PCC parameters, key points, and per camera the fit's residual
 in image pixels, the share of outline points that found an edge and the fitted edge offset.
@@ -89,11 +99,18 @@ class RefineConfig:
         max_iterations: Levenberg-Marquardt iterations at most.
         fit_edge_offset: fit each camera's offset between the mask's edge and the robot's
             outline (True for the mask pipeline's masks, whose edge lies outside the robot).
-        step_tol: stop when no bending component moves more than this, 1/m.
+        step_tol: stop the edge fit when no bending component moves more than this, 1/m
+            (the pixel-label step after it needs a start within a fraction of a pixel, not a
+            converged one).
         edge_blur_px: standard deviation of the Gaussian blur applied to the masks before
             their edges are searched, mask pixels (0: none). The blurred mask's 0.5 level
             runs through the staircase of a binary edge, which locates it to a fraction of a
             pixel.
+        label_iterations: Levenberg-Marquardt iterations on the binary masks' pixel labels
+            after the edge fit (0: none). One is enough: five moved the synthetic shapes'
+            tips by at most 0.015 mm and did not lower the simulated rig's errors.
+        label_scale_px: the pixel-label loss's scale, mask pixels: how far on its side a
+            pixel centre must lie to cost next to nothing.
     """
 
     n_samples: int = 64
@@ -101,8 +118,10 @@ class RefineConfig:
     loss_scale_px: float = 1.0
     max_iterations: int = 30
     fit_edge_offset: bool = True
-    step_tol: float = 5e-4
+    step_tol: float = 2e-2
     edge_blur_px: float = 1.5
+    label_iterations: int = 1
+    label_scale_px: float = 0.05
 
     def __post_init__(self) -> None:
         if self.n_samples < 2 or self.max_iterations < 1:
@@ -112,6 +131,11 @@ class RefineConfig:
             )
         if self.edge_blur_px < 0:
             raise ValueError(f"edge_blur_px must be >= 0, got {self.edge_blur_px}")
+        if self.label_iterations < 0 or not self.label_scale_px > 0:
+            raise ValueError(
+                f"need label_iterations >= 0 and label_scale_px > 0, got "
+                f"{self.label_iterations} and {self.label_scale_px}"
+            )
         if not 0 < self.loss_scale_px <= self.search_px:
             raise ValueError(
                 f"need 0 < loss_scale_px <= search_px, got {self.loss_scale_px} and "
@@ -330,6 +354,12 @@ def _crossing(before, after, tau_after, step):
 
 #: Spacing of the mask samples along an outline point's normal in the edge search, mask pixels.
 _SEARCH_STEP_PX = 0.5
+#: The pixel-label fit looks at pixels this close to the model's edge, mask pixels.
+_LABEL_BAND_PX = 1.0
+#: A pixel the model puts on its side by this many label scales costs nothing.
+_LABEL_SURE = 10.0
+#: A pixel that the model puts farther than this on the wrong side has no say, mask pixels.
+_LABEL_REJECT_PX = 1.0
 
 
 @numba.njit(cache=True, nogil=True)
@@ -493,6 +523,7 @@ def _normal_equations(J, r, w):
 @numba.njit(cache=True, nogil=True)
 def _fit(
     masks,
+    labels,
     kxy0,
     lengths,
     s,
@@ -503,8 +534,11 @@ def _fit(
     max_iterations,
     fit_bias,
     step_tol,
+    label_iterations,
+    label_scale_px,
 ):
-    """Levenberg-Marquardt with iteratively re-searched edges and a shrinking Cauchy scale.
+    """Levenberg-Marquardt with iteratively re-searched edges and a shrinking Cauchy scale,
+    then ``label_iterations`` on the pixel labels of the binary masks ``labels`` (C, S, S).
 
     Returns (kxy (n, 2), bias (C,), residual r (C, N, 2), weights (C, N, 2), offsets (C, N,
     2), iterations, converged)."""
@@ -572,8 +606,247 @@ def _fit(
         if at_final_scale and (not accepted or step < step_tol):
             converged = True  # no step lowers the cost, or the last one was negligible
             break
+    if label_iterations > 0:
+        _residuals(offsets, bias, scale, r, w)
+        matched = np.isfinite(offsets) & (np.abs(r) < 3.0 * loss_scale_px)
+        kxy, bias = _fit_labels(
+            labels, kxy, bias, lengths, s, radius, cams, matched, J, label_iterations,
+            label_scale_px, fit_bias,
+        )  # fmt: skip
+        _outline(kxy, lengths, s, radius, cams, outline, axis)
+        _find_edges(masks, outline, axis, bias, reach, normals, offsets)
     _residuals(offsets, bias, scale, r, w)
     return kxy, bias, r, w, offsets, iterations, converged
+
+
+@numba.njit(cache=True, nogil=True)
+def _outline_normals(outline, axis, normals):
+    """Unit outward normals (C, N, 2, 2) of the outline points: from the projected backbone
+    ``axis`` (C, N, 2) to the point; 0 where undefined (behind the camera)."""
+    for c in range(outline.shape[0]):
+        for j in range(outline.shape[1]):
+            for side in range(2):
+                nx = outline[c, j, side, 0] - axis[c, j, 0]
+                ny = outline[c, j, side, 1] - axis[c, j, 1]
+                norm = math.hypot(nx, ny)
+                if not norm > 1e-9:
+                    nx, ny, norm = 0.0, 0.0, 1.0
+                normals[c, j, side, 0] = nx / norm
+                normals[c, j, side, 1] = ny / norm
+
+
+@numba.njit(cache=True, nogil=True)
+def _logistic_loss(z):
+    """log(1 + exp(-z)), without overflow."""
+    if z > 0.0:
+        return math.log1p(math.exp(-z))
+    return -z + math.log1p(math.exp(z))
+
+
+@numba.njit(cache=True, nogil=True)
+def _chord(outline, c, j, side, orientation):
+    """The chord from outline point ``j`` to ``j + 1`` (camera ``c``, side ``side``): its
+    start (2), unit direction (2), length and unit normal (2), the normal turned outward by
+    ``orientation`` (+1 or -1)."""
+    ax, ay = outline[c, j, side, 0], outline[c, j, side, 1]
+    bx, by = outline[c, j + 1, side, 0], outline[c, j + 1, side, 1]
+    length = max(math.hypot(bx - ax, by - ay), 1e-9)
+    ex, ey = (bx - ax) / length, (by - ay) / length
+    return ax, ay, ex, ey, length, -ey * orientation, ex * orientation
+
+
+@numba.njit(cache=True, nogil=True)
+def _label_pixels(labels, outline, normals, bias, matched):
+    """The mask pixels that the pixel-label fit uses: those within :data:`_LABEL_BAND_PX`
+    of the model's edge (the outline moved ``bias[c]`` out along its normals) beside a chord
+    between two matched outline points (``matched`` (C, N, 2)), but not an isolated pixel
+    (none of its 4 neighbours has its label: speckle).
+
+    Returns (M, 6) int64 rows: camera, chord's first outline point j, side, pixel column,
+    row, and the label +1 outside (False) or -1 inside (True); and (C, N, 2) the orientation
+    (+1 or -1) that turns each chord's normal outward."""
+    C, N = outline.shape[0], outline.shape[1]
+    S = labels.shape[1]
+    orientation = np.ones((C, N, 2))
+    reach = _LABEL_BAND_PX + 1.0
+    capacity = 0
+    for c in range(C):
+        for j in range(N - 1):
+            for side in range(2):
+                length = math.hypot(
+                    outline[c, j + 1, side, 0] - outline[c, j, side, 0],
+                    outline[c, j + 1, side, 1] - outline[c, j, side, 1],
+                )
+                if np.isfinite(length):
+                    capacity += int((length + 2.0 * reach + 2.0 * abs(bias[c]) + 2.0) ** 2)
+    pixels = np.empty((capacity, 6), dtype=np.int64)
+    count = 0
+    for c in range(C):
+        for side in range(2):
+            for j in range(N - 1):
+                if not (matched[c, j, side] and matched[c, j + 1, side]):
+                    continue
+                ax, ay, ex, ey, length, mx, my = _chord(outline, c, j, side, 1.0)
+                outward = mx * (normals[c, j, side, 0] + normals[c, j + 1, side, 0])
+                outward += my * (normals[c, j, side, 1] + normals[c, j + 1, side, 1])
+                if outward < 0.0:
+                    orientation[c, j, side] = -1.0
+                    mx, my = -mx, -my
+                # the chord moved out to the model's edge, and its box
+                ax, ay = ax + bias[c] * mx, ay + bias[c] * my
+                bx, by = ax + length * ex, ay + length * ey
+                u0 = max(int(math.floor(min(ax, bx) - reach)), 1)
+                u1 = min(int(math.ceil(max(ax, bx) + reach)), S - 2)
+                v0 = max(int(math.floor(min(ay, by) - reach)), 1)
+                v1 = min(int(math.ceil(max(ay, by) + reach)), S - 2)
+                for py in range(v0, v1 + 1):
+                    for px in range(u0, u1 + 1):
+                        vx, vy = px - ax, py - ay
+                        lam = (vx * ex + vy * ey) / length
+                        if lam < 0.0 or lam >= 1.0 or abs(vx * mx + vy * my) > _LABEL_BAND_PX:
+                            continue
+                        inside = labels[c, py, px]
+                        if (
+                            labels[c, py - 1, px] != inside
+                            and labels[c, py + 1, px] != inside
+                            and labels[c, py, px - 1] != inside
+                            and labels[c, py, px + 1] != inside
+                        ):
+                            continue  # isolated: speckle
+                        pixels[count, 0] = c
+                        pixels[count, 1] = j
+                        pixels[count, 2] = side
+                        pixels[count, 3] = px
+                        pixels[count, 4] = py
+                        pixels[count, 5] = -1 if inside else 1
+                        count += 1
+    return pixels[:count], orientation
+
+
+@numba.njit(cache=True, nogil=True)
+def _label_loss(pixels, orientation, outline, bias, scale_px, J, H, grad, derivatives):
+    """The pixel-label loss of an outline (C, N, 2, 2) and edge offsets ``bias`` (C,) over
+    the pixels of :func:`_label_pixels`, and with ``derivatives`` its gradient ``grad`` (P,)
+    and Gauss-Newton Hessian ``H`` (P, P) in the parameters whose outline Jacobian along the
+    normals is ``J`` (C, N, 2, P).
+
+    The model says a pixel centre is inside where its signed distance ``d`` to the model's
+    edge (mask pixels, positive outside; measured from the chord between the pixel's two
+    outline points moved out by the edge offset) is negative. A pixel costs the logistic loss
+    of ``y d / scale_px`` (``y`` its label, +1 outside): near zero when the model puts it on
+    its side by a few scales, growing linearly when on the wrong side; a small scale makes the
+    fit put the edge midway between the nearest pixel centres of either label (the binary
+    mask's own information), not where a blurred staircase crosses 0.5. A pixel on the wrong
+    side by more than :data:`_LABEL_REJECT_PX` (clutter) costs a constant and pulls nothing.
+    Returns the loss."""
+    P = J.shape[3]
+    if derivatives:
+        H[:] = 0.0
+        grad[:] = 0.0
+    cost = 0.0
+    rejected = _logistic_loss(-_LABEL_REJECT_PX / scale_px)
+    C, N = outline.shape[0], outline.shape[1]
+    chords = np.empty((C, N - 1, 2, 7))  # each chord's start, direction, length, normal
+    for c in range(C):
+        for j in range(N - 1):
+            for side in range(2):
+                chord = _chord(outline, c, j, side, orientation[c, j, side])
+                for k in range(7):
+                    chords[c, j, side, k] = chord[k]
+    Ji = np.empty(P)  # a pixel's Jacobian, interpolated between its outline points'
+    for i in range(pixels.shape[0]):
+        c, j, side = pixels[i, 0], pixels[i, 1], pixels[i, 2]
+        ax, ay, ex, ey = (
+            chords[c, j, side, 0],
+            chords[c, j, side, 1],
+            chords[c, j, side, 2],
+            chords[c, j, side, 3],
+        )
+        length, mx, my = chords[c, j, side, 4], chords[c, j, side, 5], chords[c, j, side, 6]
+        vx, vy = pixels[i, 3] - ax, pixels[i, 4] - ay
+        y = float(pixels[i, 5])
+        d = vx * mx + vy * my - bias[c]
+        if y * d < -_LABEL_REJECT_PX:
+            cost += rejected
+            continue
+        z = y * d / scale_px
+        if z > _LABEL_SURE:
+            continue  # on its side by many scales: next to no cost and no pull
+        cost += _logistic_loss(z)
+        if not derivatives:
+            continue
+        lam = min(max((vx * ex + vy * ey) / length, 0.0), 1.0)
+        p_wrong = 1.0 / (1.0 + math.exp(z))
+        slope = -y * p_wrong / scale_px  # d(loss)/dd; dd/d(parameters) = -J
+        curvature = p_wrong * (1.0 - p_wrong) / (scale_px * scale_px)
+        for a in range(P):
+            Ji[a] = (1.0 - lam) * J[c, j, side, a] + lam * J[c, j + 1, side, a]
+        for a in range(P):
+            grad[a] -= slope * Ji[a]
+            for b in range(a + 1):
+                H[a, b] += curvature * Ji[a] * Ji[b]
+    if derivatives:
+        for a in range(P):
+            for b in range(a):
+                H[b, a] = H[a, b]
+    return cost
+
+
+@numba.njit(cache=True, nogil=True)
+def _fit_labels(
+    labels, kxy, bias, lengths, s, radius, cams, matched, J, iterations, scale_px, fit_bias
+):
+    """Levenberg-Marquardt on the pixel-label loss (:func:`_label_loss`) of the binary masks
+    ``labels`` (C, S, S) from ``kxy`` (n, 2) and ``bias`` (C,), for at most ``iterations``
+    iterations, with the pixels beside the outline points ``matched`` (C, N, 2). ``J`` (C, N,
+    2, P) is the outline's Jacobian along its normals at the start or at most a small step
+    from it (the edge fit's last); the later iterations compute their own into it. Returns
+    the new kxy and bias."""
+    n = kxy.shape[0]
+    C, N = cams.shape[0], s.shape[0]
+    P = 2 * n + (C if fit_bias else 0)
+    first = _first_moved(lengths, s)
+    outline = np.empty((C, N, 2, 2))
+    axis = np.empty((C, N, 2))
+    normals = np.empty((C, N, 2, 2))
+    moved = np.empty((C, N, 2, 2))
+    moved_axis = np.empty((C, N, 2))
+    H = np.zeros((P, P))
+    grad = np.zeros(P)
+    kxy, bias = kxy.copy(), bias.copy()
+    damping = 1e-3
+    _outline(kxy, lengths, s, radius, cams, outline, axis)
+    _outline_normals(outline, axis, normals)
+    for it in range(iterations):
+        if it > 0:
+            _normal_jacobian(kxy, lengths, s, radius, cams, outline, normals, first, fit_bias, J)
+        pixels, orientation = _label_pixels(labels, outline, normals, bias, matched)
+        cost = _label_loss(pixels, orientation, outline, bias, scale_px, J, H, grad, True)
+        accepted = False
+        for _ in range(4):
+            M = H.copy()
+            for k in range(P):
+                M[k, k] += damping * (H[k, k] + 1e-9)
+            delta = -np.linalg.solve(M, grad)
+            trial_kxy = kxy + delta[: 2 * n].reshape(n, 2)
+            trial_bias = bias.copy()
+            if fit_bias:
+                trial_bias += delta[2 * n :]
+            _outline(trial_kxy, lengths, s, radius, cams, moved, moved_axis)
+            trial_cost = _label_loss(
+                pixels, orientation, moved, trial_bias, scale_px, J, H, grad, False
+            )
+            if trial_cost <= cost:
+                accepted = True
+                kxy, bias = trial_kxy, trial_bias
+                outline[:] = moved
+                _outline_normals(outline, moved_axis, normals)
+                damping = max(damping / 3.0, 1e-7)
+                break
+            damping *= 4.0
+        if not accepted:
+            break
+    return kxy, bias
 
 
 @numba.njit(cache=True, nogil=True)
@@ -880,6 +1153,7 @@ def refine_silhouette(
     cams = pack_cameras(cameras, size)
     kxy, bias, r, w, offsets, iterations, converged = _fit(
         blurred_masks(masks, cfg.edge_blur_px),
+        np.ascontiguousarray(masks, dtype=np.bool_),
         kxy0,
         np.asarray(robot.sections_m, dtype=float),
         outline_samples(robot, cfg.n_samples),
@@ -890,6 +1164,8 @@ def refine_silhouette(
         int(cfg.max_iterations),
         bool(cfg.fit_edge_offset),
         float(cfg.step_tol),
+        int(cfg.label_iterations),
+        float(cfg.label_scale_px),
     )
     image_px = 1.0 / cams[:, 29]  # image pixels per mask pixel
     matched = np.isfinite(offsets) & (np.abs(r) < 3 * cfg.loss_scale_px)
