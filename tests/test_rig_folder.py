@@ -91,3 +91,11 @@ def test_sources_get_the_rig_intrinsics(rig_file, tmp_path, robot):
         writer.add(dict.fromkeys(rig.camera_names, image), 0.0)
     with DatasetSource(tmp_path / "dataset") as source:
         assert _fx(source.intrinsics) == FX
+
+
+def test_the_realign_measure_path_gets_the_rig_intrinsics(rig_file):
+    """``voke-align save | check`` and the web app measure with the rig's own source."""
+    from voke_align.realign import open_rig_source
+
+    with open_rig_source(load_rig(rig_file), load_board("base")) as source:
+        assert _fx(source.intrinsics) == FX

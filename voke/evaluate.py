@@ -214,7 +214,7 @@ def refine_cameras(
     if run.rig is None:
         raise ValueError(f"{run.path}: the run has no rig.yaml, so no camera to refine with")
     poses = reference_poses(reference) if reference else simulated_poses(dataset.meta.rig)
-    return rig_cameras(run.rig, run.cameras, poses, base_dir=run.path)
+    return rig_cameras(run.rig, run.cameras, poses)
 
 
 def refine_predictions(

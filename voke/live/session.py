@@ -245,7 +245,7 @@ def live_refiner(
     if run.rig is None:
         raise ValueError(f"{run.path}: the run has no rig.yaml, so no camera to refine with")
     poses = reference_poses(reference) if reference else simulated_poses(source_rig)
-    cameras = rig_cameras(run.rig, run.cameras, poses, base_dir=run.path)
+    cameras = rig_cameras(run.rig, run.cameras, poses)
     return SilhouetteRefiner(
         cameras, run.robot, None, live.refine_max_residual_px, live.refine_min_matched
     )

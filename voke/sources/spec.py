@@ -3,7 +3,6 @@ source from one."""
 
 from __future__ import annotations
 
-import os
 from collections.abc import Sequence
 
 from voke.config import BoardConfig, LiveConfig, RigConfig, RobotConfig
@@ -62,7 +61,6 @@ def open_source(
     *,
     camera_names: Sequence[str] = ("cam0", "cam1"),
     rig: RigConfig | None = None,
-    rig_dir: str | os.PathLike = ".",
     robot: RobotConfig | None = None,
     board: BoardConfig | None = None,
     live: LiveConfig | None = None,
@@ -79,9 +77,8 @@ def open_source(
     Args:
         spec: the source spec.
         camera_names: camera names for the file and camera sources (the rig's when given).
-        rig: the rig (sim: required; cameras: image size and intrinsics when given).
-        rig_dir: folder that relative calibration files of ``rig`` are resolved against (a rig
-            loaded with :func:`voke.config.load_rig` holds absolute paths already).
+        rig: the rig (sim: required; cameras: image size and intrinsics when given), as
+            :func:`voke.config.load_rig` loads it (calibration files by absolute path).
         robot, board: the simulated scene (sim only).
         live: pairing skew, camera timeout and reconnect (defaults: ``LiveConfig()``).
         rate_hz: sim: frame rate (default 30); dataset, video, images: replay rate (default: as
@@ -119,7 +116,7 @@ def open_source(
         return DatasetSource(root, rate_hz=rate_hz, frames=frames)
 
     def intr(name: str) -> Intrinsics | None:
-        return None if rig is None else Intrinsics.from_config(rig.camera(name), rig_dir)
+        return None if rig is None else Intrinsics.from_config(rig.camera(name))
 
     def size(name: str) -> tuple[int, int] | None:
         return None if rig is None else tuple(rig.camera(name).image_size)
