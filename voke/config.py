@@ -6,7 +6,7 @@ naming the file and the dotted key path. Lists in YAML become tuples so that con
 and hashable. :func:`config_to_dict` and :func:`dump_config` write a config back; reloading the
 written file gives an equal object.
 
-Units follow DESIGN.md: metres and radians everywhere.
+Units follow ARCHITECTURE.md, section 4: metres and radians everywhere.
 """
 
 from __future__ import annotations

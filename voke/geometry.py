@@ -1,7 +1,7 @@
 """Rigid transforms, camera intrinsics and projection.
 
-Conventions (DESIGN.md section 3): ``T_a_b`` is a 4x4 homogeneous matrix mapping points from frame
-b into frame a (``p_a = T_a_b @ p_b``). Camera frames follow OpenCV: x right, y down, z forward.
+Conventions (ARCHITECTURE.md, section 4): ``T_a_b`` is a 4x4 homogeneous matrix mapping points
+from frame b into frame a (``p_a = T_a_b @ p_b``). Camera frames follow OpenCV: x right, y down, z forward.
 Rotations are built with :class:`scipy.spatial.transform.Rotation`; projection with distortion
 uses OpenCV.
 """

@@ -1,4 +1,4 @@
-"""Dataset format v1 (DESIGN.md section 4): reader, writer and validation.
+"""Dataset format v1 (ARCHITECTURE.md, section 5): reader, writer and validation.
 
 ::
 
