@@ -1,9 +1,9 @@
 """Rigid transforms, camera intrinsics and projection.
 
 Conventions (ARCHITECTURE.md, section 4): ``T_a_b`` is a 4x4 homogeneous matrix mapping points
-from frame b into frame a (``p_a = T_a_b @ p_b``). Camera frames follow OpenCV: x right, y down, z forward.
-Rotations are built with :class:`scipy.spatial.transform.Rotation`; projection with distortion
-uses OpenCV.
+from frame b into frame a (``p_a = T_a_b @ p_b``). Camera frames follow OpenCV: x right, y down,
+z forward. Rotations are built with :class:`scipy.spatial.transform.Rotation`; projection with
+distortion uses OpenCV.
 """
 
 from __future__ import annotations
