@@ -354,6 +354,9 @@ def _crossing(before, after, tau_after, step):
 
 #: Spacing of the mask samples along an outline point's normal in the edge search, mask pixels.
 _SEARCH_STEP_PX = 0.5
+#: The edge fit keeps its Jacobian until the outline has moved this far from where it was
+#: computed, mask pixels (the outline's motion per unit bending changes slowly with the shape).
+_JACOBIAN_REUSE_PX = 0.5
 #: The pixel-label fit looks at pixels this close to the model's edge, mask pixels.
 _LABEL_BAND_PX = 1.0
 #: A pixel the model puts on its side by this many label scales costs nothing.
@@ -469,6 +472,22 @@ def _first_moved(lengths, s):
 
 
 @numba.njit(cache=True, nogil=True)
+def _largest_move(outline, before):
+    """The largest distance between the points of two outlines (C, N, 2, 2), mask pixels
+    (NaN points ignored)."""
+    largest = 0.0
+    for c in range(outline.shape[0]):
+        for j in range(outline.shape[1]):
+            for side in range(2):
+                du = outline[c, j, side, 0] - before[c, j, side, 0]
+                dv = outline[c, j, side, 1] - before[c, j, side, 1]
+                move = math.hypot(du, dv)
+                if move > largest:
+                    largest = move
+    return largest
+
+
+@numba.njit(cache=True, nogil=True)
 def _normal_jacobian(kxy, lengths, s, radius, cams, outline, normals, first, fit_bias, J):
     """Fill ``J`` (C, N, 2, P): the outline points' motion along their (fixed) normals per
     unit change of each bending component (forward differences; only the cross-sections a
@@ -566,6 +585,7 @@ def _fit(
     iterations = 0
     scale = max(0.5 * search_px, loss_scale_px)
     first = _first_moved(lengths, s)
+    jacobian_outline = np.empty((C, N, 2, 2))  # the outline where J was computed
     _outline(kxy, lengths, s, radius, cams, outline, axis)
     # edges farther than a few loss scales have no weight: no need to look beyond
     reach = _reach(search_px, scale)
@@ -573,7 +593,9 @@ def _fit(
     for it in range(max_iterations):
         iterations = it + 1
         cost = _residuals(offsets, bias, scale, r, w)
-        _normal_jacobian(kxy, lengths, s, radius, cams, outline, normals, first, fit_bias, J)
+        if it == 0 or _largest_move(outline, jacobian_outline) > _JACOBIAN_REUSE_PX:
+            _normal_jacobian(kxy, lengths, s, radius, cams, outline, normals, first, fit_bias, J)
+            jacobian_outline[:] = outline
         A, g = _normal_equations(J, r, w)
         accepted = False
         for _ in range(4):
