@@ -2,7 +2,10 @@
 and saving and checking reference camera poses.
 
 Each subcommand is added by an ``_add_<name>`` function listed in :data:`SUBCOMMANDS` (the web
-app adds ``serve`` the same way). Heavy modules are imported inside the handlers.
+app adds ``serve`` the same way). Handlers parse and print only: ``save`` and ``check`` run the
+realignment flow of :mod:`voke_align.realign`; the runner, the mapping of bad input to one line
+and exit status 2, and the argument types are the command base :mod:`voke.command`. Heavy
+modules are imported inside the handlers.
 
 Exit status: 0 success (``check``: every camera aligned), 1 a check that ran and found problems
 (``check``: some camera not aligned; ``detect``: no tag found), 2 bad input or an error (no tag
@@ -20,35 +23,21 @@ import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
-from voke.cli import CommandError, command_parser, run_command
-
-EXIT_OK, EXIT_PROBLEMS, EXIT_BAD_INPUT = 0, 1, 2
+from voke.command import (
+    EXIT_OK,
+    EXIT_PROBLEMS,
+    CommandError,
+    command_parser,
+    positive_float,
+    positive_int,
+    run_command,
+)
 
 DEFAULT_FRAMES = 10
 
 
 def _warn(text: str) -> None:
     print(f"voke-align: warning: {text}", file=sys.stderr)
-
-
-def _positive_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text}")
-    return value
-
-
-def _positive_float(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a positive number, got {text!r}") from None
-    if not value > 0:
-        raise argparse.ArgumentTypeError(f"expected a positive number, got {text}")
-    return value
 
 
 # --------------------------------------------------------------------------------------------
@@ -104,7 +93,7 @@ def _add_detect(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument(
         "--decimate",
-        type=_positive_float,
+        type=positive_float,
         default=1.0,
         help="detect quads at 1/N resolution (2 is about 5x faster; default: %(default)s)",
     )
@@ -163,7 +152,7 @@ def _add_board(sub: argparse._SubParsersAction) -> None:
         default="auto",
         help="page orientation (default: whichever fits)",
     )
-    p.add_argument("--dpi", type=_positive_int, default=600, help="PNG resolution (default: 600)")
+    p.add_argument("--dpi", type=positive_int, default=600, help="PNG resolution (default: 600)")
     p.add_argument("--force", action="store_true", help="replace an existing output file")
     p.set_defaults(handler=_cmd_board)
 
@@ -249,8 +238,8 @@ def _add_calibrate(sub: argparse._SubParsersAction) -> None:
         "--chessboard", type=_parse_size, metavar="COLSxROWS", help="inner corners, e.g. 9x6"
     )
     p.add_argument("--charuco", type=_parse_size, metavar="COLSxROWS", help="squares, e.g. 5x7")
-    p.add_argument("--square", type=_positive_float, help="square edge, metres (e.g. 0.025)")
-    p.add_argument("--marker", type=_positive_float, help="ChArUco marker edge, metres")
+    p.add_argument("--square", type=positive_float, help="square edge, metres (e.g. 0.025)")
+    p.add_argument("--marker", type=positive_float, help="ChArUco marker edge, metres")
     p.add_argument(
         "--dictionary",
         default="DICT_5X5_100",
@@ -258,7 +247,7 @@ def _add_calibrate(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument(
         "--fix-aspect-ratio",
-        type=_positive_float,
+        type=positive_float,
         nargs="?",
         const=1.0,
         metavar="FX/FY",
@@ -396,7 +385,7 @@ def _add_rig_arguments(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument(
         "--frames",
-        type=_positive_int,
+        type=positive_int,
         default=DEFAULT_FRAMES,
         help="live frames per measurement; the median pose is used (default: %(default)s)",
     )
@@ -405,7 +394,7 @@ def _add_rig_arguments(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument(
         "--max-rms",
-        type=_positive_float,
+        type=positive_float,
         default=1.0,
         help="reject frames whose board reprojection RMS exceeds this, px (default: %(default)s)",
     )
@@ -568,13 +557,13 @@ def _add_check(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument(
         "--tolerance-mm",
-        type=_positive_float,
+        type=positive_float,
         help="aligned when the camera centre is within this distance, mm (default: what the "
         "--run's camera-offset sweep found, 'voke robustness --camera-offset', else 0.5)",
     )
     p.add_argument(
         "--tolerance-deg",
-        type=_positive_float,
+        type=positive_float,
         help="and its rotation within this angle, degrees (default: from the --run's "
         "camera-offset sweep, else 0.05)",
     )

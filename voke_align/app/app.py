@@ -39,7 +39,7 @@ from pathlib import Path
 import numpy as np
 import viser
 
-from voke.cli import BAD_INPUT_ERRORS, error_line
+from voke.command import BAD_INPUT_ERRORS, error_line
 from voke.config import BoardConfig, LiveConfig, RigConfig, RobotConfig
 from voke.geometry import Intrinsics, look_at, rig_intrinsics
 from voke.sources import FrameSource, SourceBase, StereoFrame
@@ -165,8 +165,7 @@ class VokeApp:
         robot: the robot (rest shape; the run's robot when live).
         source: frame source of the rig's cameras (closed by :meth:`stop`). A simulated rig's
             renders must all happen in the app's capture thread: give a SimRig that has not
-            rendered yet. With a run, a process that renders must have loaded triton before its
-            first render (``voke.training.bench.preload_triton``).
+            rendered yet (a SimRig loads triton before MuJoCo, ``voke.sim.rig.preload_triton``).
         reference_path: the reference file (read when it exists, written by "Save reference").
         run_dir: a trained run for the live view, or None (no live view).
         sim: the simulated rig behind ``source``, for the practice controls, or None (the

@@ -16,7 +16,7 @@ import sys
 from pathlib import Path
 
 from voke.builtin import config_path
-from voke.cli import CommandError, port_number
+from voke.command import CommandError, port_number
 from voke.live.backends import BACKENDS
 from voke_align.app.demo import DEMO_FRAMES, DEMO_TRAIN_MINUTES
 
@@ -196,9 +196,6 @@ def _apply_demo(args: argparse.Namespace):
 
 def build_app(args: argparse.Namespace):
     """A :class:`~voke_align.app.app.VokeApp` from parsed ``serve`` options (not started)."""
-    from voke.sim.rig import preload_triton
-
-    preload_triton()  # before anything renders: see voke.training.bench.preload_triton
     from voke.config import (
         LiveConfig,
         RobotConfig,
