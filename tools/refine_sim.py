@@ -98,16 +98,18 @@ def main() -> None:
         errors = tip_errors_mm(frames, masks, cameras, robot, offset_mm / 1e3, rng)
         print(f"start {offset_mm:4.0f} mm off: {summary(errors, robot.length_m)}")
     starts = [start_off_by(pcc_to_kxy(f.kappa, f.phi), robot, 0.010, rng) for f in frames]
-    elapsed = []
+    elapsed, iterations = [], []
     for _ in range(5):
         for pair, start in zip(masks, starts):
             t0 = time.perf_counter()
-            refine_silhouette(pair, cameras, robot, start)
+            refined = refine_silhouette(pair, cameras, robot, start)
             elapsed.append(time.perf_counter() - t0)
+            iterations.append(refined.iterations)
     print(
         f"latency per frame pair (start 10 mm off): median {np.median(elapsed) * 1e3:.2f} ms, "
-        f"p90 {np.percentile(elapsed, 90) * 1e3:.2f} ms over {len(elapsed)} calls (1-min load "
-        f"average {os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs)"
+        f"p90 {np.percentile(elapsed, 90) * 1e3:.2f} ms over {len(elapsed)} calls, "
+        f"{np.median(iterations):.0f} edge-fit iterations median (1-min load average "
+        f"{os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs)"
     )
     if args.moved_camera:
         moved_camera(sim, frames, times, cameras, masks_of, robot, board)
