@@ -31,9 +31,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from voke.config import LiveConfig, PreprocessConfig, RobotConfig
+from voke.config import LiveConfig, PreprocessConfig, RobotConfig, load_robot
 
 TARGET_END_TO_END_MS = 5.0
+#: The robot rendered without a run (a built-in name).
+DEFAULT_ROBOT = "waxcast-stripes"
 
 
 def cpu_model() -> str:
@@ -153,7 +155,10 @@ def make_setup(
     board=None,
     frames: int = 4,
 ) -> BenchSetup:
-    """The network and frames: a trained run's, or an untrained VGG-s-bn with 3 key points."""
+    """The network and frames: a trained run's, or an untrained VGG-s-bn with 3 key points.
+
+    ``robot`` defaults to the run's, without a run to :data:`DEFAULT_ROBOT`.
+    """
     from voke.nets import build_net
 
     run = None
@@ -168,6 +173,7 @@ def make_setup(
             return run.codec.keypoints(outputs, run.robot)
 
     else:
+        robot = robot or load_robot(DEFAULT_ROBOT)
         arch, cfg = "vgg_s_bn", PreprocessConfig(invert=True)
         net = build_net(arch, 9).eval()
         crops = [None, None] if rig is None else [c.crop for c in rig.cameras]

@@ -1,7 +1,10 @@
 """The ``voke`` command.
 
-Each subcommand is a few lines: parse arguments, load configs, call library code. Heavy modules
-(torch, mujoco, ...) are imported inside the handlers so that ``voke --help`` stays fast.
+Each subcommand is a few lines: parse arguments, load configs, call library code, print. Rules
+about inputs (which defaults apply, what a session or a resumed run supplies) live in the library
+modules they concern. Heavy modules (torch, mujoco, ...) are imported inside the handlers so that
+``voke --help`` stays fast. The parser, the runner and the argument types are the shared command
+base, :mod:`voke.command`, which also says how to add a subcommand.
 
 Exit status: 0 success, 1 a check that ran and found problems, 2 bad input (unreadable or
 invalid file, bad argument).
@@ -1316,7 +1319,7 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     setup = make_setup(
         run_dir=args.run,
         dataset=args.dataset,
-        robot=load_robot(args.robot or "waxcast-stripes") if args.robot or not args.run else None,
+        robot=load_robot(args.robot) if args.robot else None,
         rig=load_rig(args.rig),
         board=load_board(args.board),
     )
