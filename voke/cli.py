@@ -16,17 +16,14 @@ import argparse
 import sys
 from collections.abc import Callable, Sequence
 
-from voke.command import (  # noqa: F401 (voke_align imports these from here until it moves)
-    BAD_INPUT_ERRORS,
+from voke.command import (
     EXIT_OK,
     EXIT_PROBLEMS,
     CommandError,
     comma_separated_floats,
     command_parser,
-    error_line,
     non_negative_float,
     non_negative_int,
-    port_number,
     positive_int,
     rgb_color,
     run_command,

@@ -20,10 +20,8 @@ arguments (with the types here) and ``set_defaults(handler=_cmd_NAME)``, then li
 in the command's ``SUBCOMMANDS``. Rules about inputs (defaults, what a file must hold) belong in
 the library module they concern, not in the handler.
 
-Where to import from: ``from voke.command import BAD_INPUT_ERRORS, CommandError, error_line,
-command_parser, run_command, port_number, positive_int, positive_float`` (``voke.cli`` still
-re-exports ``CommandError``, ``BAD_INPUT_ERRORS``, ``error_line``, ``command_parser``,
-``run_command`` and ``port_number`` until ``voke_align`` imports them from here).
+Both ``voke.cli`` and ``voke_align.cli`` (and the web app, for :func:`error_line`) import
+these from here; neither command imports the other.
 """
 
 from __future__ import annotations
