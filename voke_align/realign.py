@@ -17,8 +17,8 @@ on these functions::
     for update in watch_rig(source, reference, board, intrinsics, n_frames=10): ...
 
 A measurement rests on :class:`RigFrames`: each camera's images and the board tags detected in
-them. Errors are bad input (``ValueError`` subclasses, which the commands report as one line
-with exit status 2): :class:`~voke_align.pose.PoseError` (a camera without a usable pose; the
+them. Errors are bad input (``ValueError`` and ``OSError`` subclasses, which the commands
+report as one line with exit status 2): :class:`~voke_align.pose.PoseError` (a camera without a usable pose; the
 message names the camera and its images), :class:`RealignError` (a source without frames, a
 reference that does not cover the rig), :class:`~voke.config.ConfigError` (an unreadable or
 edited reference), ``FileNotFoundError`` (an image file). A live source that fails raises
