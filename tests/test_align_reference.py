@@ -11,7 +11,7 @@ import yaml
 
 from voke.config import ConfigError
 from voke.geometry import look_at
-from voke_align.reference import (
+from voke.reference import (
     FORMAT,
     Reference,
     ReferenceBoard,

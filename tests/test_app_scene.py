@@ -24,6 +24,7 @@ from scipy.spatial.transform import Rotation
 from voke.board import board_corners_base
 from voke.geometry import Intrinsics, look_at, make_T
 from voke.live.pipeline import Estimate
+from voke.reference import load_reference
 from voke.sources import CameraFrame, GroundTruth, SimSource, SyncedSource
 from voke_align.app.app import AppOptions, VokeApp, network_warning, warn_if_public
 from voke_align.app.live_view import ViserViewSink, backbone_curve, drift_markdown
@@ -32,7 +33,6 @@ from voke_align.app.realign_view import MOVE_OPTIONS, TURN_OPTIONS, nudge_motion
 from voke_align.app.scene import fit_view, frustum_points, pose_from_wxyz_position
 from voke_align.compare import Tolerances, guidance_steps, pose_delta
 from voke_align.monitor import AlignmentMonitor
-from voke_align.reference import load_reference
 
 WAIT_S = 60.0
 #: viser ignores a pose assignment within np.allclose of the node's pose (rtol 1e-5, about

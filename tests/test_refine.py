@@ -430,7 +430,7 @@ def test_live_refiner_takes_poses_from_a_reference_file(tmp_path, robot, rig, bo
 
     from voke.config import LiveConfig
     from voke.live.session import live_refiner
-    from voke_align.reference import (
+    from voke.reference import (
         Reference,
         ReferenceBoard,
         make_camera_reference,

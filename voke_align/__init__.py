@@ -8,7 +8,7 @@ From your own code:
   :func:`open_rig_source` and :func:`read_live_frames` give :class:`RigFrames`;
   :func:`measure_rig` and :func:`save_rig_reference` save a reference; :func:`load_rig_reference`,
   :func:`check_rig` and :func:`watch_rig` compare the cameras with it;
-- the reference file (:mod:`voke_align.reference`): :func:`load_reference`,
+- the reference file (:mod:`voke.reference`): :func:`load_reference`,
   :func:`save_reference`, :func:`default_reference_path`, :class:`Reference`;
 - :class:`Tolerances` and :class:`CameraCheck` (:mod:`voke_align.compare`), :class:`PoseOptions`
   and :class:`PoseError` (:mod:`voke_align.pose`).
@@ -40,10 +40,10 @@ _EXPORTS = {
     "read_live_frames": "voke_align.realign",
     "save_rig_reference": "voke_align.realign",
     "watch_rig": "voke_align.realign",
-    "Reference": "voke_align.reference",
-    "default_reference_path": "voke_align.reference",
-    "load_reference": "voke_align.reference",
-    "save_reference": "voke_align.reference",
+    "Reference": "voke.reference",
+    "default_reference_path": "voke.reference",
+    "load_reference": "voke.reference",
+    "save_reference": "voke.reference",
 }
 
 

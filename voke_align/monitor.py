@@ -28,6 +28,7 @@ import numpy as np
 from voke.board import board_corners_base
 from voke.config import BoardConfig
 from voke.geometry import Intrinsics, project_world_points
+from voke.reference import Reference
 from voke.sources import FrameSource, SourceError, StereoFrame
 from voke_align.compare import AlignmentState, PoseDelta, Tolerances
 from voke_align.pose import (
@@ -38,7 +39,6 @@ from voke_align.pose import (
     measure_camera_pose,
 )
 from voke_align.realign import RigFrames, check_saved_camera
-from voke_align.reference import Reference
 from voke_align.tags import DetectorSettings, TagDetection
 
 #: What a camera's status panel shows.

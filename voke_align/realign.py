@@ -36,15 +36,7 @@ import numpy as np
 
 from voke.config import BoardConfig, RigConfig, RobotConfig
 from voke.geometry import Intrinsics
-from voke_align.compare import AlignmentState, CameraCheck, Tolerances, check_camera
-from voke_align.pose import (
-    CameraPoseMeasurement,
-    PoseError,
-    PoseOptions,
-    detect_board_tags,
-    measure_camera_pose,
-)
-from voke_align.reference import (
+from voke.reference import (
     FORMAT,
     Reference,
     ReferenceBoard,
@@ -55,6 +47,14 @@ from voke_align.reference import (
     now_iso,
     save_reference,
     write_snapshot,
+)
+from voke_align.compare import AlignmentState, CameraCheck, Tolerances, check_camera
+from voke_align.pose import (
+    CameraPoseMeasurement,
+    PoseError,
+    PoseOptions,
+    detect_board_tags,
+    measure_camera_pose,
 )
 from voke_align.tags import DetectorSettings, TagDetection, read_image_rgb
 
@@ -348,7 +348,7 @@ def load_rig_reference(
     every_camera: bool = False,
 ) -> Reference:
     """Read a reference and make sure it fits the rig and board
-    (:func:`voke_align.reference.check_reference_matches`).
+    (:func:`voke.reference.check_reference_matches`).
 
     Args:
         path: the reference file.

@@ -42,6 +42,7 @@ import viser
 from voke.command import BAD_INPUT_ERRORS, error_line
 from voke.config import BoardConfig, LiveConfig, RigConfig, RobotConfig
 from voke.geometry import Intrinsics, look_at, rig_intrinsics
+from voke.reference import Reference, read_snapshot
 from voke.sources import FrameSource, SourceBase, StereoFrame
 from voke_align import assets
 from voke_align.app.live_view import LivePanel, ViserViewSink
@@ -51,7 +52,6 @@ from voke_align.compare import Tolerances
 from voke_align.monitor import AlignmentMonitor, CameraStatus
 from voke_align.pose import PoseOptions
 from voke_align.realign import load_rig_reference, measure_rig, save_rig_reference
-from voke_align.reference import Reference, read_snapshot
 
 #: Hosts that only this machine can reach.
 LOCAL_HOSTS = ("127.0.0.1", "localhost", "::1")

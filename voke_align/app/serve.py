@@ -204,9 +204,9 @@ def build_app(args: argparse.Namespace):
         load_rig,
         load_robot,
     )
+    from voke.reference import default_reference_path
     from voke_align.app.app import AppOptions, VokeApp
     from voke_align.compare import alignment_tolerances
-    from voke_align.reference import default_reference_path
 
     preparation = _apply_demo(args) if args.demo else None
     if args.rig is None or args.board is None:

@@ -1,0 +1,114 @@
+"""The boundaries ARCHITECTURE.md promises, kept by reading every import in the two packages.
+
+Nodes of the import graph are the packages' folders (``voke.live``, ``voke_align.app``...) and
+their top-level modules (``voke.config``, ``voke_align.realign``...). Imports inside functions
+count: a lazy import is still a dependency.
+"""
+
+from __future__ import annotations
+
+import ast
+import graphlib
+import re
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+PACKAGES = ("voke", "voke_align")
+
+
+def _module_name(path: Path) -> str:
+    parts = path.relative_to(ROOT).with_suffix("").parts
+    return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+
+
+def _imported_modules(path: Path) -> list[str]:
+    """Every absolute module name that ``path`` imports (``from a.b import c`` gives a.b, a.b.c)."""
+    tree = ast.parse(path.read_text(encoding="utf-8"), filename=str(path))
+    package = _module_name(path).split(".")
+    if path.name != "__init__.py":
+        package = package[:-1]
+    names = []
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            names += [alias.name for alias in node.names]
+        elif isinstance(node, ast.ImportFrom):
+            base = node.module or ""
+            if node.level:
+                anchor = package[: len(package) - node.level + 1]
+                base = ".".join(anchor + ([node.module] if node.module else []))
+            names.append(base)
+            names += [f"{base}.{alias.name}" for alias in node.names]
+    return names
+
+
+def _node(module: str) -> str | None:
+    """The graph node of a module of ours: its folder below the package, or the module itself."""
+    parts = module.split(".")
+    if parts[0] not in PACKAGES or len(parts) == 1:
+        return parts[0] if parts[0] in PACKAGES else None
+    folder = ROOT / parts[0] / parts[1]
+    if folder.is_dir() or folder.with_suffix(".py").is_file():
+        return f"{parts[0]}.{parts[1]}"
+    return None  # a name imported from the package's __init__, not a module
+
+
+def _sources() -> list[Path]:
+    return sorted(p for pkg in PACKAGES for p in (ROOT / pkg).rglob("*.py"))
+
+
+def _folder_graph() -> dict[str, set[str]]:
+    graph: dict[str, set[str]] = {}
+    for path in _sources():
+        source = _node(_module_name(path))
+        targets = graph.setdefault(source, set())
+        for name in _imported_modules(path):
+            target = _node(name)
+            if target is not None and target != source and target not in PACKAGES:
+                targets.add(target)
+    return graph
+
+
+def test_no_folder_level_import_cycle():
+    graph = _folder_graph()
+    assert len(graph) > 20  # the walk found the packages' folders and modules
+    try:
+        list(graphlib.TopologicalSorter(graph).static_order())
+    except graphlib.CycleError as cycle:
+        pytest.fail(f"import cycle between folders: {' -> '.join(reversed(cycle.args[1]))}")
+
+
+def test_voke_never_imports_voke_align():
+    offenders = [
+        f"{path.relative_to(ROOT)} imports {name}"
+        for path in (ROOT / "voke").rglob("*.py")
+        for name in _imported_modules(path)
+        if name.split(".")[0] == "voke_align"
+    ]
+    assert offenders == []
+
+
+def test_only_the_web_app_imports_viser():
+    app = ROOT / "voke_align" / "app"
+    importers = {
+        path.relative_to(ROOT).as_posix()
+        for path in _sources()
+        if any(name.split(".")[0] == "viser" for name in _imported_modules(path))
+    }
+    assert importers  # the app does import it: the test reads what it claims to read
+    outside = sorted(p for p in importers if not (ROOT / p).is_relative_to(app))
+    assert outside == []
+
+
+def test_code_cites_only_this_repository():
+    architecture = (ROOT / "ARCHITECTURE.md").read_text(encoding="utf-8")
+    headings = set(re.findall(r"^##+ (.+)$", architecture, flags=re.MULTILINE))
+    numbered = {h.split(".")[0] for h in headings if re.match(r"\d+\.", h)}
+    for path in [*_sources(), ROOT / "README.md", ROOT / "Makefile"]:
+        text = path.read_text(encoding="utf-8")
+        assert "DESIGN.md" not in text, (
+            f"{path.relative_to(ROOT)} cites a file outside the repository"
+        )
+        for section in re.findall(r"ARCHITECTURE\.md,? section (\d+)", text):
+            assert section in numbered, f"{path.relative_to(ROOT)}: no section {section}"
