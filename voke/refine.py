@@ -1026,7 +1026,7 @@ def rig_cameras(
 
 def reference_poses(path: str | os.PathLike) -> dict[str, np.ndarray]:
     """``{camera: T_base_cam (4, 4)}`` from a reference file saved by ``voke-align save``."""
-    from voke_align.reference import load_reference
+    from voke.reference import load_reference
 
     return {cam.name: cam.pose for cam in load_reference(path).cameras}
 
