@@ -111,6 +111,11 @@ class RefineConfig:
             tips by at most 0.015 mm and did not lower the simulated rig's errors.
         label_scale_px: the pixel-label loss's scale, mask pixels: how far on its side a
             pixel centre must lie to cost next to nothing.
+        label_max_wrong: the pixel-label step is skipped when more than this share of its
+            pixels lie on the wrong side of the edge fit's outline: the mask is then no
+            sampled tube (the mask pipeline's scalloped rim puts 15-36 % there, synthetic
+            masks of a tube at most 6 %), and on such masks the step raised the simulated
+            rig's largest errors.
     """
 
     n_samples: int = 64
@@ -118,10 +123,11 @@ class RefineConfig:
     loss_scale_px: float = 1.0
     max_iterations: int = 30
     fit_edge_offset: bool = True
-    step_tol: float = 2e-2
+    step_tol: float = 1e-2
     edge_blur_px: float = 1.5
     label_iterations: int = 1
     label_scale_px: float = 0.05
+    label_max_wrong: float = 0.1
 
     def __post_init__(self) -> None:
         if self.n_samples < 2 or self.max_iterations < 1:
@@ -555,6 +561,7 @@ def _fit(
     step_tol,
     label_iterations,
     label_scale_px,
+    label_max_wrong,
 ):
     """Levenberg-Marquardt with iteratively re-searched edges and a shrinking Cauchy scale,
     then ``label_iterations`` on the pixel labels of the binary masks ``labels`` (C, S, S).
@@ -633,7 +640,7 @@ def _fit(
         matched = np.isfinite(offsets) & (np.abs(r) < 3.0 * loss_scale_px)
         kxy, bias = _fit_labels(
             labels, kxy, bias, lengths, s, radius, cams, matched, J, label_iterations,
-            label_scale_px, fit_bias,
+            label_scale_px, label_max_wrong, fit_bias,
         )  # fmt: skip
         _outline(kxy, lengths, s, radius, cams, outline, axis)
         _find_edges(masks, outline, axis, bias, reach, normals, offsets)
@@ -815,15 +822,31 @@ def _label_loss(pixels, orientation, outline, bias, scale_px, J, H, grad, deriva
 
 
 @numba.njit(cache=True, nogil=True)
+def _share_on_wrong_side(pixels, orientation, outline, bias):
+    """The share of the pixels of :func:`_label_pixels` whose centre lies on the other side of
+    the model's edge than their label says (0 when there are none)."""
+    wrong = 0
+    for i in range(pixels.shape[0]):
+        c, j, side = pixels[i, 0], pixels[i, 1], pixels[i, 2]
+        ax, ay, _, _, _, mx, my = _chord(outline, c, j, side, orientation[c, j, side])
+        d = (pixels[i, 3] - ax) * mx + (pixels[i, 4] - ay) * my - bias[c]
+        if pixels[i, 5] * d < 0.0:
+            wrong += 1
+    return wrong / max(pixels.shape[0], 1)
+
+
+@numba.njit(cache=True, nogil=True)
 def _fit_labels(
-    labels, kxy, bias, lengths, s, radius, cams, matched, J, iterations, scale_px, fit_bias
-):
+    labels, kxy, bias, lengths, s, radius, cams, matched, J, iterations, scale_px, max_wrong,
+    fit_bias,
+):  # fmt: skip
     """Levenberg-Marquardt on the pixel-label loss (:func:`_label_loss`) of the binary masks
     ``labels`` (C, S, S) from ``kxy`` (n, 2) and ``bias`` (C,), for at most ``iterations``
     iterations, with the pixels beside the outline points ``matched`` (C, N, 2). ``J`` (C, N,
     2, P) is the outline's Jacobian along its normals at the start or at most a small step
-    from it (the edge fit's last); the later iterations compute their own into it. Returns
-    the new kxy and bias."""
+    from it (the edge fit's last); the later iterations compute their own into it. When more
+    than ``max_wrong`` of the pixels lie on the wrong side of the start's edge, the mask is
+    no sampled tube (a rough rim) and the start is returned. Returns the new kxy and bias."""
     n = kxy.shape[0]
     C, N = cams.shape[0], s.shape[0]
     P = 2 * n + (C if fit_bias else 0)
@@ -843,6 +866,8 @@ def _fit_labels(
         if it > 0:
             _normal_jacobian(kxy, lengths, s, radius, cams, outline, normals, first, fit_bias, J)
         pixels, orientation = _label_pixels(labels, outline, normals, bias, matched)
+        if it == 0 and _share_on_wrong_side(pixels, orientation, outline, bias) > max_wrong:
+            break
         cost = _label_loss(pixels, orientation, outline, bias, scale_px, J, H, grad, True)
         accepted = False
         for _ in range(4):
@@ -1188,6 +1213,7 @@ def refine_silhouette(
         float(cfg.step_tol),
         int(cfg.label_iterations),
         float(cfg.label_scale_px),
+        float(cfg.label_max_wrong),
     )
     image_px = 1.0 / cams[:, 29]  # image pixels per mask pixel
     matched = np.isfinite(offsets) & (np.abs(r) < 3 * cfg.loss_scale_px)
