@@ -29,7 +29,8 @@ the signed distances from the outline points to their edges. The edges are searc
 every iteration (iterated closest points along the normals), and the loss's scale shrinks from
 ``search_px / 2`` to ``loss_scale_px`` over the first iterations, so that a start several
 pixels off is pulled in before far points (blobs, clutter, another part of the tube) lose their
-weight. Each iteration searches the edges once: the accepted step's edges serve the next.
+weight. Each iteration searches the edges once (the accepted step's edges serve the next),
+and the Jacobian is kept until the outline has moved half a pixel from where it was taken.
 
 The last step reads the binary mask itself. Where a blurred staircase crosses 0.5 is off the
 true edge by a sawtooth of up to about half a pixel along an edge that runs nearly along the
@@ -38,7 +39,9 @@ carry more: each lies on its side of the true edge. So the fit ends with ``label
 of Levenberg-Marquardt on the logistic loss of the pixel labels next to the matched outline
 points (a pixel costs ``log(1 + exp(-y d / label_scale_px))``, ``d`` its signed distance to
 the model's edge, ``y`` = +1 outside the mask, -1 inside): with a small scale the edge settles
-midway between the nearest pixel centres of either label. The kernels are compiled (numba):
+midway between the nearest pixel centres of either label. A mask that is no sampled tube (the
+mask pipeline's scalloped rim: many pixels on the wrong side of any tube's edge) skips this
+step and keeps the edge fit, which averages such a rim better. The kernels are compiled (numba):
 a frame pair takes about 2 ms (README, "Refinement").
 
 Results (:class:`Refinement`): PCC parameters, key points, and per camera the fit's residual
@@ -638,12 +641,13 @@ def _fit(
     if label_iterations > 0:
         _residuals(offsets, bias, scale, r, w)
         matched = np.isfinite(offsets) & (np.abs(r) < 3.0 * loss_scale_px)
-        kxy, bias = _fit_labels(
+        kxy, bias, moved_on = _fit_labels(
             labels, kxy, bias, lengths, s, radius, cams, matched, J, label_iterations,
             label_scale_px, label_max_wrong, fit_bias,
         )  # fmt: skip
-        _outline(kxy, lengths, s, radius, cams, outline, axis)
-        _find_edges(masks, outline, axis, bias, reach, normals, offsets)
+        if moved_on:
+            _outline(kxy, lengths, s, radius, cams, outline, axis)
+            _find_edges(masks, outline, axis, bias, reach, normals, offsets)
     _residuals(offsets, bias, scale, r, w)
     return kxy, bias, r, w, offsets, iterations, converged
 
@@ -846,7 +850,8 @@ def _fit_labels(
     2, P) is the outline's Jacobian along its normals at the start or at most a small step
     from it (the edge fit's last); the later iterations compute their own into it. When more
     than ``max_wrong`` of the pixels lie on the wrong side of the start's edge, the mask is
-    no sampled tube (a rough rim) and the start is returned. Returns the new kxy and bias."""
+    no sampled tube (a rough rim) and the start is returned. Returns the new kxy and bias,
+    and whether they moved."""
     n = kxy.shape[0]
     C, N = cams.shape[0], s.shape[0]
     P = 2 * n + (C if fit_bias else 0)
@@ -859,6 +864,7 @@ def _fit_labels(
     H = np.zeros((P, P))
     grad = np.zeros(P)
     kxy, bias = kxy.copy(), bias.copy()
+    moved_on = False
     damping = 1e-3
     _outline(kxy, lengths, s, radius, cams, outline, axis)
     _outline_normals(outline, axis, normals)
@@ -884,7 +890,7 @@ def _fit_labels(
                 pixels, orientation, moved, trial_bias, scale_px, J, H, grad, False
             )
             if trial_cost <= cost:
-                accepted = True
+                accepted = moved_on = True
                 kxy, bias = trial_kxy, trial_bias
                 outline[:] = moved
                 _outline_normals(outline, moved_axis, normals)
@@ -893,7 +899,7 @@ def _fit_labels(
             damping *= 4.0
         if not accepted:
             break
-    return kxy, bias
+    return kxy, bias, moved_on
 
 
 @numba.njit(cache=True, nogil=True)
