@@ -47,7 +47,7 @@ def add_serve_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--source",
         help="frame source instead of the rig's cameras: sim, dataset:DIR, video:A,B, "
-        "images:DIR_A,DIR_B, uvc:0,1, realsense:SERIAL,SERIAL (voke.live.sources)",
+        "images:DIR_A,DIR_B, uvc:0,1, realsense:SERIAL,SERIAL (voke.sources)",
     )
     p.add_argument(
         "--rate",
