@@ -132,6 +132,49 @@ def test_write_sim_dataset_reports_every_frame_and_stops_when_the_callback_raise
     assert len(read_dataset(tmp_path / "ds")) == 2  # every finished frame is readable
 
 
+def test_an_interrupted_rendering_resumes_and_equals_an_uninterrupted_one(
+    tmp_path, robot, rig, board
+):
+    from voke.sim.dataset import write_sim_dataset
+
+    def stop_after_two(done, total):
+        if done == 2:
+            raise KeyboardInterrupt
+
+    whole = write_sim_dataset(tmp_path / "whole", robot, rig, board, 4, progress=False)
+    part = tmp_path / "part"
+    with pytest.raises(KeyboardInterrupt):
+        write_sim_dataset(part, robot, rig, board, 4, progress=False, on_frame=stop_after_two)
+    with (part / "frames.csv").open("a") as fh:
+        fh.write("2,0.0666,images/cam0/000002.png")  # a row cut short by the kill
+    rendered = []
+    write_sim_dataset(
+        part,
+        robot,
+        rig,
+        board,
+        4,
+        progress=False,
+        resume=True,
+        on_frame=lambda done, total: rendered.append(done),
+    )
+    assert rendered == [3, 4]  # only the missing frames were rendered
+    assert (part / "frames.csv").read_text() == (whole / "frames.csv").read_text()
+    for image in sorted((whole / "images").rglob("*.png")):
+        assert (part / image.relative_to(whole)).read_bytes() == image.read_bytes()
+
+
+def test_a_rendering_does_not_continue_another_datasets_frames(tmp_path, robot, rig, board):
+    from voke.data.dataset import DatasetError
+    from voke.sim.dataset import write_sim_dataset
+
+    write_sim_dataset(tmp_path / "ds", robot, rig, board, 2, rate_hz=30.0, progress=False)
+    with pytest.raises(DatasetError, match="another description"):
+        write_sim_dataset(tmp_path / "ds", robot, rig, board, 4, rate_hz=6.0, resume=True)
+    with pytest.raises(DatasetError, match="not empty"):
+        write_sim_dataset(tmp_path / "ds", robot, rig, board, 4, rate_hz=30.0, progress=False)
+
+
 # -- a whole preparation, interrupted and resumed ----------------------------------------------
 
 
@@ -186,6 +229,27 @@ def test_an_interrupted_preparation_resumes_its_training_on_the_next_start(tmp_p
     states = _record(third)
     third.run()  # everything cached: ready at once, in this thread
     assert [s.stage for s in states] == ["ready"]
+
+
+def test_a_preparation_stopped_while_rendering_continues_the_rendering(tmp_path, capsys):
+    from voke.data.dataset import read_dataset
+
+    cache = tmp_path / "demo"
+    _, first = _setup(cache, epochs_at_most=1)
+    first.add_listener(lambda state: state.frames_done == 3 and first.stop())
+    first.start()
+    assert first.wait(WAIT_S)
+    kept = len(read_dataset(cache / "sim-dataset.partial"))
+    assert 3 <= kept < TINY_FRAMES  # the stop is seen at the next frame's callback
+
+    _, second = _setup(cache, epochs_at_most=1)
+    states = _record(second)
+    second.run()
+    rendered = [s.frames_done for s in states if s.stage == "rendering"]
+    assert rendered == [0, *range(kept + 1, TINY_FRAMES + 1)]  # the kept frames stayed
+    assert f"continuing the rendering at frame pair {kept + 1}" in capsys.readouterr().out
+    assert len(read_dataset(cache / "sim-dataset")) == TINY_FRAMES
+    assert states[-1].ready
 
 
 def test_a_failing_preparation_reports_the_error(tmp_path):

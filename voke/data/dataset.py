@@ -268,8 +268,16 @@ class DatasetWriter:
         pcc_length: also write each section's length.
         extra_columns: names of extra columns, written after the format's columns.
         with_split: write a ``split`` column.
+        resume: continue an unfinished dataset in ``root`` written with the same ``meta`` and
+            columns (a killed writer's): its complete rows are kept, a row cut short is
+            dropped, and :attr:`count` starts after the last complete row. A folder without a
+            ``dataset.yaml`` is started afresh as without ``resume``.
 
     Use as a context manager, or call :meth:`close`.
+
+    Raises:
+        DatasetError: ``root`` is not empty (and not resumable), or, with ``resume``, it holds
+            a dataset of another description or columns.
     """
 
     def __init__(
@@ -280,26 +288,58 @@ class DatasetWriter:
         pcc_length: bool = False,
         extra_columns: Sequence[str] = (),
         with_split: bool = False,
+        *,
+        resume: bool = False,
     ) -> None:
         self.root = Path(root)
-        if self.root.exists() and (not self.root.is_dir() or any(self.root.iterdir())):
-            raise DatasetError(f"{self.root}: already exists and is not empty; choose a new folder")
         self.meta = meta
         self.pcc_sections, self.pcc_length = pcc_sections, pcc_length
         self.extra_columns = tuple(extra_columns)
         self.with_split = with_split
+        self.header = expected_columns(meta) + pcc_columns(pcc_sections, pcc_length)
+        self.header += (["split"] if with_split else []) + list(self.extra_columns)
+        if resume and (self.root / "dataset.yaml").is_file():
+            self.count = self._complete_rows()
+            self._fh = (self.root / "frames.csv").open("a", newline="")
+            self._csv = csv.writer(self._fh)
+            return
+        if self.root.exists() and (not self.root.is_dir() or any(self.root.iterdir())):
+            raise DatasetError(f"{self.root}: already exists and is not empty; choose a new folder")
         for cam in meta.cameras:
             (self.root / "images" / cam).mkdir(parents=True, exist_ok=True)
         atomic_write_text(
             self.root / "dataset.yaml", yaml.safe_dump(config_to_dict(meta), sort_keys=False)
         )
-        self.header = expected_columns(meta) + pcc_columns(pcc_sections, pcc_length)
-        self.header += (["split"] if with_split else []) + list(self.extra_columns)
         self._fh = (self.root / "frames.csv").open("w", newline="")
         self._csv = csv.writer(self._fh)
         self._csv.writerow(self.header)
         self._fh.flush()
         self.count = 0
+
+    def _complete_rows(self) -> int:
+        """Check that the unfinished dataset in :attr:`root` is this writer's, cut a last row
+        that has no line end, and return the number of complete rows."""
+        stored = yaml.safe_load((self.root / "dataset.yaml").read_text(encoding="utf-8"))
+        if stored != config_to_dict(self.meta):
+            raise DatasetError(
+                f"{self.root}: holds an unfinished dataset of another description "
+                "(dataset.yaml differs); cannot continue it"
+            )
+        csv_path = self.root / "frames.csv"
+        data = csv_path.read_bytes() if csv_path.is_file() else b""
+        complete = data[: data.rfind(b"\n") + 1]
+        lines = complete.decode("utf-8").splitlines()
+        if not lines or next(csv.reader(lines[:1])) != self.header:
+            raise DatasetError(
+                f"{csv_path}: its columns differ from this writer's; cannot continue"
+            )
+        frames = [int(row[0]) for row in csv.reader(lines[1:])]
+        if frames != list(range(len(frames))):
+            raise DatasetError(f"{csv_path}: frame numbers are not 0, 1, 2, ...; cannot continue")
+        if len(complete) < len(data):
+            with csv_path.open("r+b") as fh:
+                fh.truncate(len(complete))
+        return len(frames)
 
     def add(
         self,

@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 
 from voke.config import BoardConfig, RigConfig, RobotConfig
-from voke.data.dataset import DatasetMeta, DatasetWriter
+from voke.data.dataset import DatasetError, DatasetMeta, DatasetWriter
 from voke.progress import progress_bar
 from voke.sim.rig import SimOptions, SimRig, scene_description
 
@@ -24,6 +24,8 @@ def write_sim_dataset(
     options: SimOptions | None = None,
     progress: bool = True,
     on_frame: Callable[[int, int], None] | None = None,
+    *,
+    resume: bool = False,
 ) -> Path:
     """Render ``n_frames`` frame pairs of the robot's simulated motion into a new dataset.
 
@@ -35,6 +37,9 @@ def write_sim_dataset(
         on_frame: called as ``on_frame(frames_written, n_frames)`` after each frame pair is
             written (e.g. to report progress in a UI); an exception it raises stops the
             rendering, leaving every finished frame readable.
+        resume: continue an unfinished dataset in ``out`` (one a stopped call with the same
+            arguments left) from its first missing frame; the simulator is deterministic, so
+            the result equals an uninterrupted rendering.
 
     Returns:
         The dataset folder.
@@ -57,9 +62,12 @@ def write_sim_dataset(
     )
     with (
         SimRig(robot, rig, board, options) as sim,
-        DatasetWriter(out, meta, pcc_sections=robot.n_sections) as writer,
+        DatasetWriter(out, meta, pcc_sections=robot.n_sections, resume=resume) as writer,
     ):
-        for i in progress_bar(range(n_frames), desc="render", unit="frame", disable=not progress):
+        if writer.count > n_frames:
+            raise DatasetError(f"{out}: already holds {writer.count} frames, more than {n_frames}")
+        todo = range(writer.count, n_frames)
+        for i in progress_bar(todo, desc="render", unit="frame", disable=not progress):
             t = i / rate_hz
             frame = sim.render(t)
             writer.add(frame.images, t, frame.keypoints, np.column_stack([frame.kappa, frame.phi]))

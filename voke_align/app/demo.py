@@ -17,8 +17,8 @@ In the cache folder (default ``.cache/demo``):
   for at most ``DEMO_TRAIN_MINUTES`` minutes.
 
 Each step is skipped when its result exists. Unfinished work (an interrupted first start) is in
-``*.partial`` folders: an unfinished dataset is rendered again, an unfinished training resumes
-from its last finished epoch (``last.pt``).
+``*.partial`` folders: an unfinished dataset is continued from its first missing frame, an
+unfinished training resumes from its last finished epoch (``last.pt``).
 """
 
 from __future__ import annotations
@@ -343,30 +343,47 @@ class DemoPreparation:
             raise PreparationStoppedError
 
     def _render(self) -> Path:
-        """The demo dataset, rendered when missing (an unfinished one is rendered again)."""
+        """The demo dataset, rendered when missing; an unfinished one (``sim-dataset.partial``,
+        left by an interrupted start) is continued from its first missing frame."""
+        from voke.data.dataset import DatasetError
         from voke.sim.dataset import write_sim_dataset
 
         if (self.dataset_dir / "dataset.yaml").is_file():
             return self.dataset_dir
-        partial = _fresh(self.dataset_dir.with_name(self.dataset_dir.name + ".partial"))
+        partial = self.dataset_dir.with_name(self.dataset_dir.name + ".partial")
         self._publish(stage="rendering", frames_done=0)
         start = time.perf_counter()
+        first: list[int] = []  # the first frame this start renders
 
         def on_frame(done: int, total: int) -> None:
             self._check_stop()
-            per_frame_s = (time.perf_counter() - start) / done
+            if not first:
+                first.append(done - 1)
+                if done > 1:
+                    print(f"demo: continuing the rendering at frame pair {done}", flush=True)
+            per_frame_s = (time.perf_counter() - start) / (done - first[0])
             self._publish(frames_done=done, seconds_left=(total - done) * per_frame_s)
 
-        write_sim_dataset(
-            partial,
-            self.robot,
-            self.rig,
-            self.board,
-            self.frames,
-            rate_hz=DEMO_DATASET_RATE_HZ,
-            progress=self.progress_bars,
-            on_frame=on_frame,
-        )
+        def render(resume: bool) -> None:
+            write_sim_dataset(
+                partial,
+                self.robot,
+                self.rig,
+                self.board,
+                self.frames,
+                rate_hz=DEMO_DATASET_RATE_HZ,
+                progress=self.progress_bars,
+                on_frame=on_frame,
+                resume=resume,
+            )
+
+        try:
+            render(resume=True)
+        except DatasetError as error:  # another demo's or a damaged unfinished dataset
+            print(f"demo: rendering again from the start ({error})", flush=True)
+            _fresh(partial)
+            first.clear()
+            render(resume=False)
         partial.rename(self.dataset_dir)
         print(
             f"demo: rendered {self.frames} frame pairs in {time.perf_counter() - start:.0f} s "
