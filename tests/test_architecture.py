@@ -10,6 +10,8 @@ from __future__ import annotations
 import ast
 import graphlib
 import re
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -112,3 +114,29 @@ def test_code_cites_only_this_repository():
         )
         for section in re.findall(r"ARCHITECTURE\.md,? section (\d+)", text):
             assert section in numbered, f"{path.relative_to(ROOT)}: no section {section}"
+
+
+@pytest.mark.parametrize("package", ["voke.live", "voke_align"])
+def test_public_faces_export_their_names_and_import_light(package):
+    code = (
+        "import importlib, sys\n"
+        f"pkg = importlib.import_module({package!r})\n"
+        "heavy = sorted(m for m in ('torch', 'cv2', 'viser', 'mujoco') if m in sys.modules)\n"
+        "assert heavy == [], heavy\n"
+        "missing = [n for n in pkg.__all__ if getattr(pkg, n, None) is None]\n"
+        "assert missing == [], missing\n"
+        "print(len(pkg.__all__))\n"
+    )
+    result = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, timeout=300
+    )
+    assert result.returncode == 0, result.stderr
+    assert int(result.stdout) >= 10
+
+
+def test_the_sources_package_exports_what_users_call():
+    import voke.sources as sources
+
+    for name in ("FrameSource", "StereoFrame", "SimSource", "DatasetSource", "open_source"):
+        assert name in sources.__all__ and hasattr(sources, name)
+    assert callable(sources.source_spec)
