@@ -29,8 +29,7 @@ the signed distances from the outline points to their edges. The edges are searc
 every iteration (iterated closest points along the normals), and the loss's scale shrinks from
 ``search_px / 2`` to ``loss_scale_px`` over the first iterations, so that a start several
 pixels off is pulled in before far points (blobs, clutter, another part of the tube) lose their
-weight. Each iteration searches the edges once (the accepted step's edges serve the next),
-and the Jacobian is kept until the outline has moved half a pixel from where it was taken.
+weight. Each iteration searches the edges once: the accepted step's edges serve the next.
 
 The last step reads the binary mask itself. Where a blurred staircase crosses 0.5 is off the
 true edge by a sawtooth of up to about half a pixel along an edge that runs nearly along the
@@ -116,9 +115,10 @@ class RefineConfig:
             pixel centre must lie to cost next to nothing.
         label_max_wrong: the pixel-label step is skipped when more than this share of its
             pixels lie on the wrong side of the edge fit's outline: the mask is then no
-            sampled tube (the mask pipeline's scalloped rim puts 15-36 % there, synthetic
-            masks of a tube at most 6 %), and on such masks the step raised the simulated
-            rig's largest errors.
+            sampled tube but, say, the mask pipeline's scalloped rim, on which the step raised
+            the simulated rig's largest errors. Measured after the edge fit: synthetic masks
+            of a tube about 5-6 %; the simulated rig's rendered frames mostly 15-36 %, a few
+            between 8 and 10 % (a gate of 10 % let those take the step, and they got worse).
     """
 
     n_samples: int = 64
@@ -126,11 +126,11 @@ class RefineConfig:
     loss_scale_px: float = 1.0
     max_iterations: int = 30
     fit_edge_offset: bool = True
-    step_tol: float = 1e-2
+    step_tol: float = 2e-3
     edge_blur_px: float = 1.5
     label_iterations: int = 1
     label_scale_px: float = 0.05
-    label_max_wrong: float = 0.1
+    label_max_wrong: float = 0.08
 
     def __post_init__(self) -> None:
         if self.n_samples < 2 or self.max_iterations < 1:
@@ -363,9 +363,6 @@ def _crossing(before, after, tau_after, step):
 
 #: Spacing of the mask samples along an outline point's normal in the edge search, mask pixels.
 _SEARCH_STEP_PX = 0.5
-#: The edge fit keeps its Jacobian until the outline has moved this far from where it was
-#: computed, mask pixels (the outline's motion per unit bending changes slowly with the shape).
-_JACOBIAN_REUSE_PX = 0.5
 #: The pixel-label fit looks at pixels this close to the model's edge, mask pixels.
 _LABEL_BAND_PX = 1.0
 #: A pixel the model puts on its side by this many label scales costs nothing.
@@ -481,22 +478,6 @@ def _first_moved(lengths, s):
 
 
 @numba.njit(cache=True, nogil=True)
-def _largest_move(outline, before):
-    """The largest distance between the points of two outlines (C, N, 2, 2), mask pixels
-    (NaN points ignored)."""
-    largest = 0.0
-    for c in range(outline.shape[0]):
-        for j in range(outline.shape[1]):
-            for side in range(2):
-                du = outline[c, j, side, 0] - before[c, j, side, 0]
-                dv = outline[c, j, side, 1] - before[c, j, side, 1]
-                move = math.hypot(du, dv)
-                if move > largest:
-                    largest = move
-    return largest
-
-
-@numba.njit(cache=True, nogil=True)
 def _normal_jacobian(kxy, lengths, s, radius, cams, outline, normals, first, fit_bias, J):
     """Fill ``J`` (C, N, 2, P): the outline points' motion along their (fixed) normals per
     unit change of each bending component (forward differences; only the cross-sections a
@@ -595,7 +576,6 @@ def _fit(
     iterations = 0
     scale = max(0.5 * search_px, loss_scale_px)
     first = _first_moved(lengths, s)
-    jacobian_outline = np.empty((C, N, 2, 2))  # the outline where J was computed
     _outline(kxy, lengths, s, radius, cams, outline, axis)
     # edges farther than a few loss scales have no weight: no need to look beyond
     reach = _reach(search_px, scale)
@@ -603,9 +583,7 @@ def _fit(
     for it in range(max_iterations):
         iterations = it + 1
         cost = _residuals(offsets, bias, scale, r, w)
-        if it == 0 or _largest_move(outline, jacobian_outline) > _JACOBIAN_REUSE_PX:
-            _normal_jacobian(kxy, lengths, s, radius, cams, outline, normals, first, fit_bias, J)
-            jacobian_outline[:] = outline
+        _normal_jacobian(kxy, lengths, s, radius, cams, outline, normals, first, fit_bias, J)
         A, g = _normal_equations(J, r, w)
         accepted = False
         for _ in range(4):
@@ -847,8 +825,8 @@ def _fit_labels(
     """Levenberg-Marquardt on the pixel-label loss (:func:`_label_loss`) of the binary masks
     ``labels`` (C, S, S) from ``kxy`` (n, 2) and ``bias`` (C,), for at most ``iterations``
     iterations, with the pixels beside the outline points ``matched`` (C, N, 2). ``J`` (C, N,
-    2, P) is the outline's Jacobian along its normals at the start or at most a small step
-    from it (the edge fit's last); the later iterations compute their own into it. When more
+    2, P) is the outline's Jacobian along its normals at the start or one small step before
+    it (the edge fit's last); the later iterations compute their own into it. When more
     than ``max_wrong`` of the pixels lie on the wrong side of the start's edge, the mask is
     no sampled tube (a rough rim) and the start is returned. Returns the new kxy and bias,
     and whether they moved."""
