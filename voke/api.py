@@ -91,8 +91,11 @@ class ShapeSensor:
         return tuple(self.run.robot.keypoint_names)
 
     def estimate(self, images: Mapping[str, np.ndarray] | Sequence[np.ndarray]) -> ShapeReading:
-        """Key points from one image per camera (``{camera: image}`` or in camera order;
-        (H, W, 3) uint8 RGB at the rig's image size)."""
+        """Key points from one image per camera.
+
+        Images as ``{camera: image}`` or in camera order; (H, W, 3) uint8 RGB at the rig's image
+        size.
+        """
         start = time.perf_counter()
         keypoints, pcc = self.estimator.estimate(images)
         return ShapeReading(keypoints, self.keypoint_names, pcc, time.perf_counter() - start)

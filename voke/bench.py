@@ -124,8 +124,10 @@ class BenchSetup:
 def render_pairs(
     robot: RobotConfig, rig, board, count: int
 ) -> tuple[list[list[np.ndarray]], list[np.ndarray]]:
-    """``count`` frame pairs of the simulated robot, spread over its motion, and each pair's
-    true bending components (n, 2)."""
+    """``count`` frame pairs of the simulated robot and each pair's true bending components (n, 2).
+
+    The pairs are spread over the robot's motion.
+    """
     from voke.shapes.pcc import pcc_to_kxy
     from voke.sim.rig import SimRig
 
@@ -283,8 +285,11 @@ def time_interleaved(
     warmup: int = 5,
     progress: bool = False,
 ) -> dict[str, dict]:
-    """Time several functions in interleaved rounds, so that every figure sees the same
-    background load; returns :func:`time_ms`-style figures over all samples of each."""
+    """Time several functions in interleaved rounds, so that every figure sees the same load.
+
+    The rounds interleave so that the functions share the background load. Returns
+    :func:`time_ms`-style figures over all samples of each.
+    """
     from voke.progress import progress_bar
 
     for fn in fns.values():
@@ -345,9 +350,11 @@ def _step_functions(frames: Sequence[np.ndarray], crop, cfg: PreprocessConfig) -
 
 
 def _refine_functions(setup: BenchSetup, pair_masker, forward, decode) -> dict:
-    """Timed calls of the refinement: ``refine_ms`` (a pair's masks, from the true shape moved
-    10 mm at the tip) and ``end_to_end_refined_ms`` (the whole path, refined from the
-    network's estimate)."""
+    """Timed calls of the refinement: ``refine_ms`` and ``end_to_end_refined_ms``.
+
+    ``refine_ms``: a pair's masks, from the true shape moved 10 mm at the tip;
+    ``end_to_end_refined_ms``: the whole path, refined from the network's estimate.
+    """
     import dataclasses
 
     from voke.live.pipeline import Estimator, SilhouetteRefiner

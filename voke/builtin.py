@@ -47,8 +47,10 @@ CHECKOUT_ROOT = Path(__file__).resolve().parents[1]
 
 
 def data_dir(package: str, folder: str) -> Path:
-    """Where ``folder`` (``configs`` or ``web_assets``) lies: inside ``package`` when installed
-    from a wheel, else at the top of the source checkout."""
+    """Where ``folder`` (``configs`` or ``web_assets``) lies.
+
+    Inside ``package`` when installed from a wheel, else at the top of the source checkout.
+    """
     packaged = Path(str(resources.files(package))) / folder
     return packaged if packaged.is_dir() else CHECKOUT_ROOT / folder
 
@@ -95,15 +97,20 @@ def config_path(kind: str, name_or_path: str | os.PathLike) -> Path:
 
 
 def config_path_for_class(cls_name: str, name_or_path: str | os.PathLike) -> Path:
-    """:func:`config_path` for the kind that loads into the config class ``cls_name``; a
-    class without built-in configs takes paths only."""
+    """:func:`config_path` for the kind that loads into the config class ``cls_name``.
+
+    A class without built-in configs takes paths only.
+    """
     kind = KIND_OF_CLASS.get(cls_name)
     return Path(name_or_path) if kind is None else config_path(kind, name_or_path)
 
 
 def is_builtin(path: str | os.PathLike) -> bool:
-    """Whether ``path`` is one of the built-in config files (which are not for writing
-    beside: a reference for the built-in rig goes to the current folder instead)."""
+    """Whether ``path`` is one of the built-in config files.
+
+    Those are not for writing beside: a reference for the built-in rig goes to the current folder
+    instead.
+    """
     return Path(path).resolve().is_relative_to(configs_dir().resolve())
 
 
@@ -117,8 +124,9 @@ def all_builtin() -> list[tuple[str, str, Path]]:
 
 
 def find_builtin(name: str) -> Path:
-    """The built-in file called ``name`` (``sim``) or ``FOLDER/NAME`` (``robots/segment-arm``,
-    needed where two kinds share a name).
+    """The built-in file called ``name`` (``sim``) or ``FOLDER/NAME`` (``robots/segment-arm``).
+
+    ``FOLDER/NAME`` is needed where two kinds share a name.
 
     Raises:
         ConfigError: no built-in config has that name, or several do.
@@ -138,8 +146,9 @@ def find_builtin(name: str) -> Path:
 
 
 def copy_builtin(name: str, dest_dir: str | os.PathLike) -> Path:
-    """Copy the built-in config ``name`` (see :func:`find_builtin`) into ``dest_dir`` to edit
-    it; an existing file there is kept.
+    """Copy the built-in config ``name`` (see :func:`find_builtin`) into ``dest_dir`` to edit it.
+
+    An existing file there is kept.
 
     Raises:
         ConfigError: an unknown or ambiguous name.

@@ -36,8 +36,10 @@ from voke.live.backends import BACKENDS
 
 
 def _scene_options(args: argparse.Namespace, **changes):
-    """The SimOptions of ``voke sim dataset`` / ``voke sim frame``: the scene flags plus
-    ``changes``."""
+    """The SimOptions of ``voke sim dataset`` / ``voke sim frame``.
+
+    The scene flags plus ``changes``.
+    """
     from voke.sim.rig import SimOptions
 
     return SimOptions(
@@ -1476,6 +1478,7 @@ SUBCOMMANDS: list[Callable[[argparse._SubParsersAction], None]] = [
 
 
 def build_parser() -> argparse.ArgumentParser:
+    """The ``voke`` command's argument parser, with the subcommands of :data:`SUBCOMMANDS`."""
     return command_parser(
         "voke",
         "VOKE: shape estimation of soft robots from two cameras. Simulate a rig, build and "

@@ -51,8 +51,10 @@ class RunRow:
 
 
 def forward_rate_hz(net: torch.nn.Module, input_shape: Sequence[int], repeats: int = 30) -> float:
-    """Forward passes per second of ``net`` in eval mode on one input of ``input_shape``
-    (median of ``repeats`` timed passes after 3 warm-up passes)."""
+    """Forward passes per second of ``net`` in eval mode on one input of ``input_shape``.
+
+    The median of ``repeats`` timed passes after 3 warm-up passes.
+    """
     x = torch.zeros(1, *input_shape)
     net.eval()
     times = []
@@ -121,4 +123,5 @@ def rows_markdown(rows: Sequence[RunRow]) -> str:
 
 
 def rows_json(rows: Sequence[RunRow]) -> str:
+    """The rows as JSON text: a list with one object of :class:`RunRow`'s fields per run."""
     return json.dumps([asdict(r) for r in rows], indent=2) + "\n"

@@ -234,8 +234,9 @@ class RigConfig:
         )
 
     def with_calibration_files_in(self, folder: str | os.PathLike) -> RigConfig:
-        """This rig with each camera's relative ``calibration_file`` made absolute against
-        ``folder`` (the rig file's folder); absolute paths and inline intrinsics stay as they are.
+        """This rig with each relative ``calibration_file`` made absolute against ``folder``.
+
+        ``folder`` is the rig file's folder; absolute paths and inline intrinsics stay as they are.
         """
         folder = Path(folder).absolute()
         cameras = tuple(
@@ -643,8 +644,10 @@ def config_from_dict(data: Any, cls: type[T], source: str = "<dict>") -> T:
 
 
 def load_config(path: str | os.PathLike, cls: type[T]) -> T:
-    """Load a YAML file into the frozen dataclass ``cls``; ``path`` may also be the name of a
-    built-in config of that class (``sim`` for a rig, see :mod:`voke.builtin`).
+    """Load a YAML file into the frozen dataclass ``cls``.
+
+    ``path`` may also be the name of a built-in config of that class (``sim`` for a rig, see
+    :mod:`voke.builtin`).
 
     Raises:
         ConfigError: unreadable file, invalid YAML, unknown/missing key or wrong type, unknown

@@ -177,7 +177,10 @@ def import_inputs(
         images: ``CAMERA=DIR_OR_VIDEO`` specs (:func:`parse_image_specs`).
         mocap_only: only fit the mocap recordings, no cameras.
         mocap: mocap files (default: the session's recording).
-        robot, markers, columns, rig: config files or built-in names (defaults: the session's).
+        robot: the robot, a config file or built-in name (default: the session's).
+        markers: the marker rings, a config file or built-in name (default: the session's).
+        columns: the mocap column map, a config file or built-in name (default: the session's).
+        rig: the rig, a config file or built-in name (default: the session's).
         fps: frame rate of image folders.
 
     Raises:
@@ -225,8 +228,10 @@ def import_inputs(
 
 
 def parse_sync(spec: str) -> tuple[str, str]:
-    """``auto``, ``timestamps``, ``motion``, ``event:NAME=FRAME`` or ``offset:SECONDS`` to
-    (method, argument)."""
+    """Parse a sync spec into (method, argument).
+
+    The spec is ``auto``, ``timestamps``, ``motion``, ``event:NAME=FRAME`` or ``offset:SECONDS``.
+    """
     method, _, arg = spec.partition(":")
     if method in ("auto", "timestamps", "motion") and not arg:
         return method, ""

@@ -1,5 +1,6 @@
-"""Scoring a trained run: key point errors per split, reports and plots (the paper's Table 2 and
-Figure 4).
+"""Scoring a trained run: key point errors per split, reports and plots.
+
+The paper's Table 2 and Figure 4.
 
 For every key point: the mean, standard deviation and maximum of the Euclidean error, in mm and
 in percent of the robot's length, on the evaluated split and on the run's training split, and
@@ -187,8 +188,11 @@ def _frames_to_indices(dataset: Dataset, frames: Sequence[int]) -> np.ndarray:
 
 
 def split_of(run: LoadedRun, dataset: Dataset, split: str) -> np.ndarray:
-    """Indices of ``split`` in ``dataset``: the run's own splits.json when ``dataset`` is the
-    run's training dataset, else the dataset's split column or the run's block split."""
+    """Indices of ``split`` in ``dataset``.
+
+    The run's own splits.json when ``dataset`` is the run's training dataset, else the dataset's
+    split column or the run's block split.
+    """
     if split not in EVAL_SPLITS:
         raise ValueError(f"split must be one of {EVAL_SPLITS}, got {split!r}")
     if split == "all":
@@ -204,9 +208,11 @@ def split_of(run: LoadedRun, dataset: Dataset, split: str) -> np.ndarray:
 def refine_cameras(
     run: LoadedRun, dataset: Dataset, reference: str | os.PathLike | None = None
 ) -> list[CameraGeometry]:
-    """The run's cameras for refinement: intrinsics and crop boxes from the run's rig, poses
-    from ``reference`` (a file saved by ``voke-align save``) or else from the dataset's
-    simulated rig (where the cameras were when it was recorded), else the run's.
+    """The run's cameras for refinement.
+
+    Intrinsics and crop boxes from the run's rig, poses from ``reference`` (a file saved by
+    ``voke-align save``) or else from the dataset's simulated rig (where the cameras were when it
+    was recorded), else the run's.
 
     Raises:
         ValueError: the run has no rig, or a camera has no pose.
@@ -457,8 +463,11 @@ def report_markdown(report: EvalReport) -> str:
 
 
 def predictions_csv(report: EvalReport, names: Sequence[str]) -> str:
-    """frame, then predicted and true coordinates of every key point (metres), and the refined
-    ones (``_refined``) and each camera's fit residual in pixels when refined."""
+    """The predictions as CSV.
+
+    Columns: frame, then predicted and true coordinates of every key point (metres), and the refined
+    ones (``_refined``) and each camera's fit residual in pixels when refined.
+    """
     buf = io.StringIO()
     writer = csv.writer(buf, lineterminator="\n")
     header = ["frame"]

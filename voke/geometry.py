@@ -172,8 +172,9 @@ def rig_intrinsics(rig: RigConfig) -> dict[str, Intrinsics]:
 def read_opencv_calibration(
     path: str | os.PathLike, expected_size: tuple[int, int] | None = None
 ) -> Intrinsics:
-    """Read OpenCV's calibration YAML (``camera_matrix``, ``distortion_coefficients``,
-    ``image_width``, ``image_height``), as written by OpenCV's calibration sample.
+    """Read OpenCV's calibration YAML, as written by OpenCV's calibration sample.
+
+    Fields: ``camera_matrix``, ``distortion_coefficients``, ``image_width``, ``image_height``.
 
     Raises:
         ConfigError: the file is missing, lacks a key, or its image size differs from

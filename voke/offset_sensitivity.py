@@ -129,7 +129,8 @@ def camera_offset_sweep(
         camera: the camera to move.
         dataset_root: the simulated dataset (default: the run's).
         frames: evenly spaced test frames to re-render.
-        translations_mm, rotations_deg: the offsets along / about each camera axis.
+        translations_mm: the translations along each camera axis, millimetres.
+        rotations_deg: the rotations about each camera axis, degrees.
         out_dir: where to write (default ``RUN/robustness``).
         progress: a progress bar.
 
@@ -203,8 +204,10 @@ def camera_offset_sweep(
 
 
 def read_offset_tolerance(run_dir: str | os.PathLike) -> tuple[float, float, Path] | None:
-    """(tolerance mm, tolerance degrees, the file) a run's camera-offset sweep found, or None
-    when the sweep has not been run (or found no finite tolerance of either kind)."""
+    """(tolerance mm, tolerance degrees, the file) a run's camera-offset sweep found, or None.
+
+    None when the sweep has not been run (or found no finite tolerance of either kind).
+    """
     path = Path(run_dir) / "robustness" / RESULT_NAME
     if not path.is_file():
         return None

@@ -122,8 +122,10 @@ def key_similarity(image: np.ndarray, key_rgb: Sequence[float], tolerance: float
 
 
 def to_channel(image: np.ndarray, cfg: PreprocessConfig) -> np.ndarray:
-    """Step 1: the one channel the pipeline thresholds, (H, W) uint8: the grayscale image, or
-    with ``color_key`` the key similarity (:func:`key_similarity`)."""
+    """Step 1: the one channel the pipeline thresholds, (H, W) uint8.
+
+    The grayscale image, or with ``color_key`` the key similarity (:func:`key_similarity`).
+    """
     if cfg.threshold_method == "color_key":
         return key_similarity(image, cfg.key_color_rgb, cfg.key_tolerance)
     return to_gray(image)
@@ -166,8 +168,10 @@ def threshold_image(median: np.ndarray, cfg: PreprocessConfig) -> np.ndarray:
 
 
 def largest_component(mask: np.ndarray) -> np.ndarray:
-    """The largest 8-connected region of True pixels of (S, S) bool ``mask`` (all False when
-    there is none; the first label of equal-sized regions wins)."""
+    """The largest 8-connected region of True pixels of (S, S) bool ``mask``.
+
+    All False when there is none; the first label of equal-sized regions wins.
+    """
     n, labels, stats, _ = cv2.connectedComponentsWithStats(mask.astype(np.uint8), connectivity=8)
     if n <= 1:
         return np.zeros_like(mask, dtype=bool)
@@ -175,8 +179,10 @@ def largest_component(mask: np.ndarray) -> np.ndarray:
 
 
 def mask_from_median(median: np.ndarray, cfg: PreprocessConfig) -> tuple[np.ndarray, ...]:
-    """Steps 5-6 and the output on the (S, S) uint8 median-filtered channel; returns
-    (threshold, eroded, dilated, mask), the mask (S, S) bool."""
+    """Steps 5-6 and the output on the (S, S) uint8 median-filtered channel.
+
+    Returns (threshold, eroded, dilated, mask), the mask (S, S) bool.
+    """
     thr = threshold_image(median, cfg)
     kernel = np.ones((cfg.morph_ksize, cfg.morph_ksize), np.uint8)
     eroded = cv2.erode(thr, kernel, iterations=cfg.erode_iterations)
@@ -231,8 +237,10 @@ class PreprocessSteps:
 
 
 def _mask_from_resized(resized: np.ndarray, cfg: PreprocessConfig) -> tuple[np.ndarray, ...]:
-    """Steps 4-6 and the output on an (S, S) uint8 image; returns (median, thr, eroded,
-    dilated, mask)."""
+    """Steps 4-6 and the output on an (S, S) uint8 image.
+
+    Returns (median, thr, eroded, dilated, mask).
+    """
     median = median_filter(resized, cfg.median_ksize)
     return (median, *mask_from_median(median, cfg))
 
@@ -372,8 +380,10 @@ def preview_image(
     cfg: PreprocessConfig,
     names: Sequence[str],
 ) -> np.ndarray:
-    """One picture of the pipeline: a row per camera with the raw image (crop box in green),
-    the cropped grayscale, the median-filtered image, the threshold and the final mask.
+    """One picture of the pipeline, a row per camera.
+
+    Each row shows the raw image (crop box in green), the cropped grayscale, the median-filtered
+    image, the threshold and the final mask.
 
     Args:
         images: one (H, W, 3) uint8 RGB image per camera.

@@ -329,8 +329,11 @@ class MocapStream(Protocol):
     body_names: tuple[str, ...]
 
     def poll(self, until_s: float) -> list[MocapSample]:
-        """Samples that arrived since the last call (``until_s``: the recorder's time of the
-        latest camera frame; the simulated stream produces samples up to it)."""
+        """Samples that arrived since the last call.
+
+        ``until_s``: the recorder's time of the latest camera frame; the simulated stream produces
+        samples up to it.
+        """
         ...
 
     def close(self) -> None: ...
@@ -352,8 +355,10 @@ def mocap_column_map(marker_names: Sequence[str], body_names: Sequence[str] = ()
 
 
 class MocapCsvWriter:
-    """Appends mocap samples to a session's mocap.csv (flushed per batch) and writes its column
-    map beside it."""
+    """Appends mocap samples to a session's mocap.csv (flushed per batch).
+
+    Also writes its column map beside it.
+    """
 
     def __init__(
         self, path: str | os.PathLike, marker_names: Sequence[str], body_names: Sequence[str] = ()
@@ -639,8 +644,10 @@ class RecordReport:
 
 
 def count_dropped(time_s: Sequence[float], rate_hz: float) -> int:
-    """Frames missing between consecutive capture times at ``rate_hz``: a gap of g periods
-    (rounded) misses g - 1 frames."""
+    """Frames missing between consecutive capture times at ``rate_hz``.
+
+    A gap of g periods (rounded) misses g - 1 frames.
+    """
     t = np.asarray(time_s, dtype=float)
     if len(t) < 2 or not rate_hz > 0:
         return 0
@@ -658,8 +665,9 @@ def record(
     markers: MarkerConfig | None = None,
     progress: bool = True,
 ) -> RecordReport:
-    """Record frame pairs from ``source`` (a :class:`voke.sources.FrameSource`) and the
-    ``mocap`` stream into a new session folder.
+    """Record frame pairs from ``source`` and the ``mocap`` stream into a new session folder.
+
+    ``source`` is a :class:`voke.sources.FrameSource`.
 
     Stops after ``frames`` pairs, after ``duration_s`` on the recorder's clock, when the source
     ends, or on Ctrl-C (the session is closed cleanly in every case).
@@ -720,9 +728,10 @@ def record_mcap(
     duration_s: float | None = None,
     progress: bool = True,
 ) -> RecordReport:
-    """Record frame pairs from ``source`` into one MCAP file (``voke record --format mcap``):
-    every camera's image as JPEG (``/<camera>/image``) and, when the source knows the ground
-    truth (the simulator, a dataset replay), the true key points on ``/voke/estimate`` and
+    """Record frame pairs from ``source`` into one MCAP file (``voke record --format mcap``).
+
+    Every camera's image as JPEG (``/<camera>/image``) and, when the source knows the ground truth
+    (the simulator, a dataset replay), the true key points on ``/voke/estimate`` and
     ``/voke/keypoints`` (see :mod:`voke.live.mcap_sink`); stamps are the capture times.
 
     Stops like :func:`record`; the file is renamed into place when the recording ends.

@@ -233,8 +233,10 @@ def snapshot_dir(reference_path: str | os.PathLike) -> Path:
 def write_snapshot(
     reference_path: str | os.PathLike, camera: str, image_rgb: np.ndarray, time: str
 ) -> str:
-    """Write a camera's snapshot (RGB or grey uint8) as PNG beside the reference; never
-    overwrites. Returns its path relative to the reference file's folder."""
+    """Write a camera's snapshot (RGB or grey uint8) as PNG beside the reference; never overwrites.
+
+    Returns its path relative to the reference file's folder.
+    """
     folder = snapshot_dir(reference_path)
     folder.mkdir(parents=True, exist_ok=True)
     path = _unique_path(folder / f"{camera}-{_stamp(time)}.png")
@@ -272,8 +274,10 @@ def read_snapshot(
 
 
 def default_reference_path(rig: str | os.PathLike) -> Path:
-    """Where a rig's reference goes when no path is given: ``RIG-reference.yaml`` beside the rig
-    file ``RIG.yaml``, or in the current folder for a built-in rig (never into the package).
+    """Where a rig's reference goes when no path is given.
+
+    ``RIG-reference.yaml`` beside the rig file ``RIG.yaml``, or in the current folder for a built-in
+    rig (never into the package).
 
     Args:
         rig: the rig config, a file or a built-in name (``sim``).
@@ -368,8 +372,11 @@ def load_reference(path: str | os.PathLike) -> Reference:
 def check_reference_matches(
     reference: Reference, path: str | os.PathLike, rig: RigConfig, board: BoardConfig
 ) -> None:
-    """Raise ConfigError when a reference was saved with another board, or has a camera that is
-    missing from the rig or a different image size."""
+    """Raise ConfigError when a reference does not fit the rig and board.
+
+    That is when it was saved with another board, or has a camera that is missing from the rig or a
+    different image size.
+    """
     saved = reference.board
     if (saved.name, saved.family, saved.tag_size_m) != (
         board.name,

@@ -206,8 +206,9 @@ def run_robustness(
     out_dir: str | os.PathLike | None = None,
     progress: bool = True,
 ) -> tuple[list[SweepRow], Path]:
-    """All sweeps on up to ``frames`` evenly spaced frames of ``split``; writes
-    robustness.csv, robustness.md, robustness.json and one plot per perturbation.
+    """All sweeps on up to ``frames`` evenly spaced frames of ``split``.
+
+    Writes robustness.csv, robustness.md, robustness.json and one plot per perturbation.
 
     Returns:
         The rows and the output folder (default ``RUN/robustness``).
@@ -251,6 +252,7 @@ def run_robustness(
 
 
 def rows_csv(rows: Sequence[SweepRow]) -> str:
+    """The rows as CSV text: a header of :class:`SweepRow`'s fields, then one line per row."""
     buf = io.StringIO()
     fields = list(asdict(rows[0])) if rows else list(SweepRow.__dataclass_fields__)
     writer = csv.DictWriter(buf, fieldnames=fields, lineterminator="\n")
@@ -261,6 +263,14 @@ def rows_csv(rows: Sequence[SweepRow]) -> str:
 
 
 def rows_markdown(rows: Sequence[SweepRow], n_frames: int, split: str, occluded: str) -> str:
+    """The rows as a Markdown report: a table per perturbation and a link to its plot.
+
+    Args:
+        rows: the sweep's rows, in the order the tables list them.
+        n_frames: how many frames each level was scored on.
+        split: the dataset split the frames come from.
+        occluded: the key point the occlusion strips are centred on.
+    """
     lines = [
         "# Robustness",
         "",

@@ -128,7 +128,9 @@ def bench_accuracy(
         budget_min: an optional time limit of the training, minutes (None: the recipe's
             fixed number of epochs decides, which makes the result independent of the load).
         config: the training recipe.
-        robot, rig, board: what the simulated rig renders.
+        robot: the robot the simulated rig renders (a config file or built-in name).
+        rig: the simulated rig's cameras (a config file or built-in name).
+        board: the tag board the simulated rig renders (a config file or built-in name).
         margin_frac: the crop boxes' margin around the robot's silhouettes.
         progress: progress bars.
         epochs: train this many epochs instead of the recipe's ``max_epochs``.

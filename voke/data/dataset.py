@@ -95,8 +95,10 @@ def image_path_problem(rel: str) -> str | None:
 
 
 def _cut_last_row(csv_path: Path) -> bool:
-    """Whether ``csv_path`` ends without a line end: its last row was cut short (an interrupted
-    write or copy; every writer ends each row with one)."""
+    """Whether ``csv_path`` ends without a line end: its last row was cut short.
+
+    That is an interrupted write or copy; every writer ends each row with one.
+    """
     with csv_path.open("rb") as fh:
         if fh.seek(0, os.SEEK_END) == 0:
             return False
@@ -119,7 +121,7 @@ def read_meta(root: str | os.PathLike) -> DatasetMeta:
 
 
 def pcc_columns(n_sections: int, with_length: bool = False) -> list[str]:
-    """``s1_kappa, s1_phi[, s1_length], s2_kappa, ...``"""
+    """The PCC column names: ``s1_kappa, s1_phi[, s1_length], s2_kappa, ...``."""
     names = ("kappa", "phi", "length") if with_length else ("kappa", "phi")
     return [f"s{i}_{n}" for i in range(1, n_sections + 1) for n in names]
 
@@ -175,8 +177,10 @@ def _parse_float(cell: str) -> float:
 
 
 def read_dataset(root: str | os.PathLike) -> Dataset:
-    """Load a dataset; raises DatasetError on the first structural problem (use
-    :func:`validate_dataset` for a full report)."""
+    """Load a dataset; raises DatasetError on the first structural problem.
+
+    Use :func:`validate_dataset` for a full report.
+    """
     root = Path(root)
     meta = read_meta(root)
     csv_path = root / "frames.csv"
@@ -317,8 +321,10 @@ class DatasetWriter:
         self.count = 0
 
     def _complete_rows(self) -> int:
-        """Check that the unfinished dataset in :attr:`root` is this writer's, cut a last row
-        that has no line end, and return the number of complete rows."""
+        """Check that the unfinished dataset in :attr:`root` is this writer's.
+
+        Cuts a last row that has no line end and returns the number of complete rows.
+        """
         stored = yaml.safe_load((self.root / "dataset.yaml").read_text(encoding="utf-8"))
         if stored != config_to_dict(self.meta):
             raise DatasetError(
@@ -446,9 +452,11 @@ def write_frame_images(
 
 
 def atomic_imwrite(path: Path, rgb: np.ndarray) -> None:
-    """Write an image (H, W, 3) RGB (or (H, W) grey) uint8 to ``path`` atomically
-    (:func:`voke.io.atomic_write_bytes`, without an fsync per image: a dataset has thousands);
-    the format follows the suffix of ``path``."""
+    """Write an image (H, W, 3) RGB (or (H, W) grey) uint8 to ``path`` atomically.
+
+    Uses :func:`voke.io.atomic_write_bytes`, without an fsync per image (a dataset has thousands);
+    the format follows the suffix of ``path``.
+    """
     bgr = cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR) if rgb.ndim == 3 else rgb
     encoded, data = cv2.imencode(path.suffix, bgr)
     if not encoded:

@@ -1,5 +1,6 @@
-"""Motion-capture readers: C3D (ezc3d), Qualisys QTM TSV exports (3D markers, 6DOF bodies) and
-plain CSV with a column map.
+"""Motion-capture readers: C3D (ezc3d), Qualisys QTM TSV exports and plain CSV.
+
+QTM TSV exports hold 3D markers or 6DOF bodies; plain CSV is read with a column map.
 
 Every reader returns a :class:`MocapRecording`: marker positions (F, M, 3) in metres and rigid
 body poses (F, B, 4, 4) ``T_mocap_body``, with NaN wherever the file says the data is missing.
@@ -104,8 +105,10 @@ class MocapRecording:
         return len(self.time_s)
 
     def where(self, index: int) -> str:
-        """``"<file>: line L (frame F)"`` (text files) or ``"<file>: frame F"`` for sample
-        ``index``, for messages."""
+        """Where sample ``index`` lies, for messages.
+
+        ``"<file>: line L (frame F)"`` (text files) or ``"<file>: frame F"``.
+        """
         if self.lines is not None:
             return f"{self.source}: line {int(self.lines[index])} (frame {int(self.frame[index])})"
         return f"{self.source}: frame {int(self.frame[index])}"
@@ -151,9 +154,11 @@ class MocapRecording:
         )
 
     def resample(self, times_s: np.ndarray) -> MocapRecording:
-        """The recording at other times (M, same clock): markers interpolated linearly, bodies
-        by linear position and spherical-linear rotation. A sample is missing (NaN) where
-        either neighbour is missing or the time lies outside the recording.
+        """The recording at other times (M, same clock).
+
+        Markers are interpolated linearly, bodies by linear position and spherical-linear rotation.
+        A sample is missing (NaN) where either neighbour is missing or the time lies outside the
+        recording.
 
         Args:
             times_s: (N,) query times on the mocap clock, seconds.
@@ -208,8 +213,10 @@ class MocapRecording:
 
 
 def _c3d_header_frames(path: Path) -> int | None:
-    """Frame count from the C3D header words 4 and 5 (first and last frame), in the file's
-    byte order; None when the header is too short to say."""
+    """Frame count from the C3D header words 4 and 5 (first and last frame).
+
+    The words are read in the file's byte order. None when the header is too short to say.
+    """
     with path.open("rb") as fh:
         head = fh.read(512)
         if len(head) < 10:
@@ -310,9 +317,11 @@ def _tsv_float(cell: str) -> float:
 
 
 def _qtm_rotation(rot9: np.ndarray, rpy_deg: np.ndarray, where: str) -> tuple[np.ndarray, str]:
-    """The body rotation from QTM's ``Rot[0..8]``, with the element order (column- or row-wise)
-    that agrees with the Roll/Pitch/Yaw columns (QTM: rotations about x, then the new y, then
-    the new z, right-handed)."""
+    """The body rotation from QTM's ``Rot[0..8]``.
+
+    Uses the element order (column- or row-wise) that agrees with the Roll/Pitch/Yaw columns (QTM:
+    rotations about x, then the new y, then the new z, right-handed).
+    """
     R_euler = Rotation.from_euler("XYZ", rpy_deg, degrees=True).as_matrix()
     for order, R in (("columns", rot9.reshape(3, 3).T), ("rows", rot9.reshape(3, 3))):
         if np.abs(R - R_euler).max() < 1e-2:
@@ -323,8 +332,10 @@ def _qtm_rotation(rot9: np.ndarray, rpy_deg: np.ndarray, where: str) -> tuple[np
 
 
 def read_qtm_tsv(path: str | os.PathLike) -> MocapRecording:
-    """Read a QTM TSV export: 3D markers (``DATA_INCLUDED 3D``, ``MARKER_NAMES``) or 6DOF bodies
-    (``DATA_INCLUDED 6D``, ``BODY_NAMES``).
+    """Read a QTM TSV export: 3D markers or 6DOF bodies.
+
+    3D markers: ``DATA_INCLUDED 3D``, ``MARKER_NAMES``; 6DOF bodies: ``DATA_INCLUDED 6D``,
+    ``BODY_NAMES``.
 
     The header block holds one ``KEY<TAB>value...`` line per variable (``NO_OF_FRAMES``,
     ``FREQUENCY``, ``TIME_STAMP``, ``EVENT`` lines, ``MARKER_NAMES`` ...). An optional column-name
@@ -659,8 +670,10 @@ def read_mocap_csv(
 def read_mocap(
     path: str | os.PathLike, columns: CsvColumnMap | None = None, skip_partial_last_line=False
 ) -> MocapRecording:
-    """Read any supported mocap file by its extension: ``.c3d``, ``.tsv`` (QTM), ``.csv`` (needs
-    a column map; ``skip_partial_last_line`` as in :func:`read_mocap_csv`)."""
+    """Read any supported mocap file by its extension: ``.c3d``, ``.tsv`` (QTM), ``.csv``.
+
+    ``.csv`` needs a column map; ``skip_partial_last_line`` as in :func:`read_mocap_csv`.
+    """
     path = Path(path)
     suffix = path.suffix.lower()
     if suffix == ".c3d":

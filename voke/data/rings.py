@@ -187,8 +187,9 @@ def fit_rigid(
 
 
 def plane_frame(points: np.ndarray, toward: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Frame of a ring of markers: z the plane's normal pointing to ``toward``, x to the first
-    marker.
+    """Frame of a ring of markers.
+
+    z is the plane's normal pointing to ``toward``, x points to the first marker.
 
     Args:
         points: (M, 3) marker positions, M >= 3, not collinear.
@@ -337,8 +338,10 @@ class RingModel:
         return cls(config, ref, base_layout, end_layouts, T_body_ends, rec.source)
 
     def frames(self, rec: MocapRecording) -> RingFrames:
-        """The virtual frames of every sample of ``rec`` (the recording the model was built on,
-        or a resampling of it)."""
+        """The virtual frames of every sample of ``rec``.
+
+        ``rec`` is the recording the model was built on, or a resampling of it.
+        """
         cfg = self.config
         F = len(rec)
         if cfg.T_base_mocap is not None:
@@ -377,9 +380,12 @@ def _ring_complete(rec: MocapRecording, ring: RingConfig, wanted_by: str) -> np.
 
 
 def _reference_markers(rec: MocapRecording, config: MarkerConfig, ref: int) -> np.ndarray:
-    """(M, 3) every marker averaged over the samples from ``ref`` to ``reference_window_s``
-    later in which all the config's markers are seen within ``STILL_M`` of where they are in
-    ``ref`` (the robot at rest; always including ``ref`` itself)."""
+    """(M, 3) every marker averaged over the still samples from ``ref`` on.
+
+    Averaged over the samples from ``ref`` to ``reference_window_s`` later in which all the config's
+    markers are seen within ``STILL_M`` of where they are in ``ref`` (the robot at rest; always
+    including ``ref`` itself).
+    """
     idx = rec.marker_indices(config.marker_names)
     window = rec.time_s <= rec.time_s[ref] + config.reference_window_s
     window &= np.arange(len(rec)) >= ref
@@ -392,8 +398,7 @@ def _reference_markers(rec: MocapRecording, config: MarkerConfig, ref: int) -> n
 def _ring_origin(
     rec: MocapRecording, ring: RingConfig, index: int, markers: np.ndarray
 ) -> np.ndarray:
-    """Centroid of a marker ring (from ``markers`` (M, 3)) or a body's origin in sample
-    ``index``."""
+    """Centroid of a marker ring (``markers`` (M, 3)) or a body's origin in sample ``index``."""
     if ring.body:
         return rec.bodies_T[index, rec.body_index(ring.body), :3, 3]
     return markers[rec.marker_indices(ring.markers)].mean(axis=0)

@@ -88,8 +88,10 @@ def image_motion(frames: Iterable[np.ndarray], width: int = 160) -> np.ndarray:
 
 
 def _interp_points(t: np.ndarray, points: np.ndarray, query: np.ndarray) -> np.ndarray:
-    """Linear interpolation of (F, P, 3) points at times ``query`` (any shape); NaN outside the
-    recording or next to a missing sample."""
+    """Linear interpolation of (F, P, 3) points at times ``query`` (any shape).
+
+    NaN outside the recording or next to a missing sample.
+    """
     right = np.clip(np.searchsorted(t, query, side="right"), 1, len(t) - 1)
     left = right - 1
     w = (query - t[left]) / (t[right] - t[left])
@@ -108,7 +110,8 @@ def mocap_motion(
     Args:
         mocap_time_s: (F,) mocap sample times, increasing.
         points_m: (F, P, 3) marker positions, metres; NaN where missing.
-        start_s, end_s: interval ends on the mocap clock, any matching shape S.
+        start_s: interval starts on the mocap clock, seconds, any shape S.
+        end_s: interval ends on the mocap clock, seconds, the same shape S.
 
     Returns:
         Shape S, metres: the sum over the points seen at both ends of their displacement
@@ -125,8 +128,10 @@ def mocap_motion(
 def _correlations(
     camera_motion: np.ndarray, mocap_matrix: np.ndarray, keep: np.ndarray, min_pairs: int
 ) -> np.ndarray:
-    """Pearson correlation of ``camera_motion`` (N,) with each row of ``mocap_matrix`` (G, N)
-    over the entries in ``keep`` that both have; NaN with fewer than ``min_pairs``."""
+    """Pearson correlation of ``camera_motion`` (N,) with each row of ``mocap_matrix`` (G, N).
+
+    Over the entries in ``keep`` that both have; NaN with fewer than ``min_pairs``.
+    """
     ok = np.isfinite(mocap_matrix) & np.isfinite(camera_motion)[None] & keep[None]
     count = ok.sum(axis=1)
     x = np.where(ok, camera_motion[None], 0.0)
@@ -141,8 +146,7 @@ def _correlations(
 
 
 def _peak(offsets: np.ndarray, corr: np.ndarray) -> tuple[float, float]:
-    """Offset and value at the maximum of ``corr``, refined by a parabola through its
-    neighbours."""
+    """Offset and value at the maximum of ``corr``, refined by a parabola through its neighbours."""
     i = int(np.nanargmax(corr))
     if 0 < i < len(corr) - 1 and np.isfinite(corr[i - 1 : i + 2]).all():
         a, b, c = corr[i - 1 : i + 2]

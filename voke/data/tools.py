@@ -30,8 +30,11 @@ from voke.io import atomic_write_text
 
 
 def dataset_info(root: str | os.PathLike) -> dict:
-    """A summary of a dataset: frames, duration and rate, missing ground truth, key point and
-    PCC ranges, splits (lengths in metres, for :func:`format_info` to print in mm)."""
+    """A summary of a dataset, for :func:`format_info` to print in mm.
+
+    Frames, duration and rate, missing ground truth, key point and PCC ranges, splits (lengths in
+    metres).
+    """
     ds = read_dataset(root)
     n = len(ds)
     info: dict = {

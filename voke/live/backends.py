@@ -210,9 +210,10 @@ def _batch_norm_affine(bn) -> tuple[np.ndarray, np.ndarray]:
 
 
 class CompiledFirstBlock:
-    """VGG-s-bn's first block (batch norm, 3 x 3 convolution 2 -> 6 channels, ReLU, 2 x 2 max
-    pooling) and the second block's batch norm, as compiled kernels
-    (:func:`voke.live.kernels.conv3x3_relu_pool_affine`).
+    """VGG-s-bn's first block and the second block's batch norm, as compiled kernels.
+
+    The first block is batch norm, 3 x 3 convolution 2 -> 6 channels, ReLU, 2 x 2 max pooling; the
+    kernels are :func:`voke.live.kernels.conv3x3_relu_pool_affine`.
 
     That block has few channels at the full 256 x 256: ONNX Runtime spends 0.7 ms on it
     (im2col with 18 values per pixel, a separate pooling pass, and the NCHWc transform's
@@ -270,12 +271,13 @@ class CompiledFirstBlock:
 
 
 class CompiledHead:
-    """VGG-s-bn's head (fc1, ReLU, dropout, fc2) at inference, with
-    :func:`voke.live.kernels.sparse_linear`: fc1 reads only the weight rows of its non-zero
+    """VGG-s-bn's head (fc1, ReLU, dropout, fc2) at inference, with a sparse fc1.
+
+    It uses :func:`voke.live.kernels.sparse_linear`: fc1 reads only the weight rows of its non-zero
     inputs. After the last ReLU and pooling most are 0 on a trained run (94 % on the accuracy
-    benchmark's), so fc1 reads about 2 MB of its 33 MB of weights, in one thread. Denser inputs
-    (an untrained or barely trained network: half of them non-zero) go to ``dense``, which
-    reads all weights with every core. Equal to PyTorch's up to float rounding.
+    benchmark's), so fc1 reads about 2 MB of its 33 MB of weights, in one thread. Denser inputs (an
+    untrained or barely trained network: half of them non-zero) go to ``dense``, which reads all
+    weights with every core. Equal to PyTorch's up to float rounding.
 
     Args:
         head: ``VGGsBN.head`` (Flatten, Linear, ReLU, Dropout, Linear).
@@ -326,10 +328,11 @@ class CompiledHead:
 
 
 class CompiledBackend:
-    """VGG-s-bn with compiled kernels where ONNX Runtime is slow, and ONNX Runtime between:
-    :class:`CompiledFirstBlock` (2 -> 6 channels at full size), ONNX Runtime for convolution
-    blocks 2-5 (:func:`onnx_middle_of_vgg`), and :class:`CompiledHead` (sparse fc1; ONNX
-    Runtime for dense inputs). The outputs equal the eager model's up to float rounding.
+    """VGG-s-bn with compiled kernels where ONNX Runtime is slow, and ONNX Runtime between.
+
+    :class:`CompiledFirstBlock` (2 -> 6 channels at full size), ONNX Runtime for convolution blocks
+    2-5 (:func:`onnx_middle_of_vgg`), and :class:`CompiledHead` (sparse fc1; ONNX Runtime for dense
+    inputs). The outputs equal the eager model's up to float rounding.
 
     Args:
         net: a :class:`voke.nets.vgg_s_bn.VGGsBN` (eval mode).
@@ -374,8 +377,10 @@ class OnnxBackend:
 
 
 def onnx_middle_of_vgg(net, input_shape: Sequence[int]) -> bytes:
-    """ONNX model of VGG-s-bn's convolution blocks after :class:`CompiledFirstBlock`:
-    (B, 6, S / 2, S / 2) -> (B, 128, S / 32, S / 32)."""
+    """ONNX model of VGG-s-bn's convolution blocks after :class:`CompiledFirstBlock`.
+
+    (B, 6, S / 2, S / 2) -> (B, 128, S / 32, S / 32).
+    """
     import torch
 
     model = copy.deepcopy(net).eval()
@@ -439,7 +444,8 @@ def compare_backends(
     """Key-point distance between two back-ends on the same inputs.
 
     Args:
-        reference, candidate: back-ends.
+        reference: the back-end to compare against: (B, C, S, S) masks -> (B, D) outputs.
+        candidate: the back-end under test, called like ``reference``.
         masks: (N, C, S, S) inputs (a test split's masks).
         to_keypoints: (B, D) outputs -> (B, K, 3) key points, metres (the run's decoder).
         batch_size: inputs per call.

@@ -1,5 +1,6 @@
-"""``voke export``: a trained run's network as an ONNX or TorchScript file, checked against the
-eager model.
+"""``voke export``: a trained run's network as an ONNX or TorchScript file.
+
+The file is checked against the eager model.
 
 The file (for use outside VOKE: a controller in C++, another runtime) goes to
 ``RUN/export/model.onnx`` (or ``model.ts``) unless told otherwise; ``voke live`` exports in

@@ -1,5 +1,6 @@
-"""Mask preprocessing for the live path: the same masks as :func:`voke.preprocess.preprocess_image`,
-bit for bit, in less time.
+"""Mask preprocessing for the live path.
+
+The same masks as :func:`voke.preprocess.preprocess_image`, bit for bit, in less time.
 
 :func:`voke.preprocess.preprocess_image` stays the definition of the masks (and the reference in
 ``tests/test_live_fast_preprocess.py``, which compares both on rendered frames for several
@@ -266,8 +267,11 @@ class FastMasker:
         self._resizers: dict[int, AreaResize] = {}  # by crop edge
 
     def resized(self, image: np.ndarray) -> np.ndarray:
-        """Steps 1-3: (H, W, 3) uint8 RGB (or (H, W) gray) -> (S, S) uint8 crop of the channel
-        the pipeline thresholds (grayscale, or the colour key's similarity)."""
+        """Steps 1-3: (H, W, 3) uint8 RGB (or (H, W) gray) -> (S, S) uint8 crop.
+
+        The crop is of the channel the pipeline thresholds (grayscale, or the colour key's
+        similarity).
+        """
         image = np.asarray(image)
         if image.dtype != np.uint8 or image.ndim not in (2, 3):
             raise ValueError(
@@ -296,8 +300,10 @@ class FastMasker:
         return median_filter(resized, self.cfg.median_ksize)
 
     def finish(self, median: np.ndarray) -> np.ndarray:
-        """Steps 5-6: threshold, erosion, dilation (and ``largest_component``) -> (S, S) bool
-        mask, by the reference's own function."""
+        """Steps 5-6: threshold, erosion, dilation (and ``largest_component``) -> (S, S) bool mask.
+
+        Done by the reference's own function.
+        """
         return mask_from_median(median, self.cfg)[-1]
 
     def __call__(self, image: np.ndarray) -> np.ndarray:
@@ -306,8 +312,9 @@ class FastMasker:
 
 
 class PairMasker:
-    """One image per camera -> (C, S, S) bool masks, equal to
-    :func:`voke.preprocess.preprocess_pair` bit for bit.
+    """One image per camera -> (C, S, S) bool masks.
+
+    Equal to :func:`voke.preprocess.preprocess_pair` bit for bit.
 
     With ``parallel``, each camera's masks are made in its own thread (the caller takes the
     first camera, one worker thread per further camera); the compiled kernels and OpenCV

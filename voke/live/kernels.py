@@ -40,7 +40,8 @@ def area_taps(src_size: int, dst_size: int) -> tuple[np.ndarray, np.ndarray]:
     """OpenCV's INTER_AREA weights (``computeResizeAreaTab``) for one axis, as fixed taps.
 
     Args:
-        src_size, dst_size: source and output length, pixels (``src_size > dst_size``).
+        src_size: source length, pixels (``src_size > dst_size``).
+        dst_size: output length, pixels.
 
     Returns:
         index (dst_size, T) int64 source pixel of each tap; weight (dst_size, T) float32, 0 for
@@ -87,8 +88,10 @@ def _resize_area_transposed(source_t, index, weight, across_t, across, out):
 
     Args:
         source_t: (S, S) uint8, the source transposed (row x = source column x).
-        index, weight: (D, T) taps (:func:`area_taps`, both axes alike).
-        across_t, across: (D, S) and (S, D) float32 scratch.
+        index: (D, T) int64 source pixel of each tap (:func:`area_taps`, both axes alike).
+        weight: (D, T) float32 weight of each tap (:func:`area_taps`, both axes alike).
+        across_t: (D, S) float32 scratch.
+        across: (S, D) float32 scratch.
         out: (D, D) uint8 result.
     """
     size = source_t.shape[1]
@@ -121,9 +124,10 @@ def _resize_area_transposed(source_t, index, weight, across_t, across, out):
 
 
 class AreaResize:
-    """``cv2.resize(square, (D, D), interpolation=cv2.INTER_AREA)`` of (S, S) uint8 images with
-    S > D and S / D not an integer, bit for bit (:func:`_resize_area_transposed`). One instance
-    per thread (it owns its scratch buffers).
+    """``cv2.resize(square, (D, D), interpolation=cv2.INTER_AREA)``, bit for bit.
+
+    For (S, S) uint8 images with S > D and S / D not an integer (:func:`_resize_area_transposed`).
+    One instance per thread (it owns its scratch buffers).
 
     Args:
         src_size: edge of the input square, pixels.
@@ -219,12 +223,14 @@ def run_min_max_network(workspace, ops, input_size, strip_step, rows, row_step, 
     boundscheck=False,
 )
 def affine_into_padded(masks, scale, shift, padded):
-    """``padded[c, 1:-1, 1:-1] = scale[c] * masks[c] + shift[c]`` (a batch norm of the masks);
-    the one-pixel border of ``padded`` is left as it is (zero: the convolution's padding).
+    """``padded[c, 1:-1, 1:-1] = scale[c] * masks[c] + shift[c]`` (a batch norm of the masks).
+
+    The one-pixel border of ``padded`` is left as it is (zero: the convolution's padding).
 
     Args:
         masks: (C, S, S) float32, or uint8 0/1 (a bool array's bytes).
-        scale, shift: (C,) float32.
+        scale: (C,) float32 per-channel factor.
+        shift: (C,) float32 per-channel offset.
         padded: (C, S + 2, S + 2) float32.
     """
     channels, size = masks.shape[0], masks.shape[1]
@@ -245,12 +251,16 @@ def affine_into_padded(masks, scale, shift, padded):
     fastmath={"contract"},
 )
 def conv3x3_relu_pool_affine(padded, weight, bias, scale, shift, rows, out):
-    """A 3 x 3 convolution, ReLU, 2 x 2 max pooling with stride 2, then a per-channel
-    ``scale * x + shift`` (the next layer's batch norm).
+    """A 3 x 3 convolution, ReLU, 2 x 2 max pooling with stride 2, then a per-channel affine map.
+
+    The affine map is ``scale * x + shift`` (the next layer's batch norm).
 
     Args:
         padded: (C, S + 2, S + 2) float32 input with its one-pixel zero border.
-        weight: (O, C, 3, 3) float32 kernels; bias, scale, shift: (O,) float32.
+        weight: (O, C, 3, 3) float32 kernels.
+        bias: (O,) float32 convolution bias.
+        scale: (O,) float32 per-channel factor applied after the pooling.
+        shift: (O,) float32 per-channel offset applied after the pooling.
         rows: (2, S) float32 scratch (two convolution rows).
         out: (O, S / 2, S / 2) float32 result.
     """
@@ -290,8 +300,9 @@ def conv3x3_relu_pool_affine(padded, weight, bias, scale, shift, rows, out):
     fastmath={"contract"},
 )
 def sparse_linear(x, weight_t, bias, relu, out):
-    """A fully connected layer, ``out = bias + x @ weight_t``, reading only the weight rows of
-    the inputs that are not 0 (then ReLU if ``relu``).
+    """A fully connected layer, ``out = bias + x @ weight_t``, reading only the rows it needs.
+
+    Reads only the weight rows of the inputs that are not 0 (then ReLU if ``relu``).
 
     After a ReLU and max pooling most inputs are exactly 0 (94 % for VGG-s-bn's fc1 on a
     trained run), and skipping their rows skips most of the layer's memory traffic (fc1's

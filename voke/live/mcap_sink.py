@@ -311,8 +311,10 @@ class McapSink:
 
 
 def read_mcap(path: str | os.PathLike) -> list[tuple[str, str, int, int, dict]]:
-    """Every message of a VOKE MCAP file as ``(topic, schema name, log_time_ns,
-    publish_time_ns, decoded JSON)``, in log-time order."""
+    """Every message of a VOKE MCAP file, in log-time order.
+
+    Each as ``(topic, schema name, log_time_ns, publish_time_ns, decoded JSON)``.
+    """
     from mcap.reader import make_reader
 
     with open(path, "rb") as fh:

@@ -206,8 +206,10 @@ class DropOldestQueue:
             return not dropped
 
     def get(self, timeout: float | None = None):
-        """The oldest item; waits for one. Raises QueueClosedError when closed and empty, TimeoutError
-        after ``timeout`` seconds."""
+        """The oldest item; waits for one.
+
+        Raises QueueClosedError when closed and empty, TimeoutError after ``timeout`` seconds.
+        """
         deadline = None if timeout is None else time.perf_counter() + timeout
         with self._cond:
             while not self._items:
@@ -375,8 +377,10 @@ class Pipeline:
             self._close_source()
 
     def _close_source(self) -> None:
-        """Close the source once (from the capture thread: sources such as the simulator's
-        OpenGL context must be closed in the thread that used them)."""
+        """Close the source once, from the capture thread.
+
+        Sources such as the simulator's OpenGL context must be closed in the thread that used them.
+        """
         with self._lock:
             if self._source_closed:
                 return
@@ -509,8 +513,10 @@ class Pipeline:
         return errors + [(f"sink {w.name}", w.error) for w in self._workers if w.error]
 
     def wait(self, timeout: float | None = None) -> bool:
-        """Wait until the pipeline ends (source exhausted, ``max_estimates`` or an error);
-        returns whether it ended."""
+        """Wait until the pipeline ends; returns whether it ended.
+
+        It ends when the source is exhausted, at ``max_estimates`` or on an error.
+        """
         return self._done.wait(timeout)
 
     def wait_for_estimates(self, count: int, timeout: float | None = None) -> bool:
@@ -525,8 +531,10 @@ class Pipeline:
             return self._estimates >= count
 
     def stop(self, timeout_s: float = 10.0) -> PipelineStats:
-        """Stop the threads, close the source, deliver what the sinks have queued and close
-        them; returns the final stats."""
+        """Stop the threads, close the source, deliver what the sinks have queued and close them.
+
+        Returns the final stats.
+        """
         self._stop.set()
         for queue in self.queues.values():
             queue.close()
@@ -546,8 +554,10 @@ class Pipeline:
         on_status: Callable[[PipelineStats], None] | None = None,
         status_every_s: float = 0.5,
     ) -> PipelineStats:
-        """Run in the calling thread's control until the pipeline ends; calls ``on_status``
-        every ``status_every_s``. Stops on KeyboardInterrupt too. Returns the final stats.
+        """Run in the calling thread's control until the pipeline ends.
+
+        Calls ``on_status`` every ``status_every_s``. Stops on KeyboardInterrupt too. Returns the
+        final stats.
 
         Raises:
             RuntimeError: a stage failed (the first failure is chained).
@@ -658,8 +668,11 @@ class SilhouetteRefiner:
     def __call__(
         self, masks: np.ndarray, keypoints: np.ndarray, pcc: np.ndarray | None
     ) -> Refinement:
-        """Refine from the network's PCC parameters (n, 2) kappa, phi when it gives them, else
-        from the PCC fit to its key points (K, 3)."""
+        """Refine from the network's estimate.
+
+        From its PCC parameters (n, 2) kappa, phi when it gives them, else from the PCC fit to its
+        key points (K, 3).
+        """
         if pcc is not None:
             start = pcc_to_kxy(pcc[:, 0], pcc[:, 1])
         else:
@@ -675,8 +688,9 @@ class SilhouetteRefiner:
 
 
 class Estimator:
-    """Two frames to key points with a trained run: masks, forward pass, decoding, and
-    optionally the refinement on the masks.
+    """Two frames to key points with a trained run.
+
+    Masks, forward pass, decoding, and optionally the refinement on the masks.
 
     Args:
         mask_fn: ``(images in camera order) -> (C, S, S) bool`` masks.
@@ -750,8 +764,10 @@ class Estimator:
     def estimate(
         self, images: dict[str, np.ndarray] | Sequence[np.ndarray]
     ) -> tuple[np.ndarray, np.ndarray | None]:
-        """The whole path: images -> (key points (K, 3), pcc (n, 2) or None), refined when
-        the estimator has a refiner."""
+        """The whole path: images -> (key points (K, 3), pcc (n, 2) or None).
+
+        Refined when the estimator has a refiner.
+        """
         masks = self.masks(images)
         keypoints, pcc = self.predict(masks)
         if self.refiner is None:

@@ -27,9 +27,11 @@ def _simulated(rig: RigConfig | None) -> RigConfig | None:
 
 
 class SummarySink:
-    """Keeps per-estimate latency and (with ground truth) tip error for the end summary; for
-    refined estimates also the network's own tip error, the fit residuals and the doubtful
-    count."""
+    """Keeps per-estimate latency and (with ground truth) tip error for the end summary.
+
+    For refined estimates also the network's own tip error, the fit residuals and the doubtful
+    count.
+    """
 
     name = "summary"
 
@@ -94,8 +96,11 @@ class LiveSession:
         return self.report(stats)
 
     def report(self, stats: PipelineStats) -> dict:
-        """The end-of-run figures: counts, rates, latency (whole run, first and last tenth),
-        drops, stage medians, sink counts, tip error when the source has ground truth."""
+        """The end-of-run figures.
+
+        Counts, rates, latency (whole run, first and last tenth), drops, stage medians, sink counts,
+        tip error when the source has ground truth.
+        """
         latency = np.asarray(self.summary.latency_ms if self.summary else [], dtype=float)
         tenth = max(1, len(latency) // 10)
         report = {
@@ -233,9 +238,10 @@ def open_session(
 def live_refiner(
     run, live: LiveConfig, source_rig: RigConfig | None, reference: str | os.PathLike | None
 ) -> SilhouetteRefiner:
-    """The refinement step of a live session: the run's cameras (intrinsics, crop boxes) at
-    the poses of ``reference`` (``voke-align save``) or, without one, the source rig's
-    simulated poses.
+    """The refinement step of a live session.
+
+    Uses the run's cameras (intrinsics, crop boxes) at the poses of ``reference``
+    (``voke-align save``) or, without one, the source rig's simulated poses.
 
     Raises:
         ValueError: the run has no rig, or a camera has no pose.

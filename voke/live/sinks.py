@@ -87,8 +87,10 @@ def encode_message(estimate: Estimate) -> bytes:
 
 
 def _host_port(text: str, spec: str, lowest_port: int = 1) -> tuple[str, int]:
-    """``HOST:PORT`` (``[::1]:PORT`` for IPv6) -> (host, port), the port within
-    ``lowest_port``..65535 (0 lets a bound socket take any free port)."""
+    """``HOST:PORT`` (``[::1]:PORT`` for IPv6) -> (host, port).
+
+    The port lies within ``lowest_port``..65535 (0 lets a bound socket take any free port).
+    """
     host, sep, port = text.rpartition(":")
     if not sep or not host or not port.isdigit():
         raise ValueError(f"sink {spec!r}: expected HOST:PORT, got {text!r}")
@@ -337,9 +339,10 @@ def open_sink(
     pcc_sections: int | None = None,
     overwrite: bool = False,
 ) -> Sink:
-    """Build a sink from its spec: ``udp://HOST:PORT``, ``zmq://HOST:PORT`` (or a full ZeroMQ
-    endpoint ``zmq:tcp://...``), ``csv:PATH``, ``mcap:PATH`` and ``mcap+images:PATH``
-    (:mod:`voke.live.mcap_sink`).
+    """Build a sink from its spec.
+
+    Specs: ``udp://HOST:PORT``, ``zmq://HOST:PORT`` (or a full ZeroMQ endpoint ``zmq:tcp://...``),
+    ``csv:PATH``, ``mcap:PATH`` and ``mcap+images:PATH`` (:mod:`voke.live.mcap_sink`).
 
     Raises:
         ValueError: an unknown or malformed spec.

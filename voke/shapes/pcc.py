@@ -38,8 +38,10 @@ def pcc_from_kxy(kxy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 def arc_transforms(kx: np.ndarray, ky: np.ndarray, ell: np.ndarray) -> np.ndarray:
-    """Transforms (M, 4, 4) from the start to the end of arcs of length ``ell`` (M,), metres,
-    with bending components kx, ky (M,), 1/m (broadcast against each other)."""
+    """Transforms (M, 4, 4) from the start to the end of arcs of length ``ell`` (M,), metres.
+
+    The bending components kx, ky (M,) are in 1/m; all three broadcast against each other.
+    """
     kx, ky, ell = np.broadcast_arrays(*(np.asarray(a, dtype=float) for a in (kx, ky, ell)))
     kappa = np.hypot(kx, ky)
     theta = kappa * ell
@@ -120,8 +122,11 @@ def pcc_forward(
 def pcc_points(
     kappa: np.ndarray, phi: np.ndarray, length: np.ndarray, n_per_section: int
 ) -> np.ndarray:
-    """Backbone points in the base frame, (1 + n * n_per_section, 3): the base, then
-    ``n_per_section`` evenly spaced points per section, the last one at the section's end."""
+    """Backbone points in the base frame, (1 + n * n_per_section, 3).
+
+    The base, then ``n_per_section`` evenly spaced points per section, the last one at the section's
+    end.
+    """
     kappa, phi, length = _check_sections(kappa, phi, length)
     if n_per_section < 1:
         raise ValueError(f"n_per_section must be >= 1, got {n_per_section}")

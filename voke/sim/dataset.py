@@ -33,6 +33,13 @@ def write_sim_dataset(
     (kappa, phi) are the simulator's exact ground truth.
 
     Args:
+        out: the new dataset's folder (its name is the dataset's name).
+        robot: the simulated robot.
+        rig: the simulated rig's cameras.
+        board: the tag board in the scene.
+        n_frames: frame pairs to render.
+        rate_hz: frame rate, Hz.
+        options: rendering and world options (default: ``SimOptions()``).
         progress: show a progress bar.
         on_frame: called as ``on_frame(frames_written, n_frames)`` after each frame pair is
             written (e.g. to report progress in a UI); an exception it raises stops the

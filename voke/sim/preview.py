@@ -14,8 +14,11 @@ CORNER_RGB = ((255, 0, 0), (0, 200, 0), (0, 90, 255), (255, 220, 0))
 
 
 def annotate_frame(sim: SimRig, frame: SimFrame) -> np.ndarray:
-    """Both cameras side by side (H, W * n, 3) RGB, with the projected ground-truth key points
-    (red discs, labelled) and tag corners (one colour per corner index, tag id at the centre)."""
+    """Both cameras side by side (H, W * n, 3) RGB, with ground-truth key points and tag corners.
+
+    The projected ground-truth key points are red discs, labelled; tag corners have one colour per
+    corner index, tag id at the centre.
+    """
     panels = []
     for cam in sim.camera_names:
         img = frame.images[cam].copy()

@@ -487,6 +487,7 @@ class SimRig:
         """Move camera ``name`` by a small motion expressed in its own frame; returns the new pose.
 
         Args:
+            name: the camera to move, one of the rig's.
             translation_cam_m: (3,) along the camera's right, down, forward axes, metres.
             rotvec_cam_rad: (3,) rotation vector about the camera's axes, radians.
         """
@@ -609,8 +610,11 @@ class SimRig:
         )
 
     def _shutter_renders(self, t_s: float) -> dict[str, np.ndarray]:
-        """Sums (H, W, 3) float64 per camera of the renders at the shutter's earlier instants,
-        t - motion_blur_s .. t (exclusive), for motion blur; leaves the robot posed there."""
+        """Sums (H, W, 3) float64 per camera of the renders at the shutter's earlier instants.
+
+        The instants t - motion_blur_s .. t (exclusive), for motion blur; leaves the robot posed
+        there.
+        """
         sums: dict[str, np.ndarray] = {}
         for k in range(MOTION_BLUR_SAMPLES - 1):
             t_k = t_s - self.options.motion_blur_s * (1 - k / (MOTION_BLUR_SAMPLES - 1))
@@ -636,8 +640,10 @@ class SimRig:
         return np.clip(image * gain, 0, 255).round().astype(np.uint8)
 
     def project_tag_corners(self, name: str) -> dict[int, np.ndarray]:
-        """Ground-truth pixel corners ``{id: (4, 2)}`` of the tags fully inside camera ``name``'s
-        image and in front of it."""
+        """Ground-truth pixel corners ``{id: (4, 2)}`` of the tags seen by camera ``name``.
+
+        Only tags fully inside the camera's image and in front of it.
+        """
         intr = self.intrinsics[name]
         T_cam_base = invert_T(self.T_base_cam[name])
         out = {}

@@ -63,8 +63,10 @@ FRAME_TIMES_S = (0.4, 2.3, 4.2, 6.1, 8.0, 9.9, 11.8, 13.7)
 
 
 def method_config(method: str, robot_rgb: Sequence[float]) -> PreprocessConfig:
-    """The PreprocessConfig of a :data:`MASK_METHODS` entry; ``robot_rgb`` (3 channels 0..1)
-    is the key colour of ``color_key``."""
+    """The PreprocessConfig of a :data:`MASK_METHODS` entry.
+
+    ``robot_rgb`` (3 channels 0..1) is the key colour of ``color_key``.
+    """
     changes = dict(MASK_METHODS[method])
     if changes.get("threshold_method") == "color_key":
         changes["key_color_rgb"] = tuple(float(c) for c in robot_rgb)
@@ -72,9 +74,11 @@ def method_config(method: str, robot_rgb: Sequence[float]) -> PreprocessConfig:
 
 
 def silhouette_mask(silhouette: np.ndarray, crop: CropConfig, size: int) -> np.ndarray:
-    """The exact silhouette as the masks see it: cut the square ``crop`` out of (H, W) bool
-    ``silhouette``, resize it to (size, size) with INTER_AREA and keep pixels more than half
-    covered; (size, size) bool."""
+    """The exact silhouette as the masks see it, (size, size) bool.
+
+    Cut the square ``crop`` out of (H, W) bool ``silhouette``, resize it to (size, size) with
+    INTER_AREA and keep pixels more than half covered.
+    """
     square = silhouette[crop.y : crop.y + crop.size, crop.x : crop.x + crop.size]
     area = cv2.resize(square.astype(np.float32), (size, size), interpolation=cv2.INTER_AREA)
     return area > 0.5
@@ -99,8 +103,10 @@ def render_scene(
 
 
 def scene_crops(frames: Sequence, margin_frac: float = 0.1) -> dict[str, CropConfig]:
-    """Per camera the square crop around the union of the frames' silhouettes, like
-    ``voke preprocess auto-crop``."""
+    """Per camera the square crop around the union of the frames' silhouettes.
+
+    Like ``voke preprocess auto-crop``.
+    """
     cameras = frames[0].silhouettes.keys()
     return {
         cam: crop_around(np.logical_or.reduce([f.silhouettes[cam] for f in frames]), margin_frac)
@@ -111,8 +117,10 @@ def scene_crops(frames: Sequence, margin_frac: float = 0.1) -> dict[str, CropCon
 def method_ious(
     frames: Sequence, crops: dict[str, CropConfig], cfg: PreprocessConfig
 ) -> np.ndarray:
-    """IoU of ``cfg``'s mask with the exact silhouette for every frame and camera:
-    (frames * cameras,) float."""
+    """IoU of ``cfg``'s mask with the exact silhouette for every frame and camera.
+
+    Returns (frames * cameras,) float.
+    """
     scores = []
     for frame in frames:
         for cam, crop in crops.items():
@@ -134,6 +142,9 @@ def compare_mask_methods(
     """Every method's IoU on every scene: ``{scene: {method: (n_frames * cameras,) float}}``.
 
     Args:
+        robot: the simulated robot.
+        rig: the simulated rig's cameras.
+        board: the tag board in the scene.
         scenes: names in :data:`SCENES`.
         methods: names in :data:`MASK_METHODS`.
         n_frames: frames per scene (at most ``len(FRAME_TIMES_S)``), the same instants of the

@@ -1,5 +1,7 @@
-"""Pairing frames of several cameras by capture time stamp, live (one thread per camera) or
-from recordings."""
+"""Pairing frames of several cameras by capture time stamp.
+
+Live (one thread per camera) or from recordings.
+"""
 
 from __future__ import annotations
 

@@ -1,5 +1,7 @@
-"""Source specs: the strings (``sim``, ``uvc:0,1``, ...) that name a source, and building a
-source from one."""
+"""Source specs: the strings that name a source, and building a source from one.
+
+Specs are strings such as ``sim``, ``uvc:0,1``, ...
+"""
 
 from __future__ import annotations
 
@@ -79,7 +81,8 @@ def open_source(
         camera_names: camera names for the file and camera sources (the rig's when given).
         rig: the rig (sim: required; cameras: image size and intrinsics when given), as
             :func:`voke.config.load_rig` loads it (calibration files by absolute path).
-        robot, board: the simulated scene (sim only).
+        robot: the simulated robot (sim only).
+        board: the simulated scene's tag board (sim only).
         live: pairing skew, camera timeout and reconnect (defaults: ``LiveConfig()``).
         rate_hz: sim: frame rate (default 30); dataset, video, images: replay rate (default: as
             fast as read); cameras: the rate to request.

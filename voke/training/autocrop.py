@@ -1,5 +1,7 @@
-"""Propose each camera's crop box from a dataset: the union of the robot's silhouette over the
-frames, plus a margin (``voke preprocess auto-crop``)."""
+"""Propose each camera's crop box from a dataset (``voke preprocess auto-crop``).
+
+The union of the robot's silhouette over the frames, plus a margin.
+"""
 
 from __future__ import annotations
 
@@ -19,9 +21,11 @@ def sample_indices(n: int, count: int) -> np.ndarray:
 
 
 def silhouette_unions(dataset: Dataset, max_frames: int = 300) -> dict[str, np.ndarray]:
-    """``{camera: (H, W) bool}``: the robot's estimated silhouettes (what moves, with the
-    bright body it belongs to; :func:`voke.preprocess.moving_foreground`) united over up to
-    ``max_frames`` evenly spaced frames."""
+    """``{camera: (H, W) bool}``: the robot's estimated silhouettes over several frames.
+
+    What moves, with the bright body it belongs to (:func:`voke.preprocess.moving_foreground`),
+    united over up to ``max_frames`` evenly spaced frames.
+    """
     if len(dataset) < 2:
         raise ValueError(f"{dataset.root}: auto-crop needs at least 2 frames, got {len(dataset)}")
     idx = sample_indices(len(dataset), max_frames)

@@ -158,9 +158,11 @@ def _to_input(
 
 
 def _prepare_run_dir(out: Path, resume: bool) -> None:
-    """Check that ``out`` can be started (empty or new) or resumed (has ``last.pt``); a run
-    killed before its first epoch ended (run files, no ``last.pt``) is neither, and the
-    message says to delete it."""
+    """Check that ``out`` can be started (empty or new) or resumed (has ``last.pt``).
+
+    A run killed before its first epoch ended (run files, no ``last.pt``) is neither, and the
+    message says to delete it.
+    """
     started = (out / "run.yaml").is_file() and not (out / "last.pt").is_file()
     if started:
         raise ValueError(
@@ -180,8 +182,10 @@ def _prepare_run_dir(out: Path, resume: bool) -> None:
 
 
 def check_resume_config(saved: TrainConfig, asked: TrainConfig) -> None:
-    """Raise ValueError when ``asked`` differs from the run's config beyond
-    :data:`RESUMABLE_CHANGES`."""
+    """Raise ValueError when ``asked`` differs from the run's config.
+
+    Only changes within :data:`RESUMABLE_CHANGES` are allowed.
+    """
     a, b = config_to_dict(saved), config_to_dict(asked)
     changed = sorted(k for k in a if a[k] != b[k] and k not in RESUMABLE_CHANGES)
     if changed:
@@ -250,8 +254,10 @@ def _write_run_files(
 def _usable_splits(
     dataset: Dataset, cfg: TrainConfig, targets: np.ndarray
 ) -> dict[str, np.ndarray]:
-    """Split indices, without frames whose targets are incomplete (missing or not finite);
-    the main process prints how many frames that leaves out."""
+    """Split indices, without frames whose targets are incomplete (missing or not finite).
+
+    The main process prints how many frames that leaves out.
+    """
     split = recipe_split(dataset.time_s, dataset.split, cfg)
     complete = np.isfinite(targets).all(axis=1)
     dropped = int((~complete).sum())

@@ -152,8 +152,11 @@ def resolve_precision(asked: str, device: torch.device) -> Precision:
 
 
 def memory_format(precision: Precision, device: torch.device) -> torch.memory_format:
-    """The faster tensor layout for a precision (measured for VGG-s-bn on a 2-core CPU:
-    bf16 10.6 ms per sample in NCHW, 15.5 channels-last; fp32 16.3 channels-last, 19.2 NCHW)."""
+    """The faster tensor layout for a precision.
+
+    Measured for VGG-s-bn on a 2-core CPU: bf16 10.6 ms per sample in NCHW, 15.5 channels-last; fp32
+    16.3 channels-last, 19.2 NCHW.
+    """
     if device.type == "cpu" and precision == "bf16":
         return torch.contiguous_format
     return torch.channels_last

@@ -73,8 +73,10 @@ def resolve_split(
     mode: str = "blocks",
     seed: int = 0,
 ) -> np.ndarray:
-    """The split of every frame: the dataset's ``split`` column where it has one, else blocks
-    of time (``mode="blocks"``) or a seeded shuffle (``mode="shuffled"``).
+    """The split of every frame.
+
+    The dataset's ``split`` column where it has one, else blocks of time (``mode="blocks"``) or a
+    seeded shuffle (``mode="shuffled"``).
 
     A column that names ``train`` and ``test`` frames but no ``val`` frame gets its validation
     frames carved from the end of each contiguous run of training frames. Frames whose cell is
@@ -83,7 +85,11 @@ def resolve_split(
     Args:
         time_s: (N,) frame times, seconds.
         column: (N,) the frames.csv ``split`` column, or None.
-        train_fraction, val_fraction, blocks: see :func:`block_split`.
+        train_fraction: share of each block used for training and validation, (0..1] (see
+            :func:`block_split`).
+        val_fraction: share of that training part kept for validation, [0..1) (see
+            :func:`block_split`).
+        blocks: number of equal, consecutive blocks of frames (see :func:`block_split`).
         mode: ``blocks`` or ``shuffled`` (:func:`shuffled_split`).
         seed: the shuffle's seed.
 
