@@ -174,8 +174,10 @@ def find_chessboard(gray: np.ndarray, target: ChessboardTarget) -> np.ndarray | 
 def find_charuco(
     gray: np.ndarray, board: cv2.aruco.CharucoBoard, min_corners: int = 6
 ) -> tuple[np.ndarray, np.ndarray] | None:
-    """ChArUco corners: (object points (N, 3), image points (N, 2)) float32, or None when fewer
-    than ``min_corners`` (or only collinear ones) are found."""
+    """ChArUco corners: (object points (N, 3), image points (N, 2)) float32, or None.
+
+    None when fewer than ``min_corners`` (or only collinear ones) are found.
+    """
     detector = cv2.aruco.CharucoDetector(board)
     corners, ids, _, _ = detector.detectBoard(gray)
     if ids is None or len(ids) < min_corners:

@@ -1,5 +1,7 @@
-"""The ``voke-align`` command: AprilTag detection, the printable board, intrinsic calibration,
-and saving and checking reference camera poses.
+"""The ``voke-align`` command.
+
+AprilTag detection, the printable board, intrinsic calibration, and saving and checking reference
+camera poses.
 
 Each subcommand is added by an ``_add_<name>`` function listed in :data:`SUBCOMMANDS` (the web
 app adds ``serve`` the same way). Handlers parse and print only: ``save`` and ``check`` run the
@@ -289,8 +291,11 @@ def _load_rig_and_board(args: argparse.Namespace):
 
 
 def _parse_images(specs: Sequence[str], rig) -> dict[str, list[str]]:
-    """``["cam0=a.png", "cam1=b.png", "cam0=c.png"]`` -> ``{cam0: [a, c], cam1: [b]}``: an image
-    for every camera of the rig (or none at all), the same number for each."""
+    """The --image arguments by camera.
+
+    ``["cam0=a.png", "cam1=b.png", "cam0=c.png"]`` -> ``{cam0: [a, c], cam1: [b]}``: an image for
+    every camera of the rig (or none at all), the same number for each.
+    """
     out: dict[str, list[str]] = {}
     for spec in specs:
         name, sep, path = spec.partition("=")
@@ -316,8 +321,10 @@ def _parse_images(specs: Sequence[str], rig) -> dict[str, list[str]]:
 
 @contextlib.contextmanager
 def _live_source(args: argparse.Namespace, rig, board):
-    """The rig's live source (:func:`voke_align.realign.open_rig_source`); a source that fails
-    is bad input naming the rig."""
+    """The rig's live source (:func:`voke_align.realign.open_rig_source`).
+
+    A source that fails is bad input naming the rig.
+    """
     from voke.sources import SourceError
     from voke_align.realign import open_rig_source
 
@@ -329,8 +336,10 @@ def _live_source(args: argparse.Namespace, rig, board):
 
 
 def _gather(args: argparse.Namespace, rig, board, intrinsics):
-    """The frames to measure from (:class:`voke_align.realign.RigFrames`): the --image files,
-    else --frames frames of the live sources."""
+    """The frames to measure from (:class:`voke_align.realign.RigFrames`).
+
+    The --image files, else --frames frames of the live sources.
+    """
     from voke_align.realign import read_image_files, read_live_frames
 
     images = _parse_images(args.image or [], rig)
@@ -422,8 +431,11 @@ def _add_save(sub: argparse._SubParsersAction) -> None:
 
 
 def _tolerances(args: argparse.Namespace):
-    """The check's tolerances: the flags, else the run's camera-offset sweep, else the
-    defaults (:func:`voke_align.compare.alignment_tolerances`); says where they came from."""
+    """The check's tolerances; says where they came from.
+
+    The flags, else the run's camera-offset sweep, else the defaults
+    (:func:`voke_align.compare.alignment_tolerances`).
+    """
     from voke_align.compare import alignment_tolerances
 
     tolerances, source = alignment_tolerances(
@@ -480,8 +492,10 @@ def _cmd_check(args: argparse.Namespace) -> int:
 
 
 def _format_update(update) -> tuple[list[str], dict]:
-    """One --watch update (:class:`voke_align.realign.WatchUpdate`): (text lines, JSON payload
-    per camera)."""
+    """One --watch update (:class:`voke_align.realign.WatchUpdate`).
+
+    Returns (text lines, JSON payload per camera).
+    """
     lines, payload = [], {}
     for cam, check in update.checks.items():
         if isinstance(check, Exception):  # a hand in front of the board: say so, keep watching
@@ -628,6 +642,7 @@ SUBCOMMANDS: list[Callable[[argparse._SubParsersAction], None]] = [
 
 
 def build_parser() -> argparse.ArgumentParser:
+    """The ``voke-align`` command's argument parser, with the subcommands of :data:`SUBCOMMANDS`."""
     return command_parser(
         "voke-align",
         "Camera realignment for VOKE rigs: detect AprilTags, print the tag board, calibrate "

@@ -331,8 +331,11 @@ def guidance_steps(
 
 
 def guidance_sentences(steps: list[GuidanceStep], tolerances: Tolerances) -> list[str]:
-    """The steps as plain sentences, ``["Move 3.1 mm right.", "Then tilt 0.40 degrees down."]``;
-    an aligned camera gets one sentence saying so."""
+    """The steps as plain sentences.
+
+    For example ``["Move 3.1 mm right.", "Then tilt 0.40 degrees down."]``; an aligned camera gets
+    one sentence saying so.
+    """
     if not steps:
         return [
             f"Aligned within {tolerances.translation_m * 1000:.2f} mm and "

@@ -92,8 +92,10 @@ class CameraStatus:
 def saved_corners_px(
     board: BoardConfig, T_base_camref: np.ndarray, intr: Intrinsics
 ) -> dict[int, np.ndarray]:
-    """Where the reference pose puts each board tag's corners in the image, ``{id: (4, 2)}``
-    OpenCV pixels (NaN for corners behind the camera)."""
+    """Where the reference pose puts each board tag's corners in the image.
+
+    ``{id: (4, 2)}`` OpenCV pixels (NaN for corners behind the camera).
+    """
     return {
         tag_id: project_world_points(corners, T_base_camref, intr)
         for tag_id, corners in board_corners_base(board).items()
@@ -148,8 +150,10 @@ class AlignmentMonitor:
     # -- reference ------------------------------------------------------------------------
 
     def set_reference(self, reference: Reference | None) -> None:
-        """Compare with this reference from the next frame on (None: no reference); resets each
-        camera's aligned state. Cameras the reference does not hold are only measured."""
+        """Compare with this reference from the next frame on (None: no reference).
+
+        Resets each camera's aligned state. Cameras the reference does not hold are only measured.
+        """
         saved = {} if reference is None else {c.name: c for c in reference.cameras}
         with self._lock:
             self._reference = {c: saved[c] for c in self.camera_names if c in saved}
@@ -190,9 +194,11 @@ class AlignmentMonitor:
             return self._version
 
     def collect(self, n_frames: int, timeout_s: float) -> RigFrames:
-        """Collect the next ``n_frames`` frames of every camera (for saving a reference,
-        :func:`voke_align.realign.measure_rig`); a camera's errors are labelled with its name.
-        A frame whose image has the wrong size is not collected (its status says why).
+        """Collect the next ``n_frames`` frames of every camera.
+
+        For saving a reference (:func:`voke_align.realign.measure_rig`); a camera's errors are
+        labelled with its name. A frame whose image has the wrong size is not collected (its status
+        says why).
 
         Raises:
             TimeoutError: fewer frames came within ``timeout_s``; the message says how many.
@@ -274,8 +280,10 @@ class AlignmentMonitor:
             self._changed.notify_all()
 
     def process(self, frame: StereoFrame) -> dict[str, CameraStatus]:
-        """Measure one frame pair and publish the cameras' statuses (called by the thread;
-        public so that tests can drive a monitor frame by frame)."""
+        """Measure one frame pair and publish the cameras' statuses.
+
+        Called by the thread; public so that tests can drive a monitor frame by frame.
+        """
         names = [c for c in self.camera_names if c in frame.images]
         detections = dict(zip(names, self._pool.map(lambda c: self._detect(c, frame), names)))
         with self._changed:
@@ -293,8 +301,10 @@ class AlignmentMonitor:
             return dict(self._statuses)
 
     def _detect(self, name: str, frame: StereoFrame) -> list[TagDetection] | ValueError:
-        """The board's tags in camera ``name``'s image, or the error of an image of the wrong
-        size (shown in the camera's status)."""
+        """The board's tags in camera ``name``'s image, or the error of an image of the wrong size.
+
+        The error is shown in the camera's status.
+        """
         try:
             return detect_board_tags(
                 frame.images[name], self.board, self.intrinsics[name], name, settings=self.detector

@@ -10,7 +10,8 @@ them look a percent smaller or larger), so that this bias does not pull the pose
 from the board file's is reported as a wrong ``tag_size_m``. Over several frames
 (:func:`measure_camera_pose`) every frame uses the same tags (those seen in most frames), frames
 whose reprojection RMS exceeds a threshold are rejected, and the median pose of the rest is the
-result."""
+result.
+"""
 
 from __future__ import annotations
 
@@ -339,8 +340,11 @@ def frame_problem(pose: BoardPose, board: BoardConfig, options: PoseOptions) -> 
 
 
 def median_pose(T_list: np.ndarray) -> np.ndarray:
-    """Median of rigid transforms (N, 4, 4): component-wise median translation, and the rotation
-    at the component-wise median of the rotation vectors about the chordal mean rotation."""
+    """Median of rigid transforms (N, 4, 4).
+
+    Component-wise median translation, and the rotation at the component-wise median of the rotation
+    vectors about the chordal mean rotation.
+    """
     T_list = np.asarray(T_list, dtype=float)
     rotations = Rotation.from_matrix(T_list[:, :3, :3])
     centre = rotations.mean()

@@ -1,5 +1,6 @@
-"""The realignment flow without a user interface: measure a rig, save a reference, check a rig
-against it, watch it.
+"""The realignment flow without a user interface.
+
+Measure a rig, save a reference, check a rig against it, watch it.
 
 ``voke-align save | check`` (:mod:`voke_align.cli`), the web app (:mod:`voke_align.app`, through
 :class:`voke_align.monitor.AlignmentMonitor`) and :func:`voke_align.check_alignment` are faces
@@ -60,8 +61,10 @@ from voke_align.tags import DetectorSettings, TagDetection, read_image_rgb
 
 
 class RealignError(ValueError):
-    """Bad input to a realignment: a source without frames, a rig it cannot open, a reference
-    that does not cover the rig."""
+    """Bad input to a realignment.
+
+    A source without frames, a rig it cannot open, a reference that does not cover the rig.
+    """
 
 
 # --------------------------------------------------------------------------------------------
@@ -71,8 +74,9 @@ class RealignError(ValueError):
 
 @dataclass(frozen=True)
 class RigFrames:
-    """Frames of a rig's cameras and the board tags detected in them: what a measurement of
-    the cameras' poses rests on.
+    """Frames of a rig's cameras and the board tags detected in them.
+
+    What a measurement of the cameras' poses rests on.
 
     Attributes:
         images: ``{camera: [(H, W, 3) uint8 RGB image of each frame]}``.
@@ -91,8 +95,10 @@ class RigFrames:
         return tuple(self.detections)
 
     def labelled(self, camera: str, err: PoseError) -> PoseError:
-        """``err`` with the camera's label in front (``cam0 (a.png): no tag ...``), or ``err``
-        itself without labels."""
+        """``err`` with the camera's label in front (``cam0 (a.png): no tag ...``).
+
+        Or ``err`` itself without labels.
+        """
         if self.labels is None:
             return err
         return PoseError(f"{self.labels[camera]}: {err}")
@@ -148,8 +154,9 @@ def read_image_files(
     *,
     detector: DetectorSettings | None = None,
 ) -> RigFrames:
-    """Frames from still image files, ``{camera: [path of each frame]}``: every file is read,
-    then the tags are detected. A camera's errors name its files.
+    """Frames from still image files, ``{camera: [path of each frame]}``.
+
+    Every file is read, then the tags are detected. A camera's errors name its files.
 
     Raises:
         FileNotFoundError: a file is missing or is not an image.
@@ -169,8 +176,10 @@ def open_rig_source(
     *,
     robot: RobotConfig | str | os.PathLike | None = None,
 ):
-    """The rig's own cameras as a live source (:func:`voke.sources.open_source` on the rig's
-    :func:`voke.sources.source_spec`); a simulated rig renders as fast as it is read.
+    """The rig's own cameras as a live source.
+
+    :func:`voke.sources.open_source` on the rig's :func:`voke.sources.source_spec`; a simulated rig
+    renders as fast as it is read.
 
     Args:
         rig: the rig; every camera must use the same kind of source.
@@ -301,8 +310,10 @@ def save_rig_reference(
     *,
     time: str | None = None,
 ) -> SavedReference:
-    """Save measured poses as the rig's reference, with each camera's last frame as its snapshot
-    (in ``<reference>.snapshots/``). An existing file is first copied to a timestamped backup.
+    """Save measured poses as the rig's reference, with each camera's last frame as its snapshot.
+
+    Snapshots go in ``<reference>.snapshots/``. An existing file is first copied to a timestamped
+    backup.
 
     Args:
         path: the reference file; its folder is made when missing.
@@ -347,8 +358,9 @@ def load_rig_reference(
     *,
     every_camera: bool = False,
 ) -> Reference:
-    """Read a reference and make sure it fits the rig and board
-    (:func:`voke.reference.check_reference_matches`).
+    """Read a reference and make sure it fits the rig and board.
+
+    See :func:`voke.reference.check_reference_matches`.
 
     Args:
         path: the reference file.
@@ -381,8 +393,9 @@ def check_saved_camera(
     tolerances: Tolerances | None = None,
     options: PoseOptions | None = None,
 ) -> CameraCheck:
-    """One camera's current pose, measured from its frames' detections, against its saved pose
-    (:func:`voke_align.compare.check_camera`).
+    """One camera's current pose against its saved pose.
+
+    Measured from its frames' detections (:func:`voke_align.compare.check_camera`).
 
     Raises:
         PoseError: no usable measurement, or no tag both in the reference and now.

@@ -186,8 +186,10 @@ def to_gray(image: np.ndarray, order: str = "rgb") -> np.ndarray:
 
 
 def check_detectable(gray: np.ndarray, what: str = "image") -> None:
-    """Raise ValueError (naming ``what``) when a grey image (H, W) is too small to hold a tag:
-    such an image never reaches the AprilTag library (see :data:`MIN_IMAGE_SIDE_PX`)."""
+    """Raise ValueError (naming ``what``) when a grey image (H, W) is too small to hold a tag.
+
+    Such an image never reaches the AprilTag library (see :data:`MIN_IMAGE_SIDE_PX`).
+    """
     height, width = gray.shape
     if min(height, width) < MIN_IMAGE_SIDE_PX:
         raise ValueError(
@@ -311,8 +313,10 @@ class RefineSettings:
 
 
 def _template_corners(cells: int, pixels_per_cell: int) -> np.ndarray:
-    """The black square's corners (4, 2) in a tag template with one white border cell, detector
-    order, OpenCV pixel convention (template pixel centres at integers)."""
+    """The black square's corners (4, 2) in a tag template with one white border cell.
+
+    In detector order, OpenCV pixel convention (template pixel centres at integers).
+    """
     lo = pixels_per_cell - 0.5
     hi = (cells + 1) * pixels_per_cell - 0.5
     return np.array([[lo, hi], [hi, hi], [hi, lo], [lo, lo]], dtype=np.float32)
@@ -435,7 +439,9 @@ def detection_to_dict(det: TagDetection) -> dict:
 
 
 def format_detection(det: TagDetection) -> str:
-    """One line per detection, in the layout of the AprilTag C library's test files:
-    ``id, (x1 y1), (x2 y2), (x3 y3), (x4 y4)``, then margin and hamming distance."""
+    """One line per detection, in the layout of the AprilTag C library's test files.
+
+    ``id, (x1 y1), (x2 y2), (x3 y3), (x4 y4)``, then margin and hamming distance.
+    """
     corners = ", ".join(f"({x:.4f} {y:.4f})" for x, y in det.corners_px)
     return f"{det.tag_id}, {corners}, margin {det.decision_margin:.1f}, hamming {det.hamming}"

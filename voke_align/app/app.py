@@ -145,8 +145,10 @@ class SharedSource(SourceBase):
 
 
 def exported_model(run_dir: Path, backend: str) -> Path | None:
-    """The run's model exported for ``backend`` by ``voke export``, or None (the back-end then
-    exports in memory)."""
+    """The run's model exported for ``backend`` by ``voke export``, or None.
+
+    With None the back-end exports in memory.
+    """
     from voke.live.export import default_export_path
 
     fmt = {"onnx": "onnx", "onnx-int8": "onnx", "torchscript": "torchscript"}.get(backend)
@@ -277,8 +279,11 @@ class VokeApp:
         return poses
 
     def _set_initial_camera(self) -> None:
-        """The view a new tab opens with (and returns to on "reset view"), framed on the rig
-        for a square 3D view; :meth:`_frame_client_view` then fits it to the tab's shape."""
+        """The view a new tab opens with (and returns to on "reset view").
+
+        It is framed on the rig for a square 3D view; :meth:`_frame_client_view` then fits it to the
+        tab's shape.
+        """
         initial = self.server.initial_camera
         eye, look = self.scene.opening_view(self.framed_camera_poses(), initial.fov, 1.0)
         initial.position = tuple(eye)
@@ -286,9 +291,11 @@ class VokeApp:
         initial.up = (0.0, 0.0, 1.0)
 
     def _frame_client_view(self, client: viser.ClientHandle) -> None:
-        """Frame a new tab's view on the rig for its own 3D view's shape, and again when that
-        shape changes (the side panel docking, a resized window) until the operator moves the
-        view."""
+        """Frame a new tab's view on the rig for its own 3D view's shape.
+
+        Again when that shape changes (the side panel docking, a resized window) until the operator
+        moves the view.
+        """
         framed = {"aspect": None, "eye": None}
 
         def frame(camera: viser.CameraHandle) -> None:
@@ -360,8 +367,10 @@ class VokeApp:
         self._threads.append(thread)
 
     def stop(self) -> None:
-        """Stop everything and close the source and the server (a preparation stops after its
-        frame or epoch in progress, or with the process)."""
+        """Stop everything and close the source and the server.
+
+        A preparation stops after its frame or epoch in progress, or with the process.
+        """
         self._stop.set()
         if self.preparation is not None:
             self.preparation.stop()
@@ -422,8 +431,9 @@ class VokeApp:
         )
 
     def save_reference(self) -> str:
-        """Measure every camera over ``save_frames`` frames and save the poses as the reference;
-        an existing file is kept as a timestamped backup.
+        """Measure every camera over ``save_frames`` frames and save the poses as the reference.
+
+        An existing file is kept as a timestamped backup.
 
         Raises:
             PoseError: a camera sees no board tag (nothing is written).
@@ -600,8 +610,10 @@ class VokeApp:
             self.realign.show_preparation(self.preparation.markdown(), state.percent)
 
     def _announce_model(self) -> None:
-        """Tell every tab that the prepared model is ready (or why it cannot be loaded); go live
-        when asked to (``start_live``)."""
+        """Tell every tab that the prepared model is ready (or why it cannot be loaded).
+
+        Go live when asked to (``start_live``).
+        """
         if self._estimator_error is not None:
             self._notify(None, "Model not loaded", self.model_wait_reason(), color="red")
             return

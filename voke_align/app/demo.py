@@ -70,8 +70,9 @@ class DemoSetup:
 
 @dataclass(frozen=True)
 class PrepState:
-    """Where the demo model's preparation stands (one snapshot; the worker makes a new one at
-    each step).
+    """Where the demo model's preparation stands.
+
+    One snapshot; the worker makes a new one at each step.
 
     Attributes:
         stage: ``starting``, ``rendering`` (the dataset), ``cropping`` (proposing crop boxes),
@@ -114,8 +115,10 @@ class PrepState:
         return None
 
     def wait_reason(self) -> str:
-        """Why the live view waits, e.g. ``the demo model is training: epoch 5 of about 13,
-        2 min left`` (empty when ready)."""
+        """Why the live view waits (empty when ready).
+
+        For example ``the demo model is training: epoch 5 of about 13, 2 min left``.
+        """
         if self.stage == "starting":
             return "the demo model is being prepared"
         if self.stage == "rendering":
@@ -132,8 +135,10 @@ class PrepState:
         return ""
 
     def epoch_text(self) -> str:
-        """``epoch 5 of about 13, 2 min left`` (the epoch in progress), or what comes before the
-        first epoch."""
+        """``epoch 5 of about 13, 2 min left`` (the epoch in progress).
+
+        Or what comes before the first epoch.
+        """
         if self.epochs_done == 0 and self.epochs_expected is None:
             return "computing the masks, then the first epoch"
         epoch = self.epochs_done + 1
@@ -204,9 +209,10 @@ def read_metrics(run_dir: Path) -> list[dict]:
 def terminal_reporter(
     stream: TextIO | None = None, detailed: bool = True
 ) -> Callable[[PrepState], None]:
-    """A :class:`DemoPreparation` listener that prints one line per stage, and with ``detailed``
-    also one per epoch and per tenth of the rendering (for logs; on a terminal the progress bars
-    show those).
+    """A :class:`DemoPreparation` listener that prints one line per stage.
+
+    With ``detailed`` also one per epoch and per tenth of the rendering (for logs; on a terminal the
+    progress bars show those).
     """
     printed: list[tuple] = []
 
@@ -229,8 +235,10 @@ class PreparationStoppedError(Exception):
 
 
 class DemoPreparation:
-    """Prepares the demo model in a background thread: renders the dataset, proposes crop
-    boxes, trains (or resumes an interrupted training), then reports ``ready``.
+    """Prepares the demo model in a background thread.
+
+    Renders the dataset, proposes crop boxes, trains (or resumes an interrupted training), then
+    reports ``ready``.
 
     Listeners (:meth:`add_listener`) are called in the worker thread with every new
     :class:`PrepState`; they should return quickly. :attr:`state` is the latest one.
@@ -283,8 +291,10 @@ class DemoPreparation:
         self._listeners.append(listener)
 
     def start(self) -> DemoPreparation:
-        """Run :meth:`run` in a daemon thread (an exiting process does not wait for it: an
-        interrupted training resumes on the next start)."""
+        """Run :meth:`run` in a daemon thread.
+
+        An exiting process does not wait for it: an interrupted training resumes on the next start.
+        """
         self._thread = threading.Thread(target=self.run, name="voke-demo-prep", daemon=True)
         self._thread.start()
         return self
@@ -343,8 +353,11 @@ class DemoPreparation:
             raise PreparationStoppedError
 
     def _render(self) -> Path:
-        """The demo dataset, rendered when missing; an unfinished one (``sim-dataset.partial``,
-        left by an interrupted start) is continued from its first missing frame."""
+        """The demo dataset, rendered when missing.
+
+        An unfinished one (``sim-dataset.partial``, left by an interrupted start) is continued from
+        its first missing frame.
+        """
         from voke.data.dataset import DatasetError
         from voke.sim.dataset import write_sim_dataset
 
@@ -410,8 +423,10 @@ class DemoPreparation:
         return dataclasses.replace(cfg, **changes)
 
     def _train(self, dataset: Path, rig_path: Path) -> None:
-        """Train the demo model into ``run/`` (through ``run.partial/``, resumed when an
-        earlier start left a checkpoint there)."""
+        """Train the demo model into ``run/``.
+
+        Trains through ``run.partial/``, resumed when an earlier start left a checkpoint there.
+        """
         from voke.config import load_rig
         from voke.training.loop import train
 
@@ -476,8 +491,11 @@ class DemoPreparation:
         }
 
     def _ready_message(self) -> str:
-        """``ready: trained 7 epochs in 6.1 min, validation tip error 19.4 mm (.cache/demo/run).``
-        (the best epoch's error: ``best.pt`` holds its weights)."""
+        """The message once the demo model is ready.
+
+        ``ready: trained 7 epochs in 6.1 min, validation tip error 19.4 mm (.cache/demo/run).`` (the
+        best epoch's error: ``best.pt`` holds its weights).
+        """
         rows = read_metrics(self.run_dir)
         if not rows:
             return f"ready ({self.run_dir})."

@@ -1,5 +1,6 @@
-"""The live view: estimated key points in 3D, camera images with masks, rates, tip plots, drift,
-and for refined estimates (``voke-align serve --refine silhouette``) the fit's residual and, on a
+"""The live view: estimated key points in 3D, camera images with masks, rates, tip plots, drift.
+
+For refined estimates (``voke-align serve --refine silhouette``) also the fit's residual and, on a
 toggle, the network's raw estimate beside the refined one.
 
 :class:`LivePanel` holds the live view's GUI elements; :class:`ViserViewSink` is the live
@@ -40,9 +41,12 @@ RAW_ESTIMATE_RGB = (255, 140, 0)
 
 
 def backbone_curve(robot: RobotConfig, keypoints: np.ndarray, pcc: np.ndarray | None) -> np.ndarray:
-    """Points (M, 3) of the backbone to draw: the sampled PCC curve when ``pcc`` is given
-    ((n, 2) kappa, phi or (n, 3) with the section lengths), else the base origin followed by the
-    key points (viser draws a smooth spline through them)."""
+    """Points (M, 3) of the backbone to draw.
+
+    The sampled PCC curve when ``pcc`` is given ((n, 2) kappa, phi or (n, 3) with the section
+    lengths), else the base origin followed by the key points (viser draws a smooth spline through
+    them).
+    """
     if pcc is not None:
         pcc = np.asarray(pcc, dtype=float)
         lengths = pcc[:, 2] if pcc.shape[1] == 3 else np.asarray(robot.sections_m)
@@ -57,8 +61,10 @@ def rates_markdown(fps: float, latency_ms: float, latency_p90_ms: float, dropped
 
 
 def refinement_markdown(estimate, camera_names: Sequence[str]) -> str:
-    """The live view's refinement line: each camera's fit residual and matched share, and a
-    warning when the estimate is doubtful; empty for an estimate that was not refined."""
+    """The live view's refinement line; empty for an estimate that was not refined.
+
+    Each camera's fit residual and matched share, and a warning when the estimate is doubtful.
+    """
     fit = estimate.refinement
     if fit is None:
         return ""

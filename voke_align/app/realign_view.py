@@ -49,8 +49,9 @@ TURN_OPTIONS = {
 
 
 def nudge_motion(option: str, step_mm: float, step_deg: float) -> tuple[np.ndarray, np.ndarray]:
-    """The camera-frame motion of a nudge button: translation (3,) metres, rotation vector (3,)
-    radians.
+    """The camera-frame motion of a nudge button.
+
+    Translation (3,) metres, rotation vector (3,) radians.
 
     Raises:
         ValueError: an unknown option.
@@ -269,8 +270,10 @@ class RealignPanel:
             self._update_start()
 
     def show_preparation(self, markdown: str | None, percent: float | None = None) -> None:
-        """Show how the model's preparation stands, with a progress bar when ``percent`` (0 to
-        100) is known; None hides both."""
+        """Show how the model's preparation stands, with a progress bar when ``percent`` is known.
+
+        ``percent`` runs from 0 to 100; None hides both.
+        """
         self.preparation.visible = markdown is not None
         if markdown is not None:
             _set(self.preparation, markdown)

@@ -79,9 +79,11 @@ def frustum_points(
 def view_direction(
     camera_centres: np.ndarray | None, elevation_deg: float = VIEW_ELEVATION_DEG
 ) -> np.ndarray:
-    """Unit vector (3,) from the rig towards the opening view's eye: above the base plane at
-    ``elevation_deg``, across the robot from the cameras (opposite their mean centre; base +x
-    without cameras), so the robot is nearest and no frustum hides it."""
+    """Unit vector (3,) from the rig towards the opening view's eye.
+
+    Above the base plane at ``elevation_deg``, across the robot from the cameras (opposite their
+    mean centre; base +x without cameras), so the robot is nearest and no frustum hides it.
+    """
     azimuth = np.array([1.0, 0.0])
     if camera_centres is not None and len(camera_centres):
         mean = np.asarray(camera_centres, dtype=float).mean(axis=0)[:2]
@@ -263,9 +265,11 @@ class RigScene:
     # -- the opening view -----------------------------------------------------------------
 
     def framing_points(self, T_base_cams: Mapping[str, np.ndarray]) -> np.ndarray:
-        """Points (N, 3) the opening view must show: the board's corners, the robot's rest
-        shape (a box around the tube) and the frustums at ``T_base_cams`` (``{camera: (4,
-        4)}``)."""
+        """Points (N, 3) the opening view must show.
+
+        The board's corners, the robot's rest shape (a box around the tube) and the frustums at
+        ``T_base_cams`` (``{camera: (4, 4)}``).
+        """
         width_m, height_m = self.board_config.board_size_m
         board = [(sx * width_m / 2, sy * height_m / 2, 0.0) for sx in (-1, 1) for sy in (-1, 1)]
         radius, length = self.robot.diameter_m / 2, float(sum(self.robot.sections_m))
@@ -285,8 +289,11 @@ class RigScene:
     def opening_view(
         self, T_base_cams: Mapping[str, np.ndarray], vfov_rad: float, aspect: float
     ) -> tuple[np.ndarray, np.ndarray]:
-        """Eye and look-at point (3,) of a browser camera (vertical field of view, width over
-        height) that the board, the robot and the frustums at ``T_base_cams`` fill."""
+        """Eye and look-at point (3,) of a browser camera.
+
+        For the camera's vertical field of view and width over height, such that the board, the
+        robot and the frustums at ``T_base_cams`` fill it.
+        """
         centres = np.array([np.asarray(T)[:3, 3] for T in T_base_cams.values()]).reshape(-1, 3)
         direction = view_direction(centres)
         return fit_view(self.framing_points(T_base_cams), direction, vfov_rad, aspect)
@@ -363,13 +370,17 @@ class RigScene:
     # -- live view ------------------------------------------------------------------------
 
     def set_estimate(self, keypoints: np.ndarray | None, curve: np.ndarray | None) -> None:
-        """Show estimated key points (K, 3) and the backbone curve (M, 3) through them; None
-        hides them."""
+        """Show estimated key points (K, 3) and the backbone curve (M, 3) through them.
+
+        None hides them.
+        """
         _show_points(self.estimate_points, self.estimate_curve, keypoints, curve)
 
     def set_truth(self, keypoints: np.ndarray | None, curve: np.ndarray | None) -> None:
-        """Show ground-truth key points (K, 3) and their curve (M, 3); None (or NaN, a missing
-        marker) hides them."""
+        """Show ground-truth key points (K, 3) and their curve (M, 3).
+
+        None (or NaN, a missing marker) hides them.
+        """
         _show_points(self.truth_points, self.truth_curve, keypoints, curve)
 
     def show_live(self, visible: bool) -> None:

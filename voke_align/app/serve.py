@@ -132,8 +132,10 @@ def add_serve_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def _source_spec(rig) -> str:
-    """The source spec of a rig whose cameras all use one kind of source
-    (:func:`voke.sources.source_spec`)."""
+    """The source spec of a rig whose cameras all use one kind of source.
+
+    See :func:`voke.sources.source_spec`.
+    """
     from voke.sources import source_spec
 
     try:
@@ -143,8 +145,9 @@ def _source_spec(rig) -> str:
 
 
 def open_app_source(spec: str, rig, *, robot, board, rate_hz: float):
-    """The frame source and, for the simulated rig, the SimRig it owns (for nudging; closed
-    with the source).
+    """The frame source and, for the simulated rig, the SimRig it owns.
+
+    The SimRig is for nudging; it is closed with the source.
 
     Returns:
         (source, sim or None).
@@ -162,8 +165,9 @@ def open_app_source(spec: str, rig, *, robot, board, rate_hz: float):
 
 
 def _apply_demo(args: argparse.Namespace):
-    """Fill in the demo's rig, board, robot, reference and run (making the reference when it
-    is missing).
+    """Fill in the demo's rig, board, robot, reference and run.
+
+    Makes the reference when it is missing.
 
     Returns:
         The preparation of the demo model (not started; the app starts it), or None when
