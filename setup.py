@@ -28,8 +28,10 @@ def shipped_files(folder: str) -> list[Path]:
 
 
 class BuildPyWithData(build_py):
-    """``build_py`` that also copies :data:`SHIPPED_FOLDERS` into the built packages (an
-    editable install reads the top-level folders directly and copies nothing)."""
+    """``build_py`` that also copies :data:`SHIPPED_FOLDERS` into the built packages.
+
+    An editable install reads the top-level folders directly and copies nothing.
+    """
 
     def run(self):
         super().run()

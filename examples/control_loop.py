@@ -1,8 +1,8 @@
-"""A lab's control loop around VOKE: key points in metres, in the robot's base frame.
+r"""A lab's control loop around VOKE: key points in metres, in the robot's base frame.
 
     python examples/control_loop.py --run runs/wax --source sim --frames 30
     python examples/control_loop.py --run runs/wax --image cam0=a.png --image cam1=b.png
-    python examples/control_loop.py --run runs/wax --source sim --frames 30 \\
+    python examples/control_loop.py --run runs/wax --source sim --frames 30 \
         --check-rig sim --check-reference reference.yaml --image cam0=a.png --image cam1=b.png
 
 Without --image it reads a source (``sim``, ``dataset:DIR``, ``uvc:0,1``, ...) and prints each
@@ -45,6 +45,7 @@ def check_cameras(rig: str, reference: str, images: dict[str, str]) -> bool:
 
 
 def main() -> None:
+    """Check the cameras first with --check-reference, then print the estimates."""
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--run", required=True, help="trained run folder (voke train --out)")
     parser.add_argument("--source", default="sim", help="source spec (default: sim)")
