@@ -302,12 +302,12 @@ def _project_to_mask(p, cam, uv):
 
 
 @numba.njit(cache=True, nogil=True)
-def _outline(kxy, lengths, s, radius, cams, outline, axis, first=0):
+def _outline(kxy, lengths, s, radius, cams, outline, axis, first=0, with_axis=True):
     """The tube's outline in every camera's mask, in pixels, for bending components ``kxy``
     (n, 2): ``outline`` (C, N, 2, 2) (camera, cross-section at arc length ``s[j]``, side, u/v)
     the two silhouette points of each cross-section, ``axis`` (C, N, 2) its projected centre.
     Cross-sections before ``first`` are left as they are (a change of a section's bending
-    moves only the cross-sections beyond its start).
+    moves only the cross-sections beyond its start), and ``axis`` too without ``with_axis``.
 
     For a cross-section (centre c, unit tangent t) seen from the camera centre C: e is the unit
     part of c - C normal to t, f = t x e, and the silhouette points are c + r (cos a e +- sin a
@@ -329,7 +329,8 @@ def _outline(kxy, lengths, s, radius, cams, outline, axis, first=0):
             f0, f1, f2 = t1 * e2 - t2 * e1, t2 * e0 - t0 * e2, t0 * e1 - t1 * e0
             cos_a = -radius / dist
             sin_a = math.sqrt(max(0.0, 1.0 - cos_a * cos_a))
-            _project_to_mask(centres[j], cam, axis[c, j])
+            if with_axis:
+                _project_to_mask(centres[j], cam, axis[c, j])
             for side in range(2):
                 sin_side = sin_a if side == 0 else -sin_a
                 point[0] = centres[j, 0] + radius * (cos_a * e0 + sin_side * f0)
@@ -492,7 +493,7 @@ def _normal_jacobian(kxy, lengths, s, radius, cams, outline, normals, first, fit
     for k in range(2 * n):
         kxy_h = kxy.copy()
         kxy_h[k // 2, k % 2] += h
-        _outline(kxy_h, lengths, s, radius, cams, moved, moved_axis, first[k])
+        _outline(kxy_h, lengths, s, radius, cams, moved, moved_axis, first[k], False)
         for c in range(C):
             for j in range(first[k], N):
                 for side in range(2):
@@ -1105,11 +1106,16 @@ def backbone_points(kxy: np.ndarray, robot: RobotConfig, s: np.ndarray) -> np.nd
 def blurred_masks(masks: np.ndarray, sigma_px: float) -> np.ndarray:
     """(C, S, S) bool masks as float32 in [0, 1], each blurred by a Gaussian of standard
     deviation ``sigma_px`` pixels (kernel of 2 ceil(2 sigma) + 1 taps; none for 0)."""
-    floats = np.ascontiguousarray(masks, dtype=np.float32)
     if sigma_px == 0:
-        return floats
+        return np.ascontiguousarray(masks, dtype=np.float32)
+    # filtering the 0/1 bytes straight into float32 equals cv2.GaussianBlur of the floats
     taps = 2 * math.ceil(2 * sigma_px) + 1
-    return np.stack([cv2.GaussianBlur(m, (taps, taps), sigma_px) for m in floats])
+    kernel = cv2.getGaussianKernel(taps, sigma_px, cv2.CV_32F)
+    ones = np.ascontiguousarray(masks, dtype=np.uint8)
+    out = np.empty(ones.shape, dtype=np.float32)
+    for mask, blurred in zip(ones, out):
+        cv2.sepFilter2D(mask, cv2.CV_32F, kernel, kernel, dst=blurred)
+    return out
 
 
 def start_from_keypoints(keypoints: np.ndarray, robot: RobotConfig) -> np.ndarray:
