@@ -41,7 +41,7 @@ the model's edge, ``y`` = +1 outside the mask, -1 inside): with a small scale th
 midway between the nearest pixel centres of either label. A mask that is no sampled tube (the
 mask pipeline's scalloped rim: many pixels on the wrong side of any tube's edge) skips this
 step and keeps the edge fit, which averages such a rim better. The kernels are compiled (numba):
-a frame pair takes about 2 ms (README, "Refinement").
+a frame pair takes about 1.6 ms on the reference machine (README, "Refinement").
 
 Results (:class:`Refinement`): PCC parameters, key points, and per camera the fit's residual
 in image pixels, the share of outline points that found an edge and the fitted edge offset.
