@@ -1,5 +1,6 @@
-"""Measure the silhouette refinement (voke.refine) on the simulated rig, through the real mask
-pipeline, from perturbed ground-truth starts (no trained network needed).
+"""Measure the silhouette refinement (voke.refine) on the simulated rig.
+
+Through the real mask pipeline, from perturbed ground-truth starts (no trained network needed):
 
     MUJOCO_GL=egl .venv/bin/python tools/refine_sim.py                 # accuracy and latency
     MUJOCO_GL=egl .venv/bin/python tools/refine_sim.py --non-pcc       # curvature variation, sag
@@ -57,6 +58,7 @@ def tip_errors_mm(frames, masks, cameras, robot, tip_offset_m, rng) -> np.ndarra
 
 
 def summary(errors: np.ndarray, length_m: float) -> str:
+    """One line of tip error statistics (mm and % of the robot's length ``length_m``, m)."""
     pct = 100 / (length_m * 1e3)
     return (
         f"tip error mean {errors.mean():.2f} mm ({errors.mean() * pct:.3f} %), max "
@@ -66,6 +68,7 @@ def summary(errors: np.ndarray, length_m: float) -> str:
 
 
 def main() -> None:
+    """Render the frames, refine from every start offset, time it, then the optional parts."""
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--frames", type=int, default=40)
     parser.add_argument("--offsets-mm", default="0,10,20,30")
@@ -118,6 +121,7 @@ def main() -> None:
 
 
 def doubtful_flags(frames, masks, cameras, robot) -> None:
+    """Count how many fits off by more than 5 mm (and how many others) the live flag marks."""
     from voke.config import LiveConfig
     from voke.live.pipeline import SilhouetteRefiner
 
@@ -144,6 +148,7 @@ def doubtful_flags(frames, masks, cameras, robot) -> None:
 
 
 def moved_camera(sim, frames, times, cameras, masks_of, robot, board) -> None:
+    """Move cam0, measure its new pose from its images, refine with the stale and new pose."""
     from voke_align.pose import detect_board_tags, measure_camera_pose
 
     intr = cameras[0].intrinsics

@@ -209,9 +209,11 @@ def _sinc(x: float) -> float:
 
 @numba.njit(cache=True, nogil=True)
 def _arc(kx, ky, ell, R, p):
-    """Rotation (3, 3) into ``R`` and position (3,) into ``p`` of an arc's end relative to its
-    start (arc length ``ell`` m, bending components kx, ky 1/m); as
-    :func:`voke.shapes.pcc.arc_transforms`."""
+    """Rotation (3, 3) into ``R`` and position (3,) into ``p`` of an arc's end.
+
+    Relative to the arc's start (arc length ``ell`` m, bending components kx, ky 1/m); as
+    :func:`voke.shapes.pcc.arc_transforms`.
+    """
     theta = math.hypot(kx, ky) * ell
     a = _sinc(theta)  # sin(theta) / theta
     half = _sinc(0.5 * theta)
@@ -235,10 +237,12 @@ def _arc(kx, ky, ell, R, p):
 
 @numba.njit(cache=True, nogil=True)
 def _backbone(kxy, lengths, s, centres, tangents, first=0):
-    """Backbone positions (N, 3) and unit tangents (N, 3), base frame, at arc lengths ``s``
-    (N,) for bending components ``kxy`` (n, 2) and section lengths (n,); beyond the last
+    """Backbone positions (N, 3) and unit tangents (N, 3), base frame, at arc lengths ``s``.
+
+    ``s`` is (N,), for bending components ``kxy`` (n, 2) and section lengths (n,); beyond the last
     section the backbone continues straight (a rigid tip cap). Rows before ``first`` are left
-    as they are."""
+    as they are.
+    """
     n = lengths.shape[0]
     R_starts = np.empty((n + 1, 3, 3))
     p_starts = np.zeros((n + 1, 3))
@@ -269,8 +273,10 @@ def _backbone(kxy, lengths, s, centres, tangents, first=0):
 
 @numba.njit(cache=True, nogil=True)
 def _project_to_mask(p, cam, uv):
-    """Project a base-frame point (3,) into mask pixels (2,) of the camera packed in ``cam``
-    (see :func:`_pack_camera`); NaN behind the camera."""
+    """Project a base-frame point (3,) into mask pixels (2,) of the camera packed in ``cam``.
+
+    See :func:`_pack_camera`; NaN behind the camera.
+    """
     x = cam[0] * p[0] + cam[1] * p[1] + cam[2] * p[2] + cam[9]
     y = cam[3] * p[0] + cam[4] * p[1] + cam[5] * p[2] + cam[10]
     z = cam[6] * p[0] + cam[7] * p[1] + cam[8] * p[2] + cam[11]
@@ -303,15 +309,18 @@ def _project_to_mask(p, cam, uv):
 
 @numba.njit(cache=True, nogil=True)
 def _outline(kxy, lengths, s, radius, cams, outline, axis, first=0, with_axis=True):
-    """The tube's outline in every camera's mask, in pixels, for bending components ``kxy``
-    (n, 2): ``outline`` (C, N, 2, 2) (camera, cross-section at arc length ``s[j]``, side, u/v)
-    the two silhouette points of each cross-section, ``axis`` (C, N, 2) its projected centre.
+    """The tube's outline in every camera's mask, in pixels, for bending components ``kxy``.
+
+    ``kxy`` is (n, 2); ``outline`` (C, N, 2, 2) (camera, cross-section at arc length ``s[j]``,
+    side, u/v) the two silhouette points of each cross-section, ``axis`` (C, N, 2) its
+    projected centre.
     Cross-sections before ``first`` are left as they are (a change of a section's bending
     moves only the cross-sections beyond its start), and ``axis`` too without ``with_axis``.
 
     For a cross-section (centre c, unit tangent t) seen from the camera centre C: e is the unit
     part of c - C normal to t, f = t x e, and the silhouette points are c + r (cos a e +- sin a
-    f) with cos a = -r / |(c - C) normal to t|."""
+    f) with cos a = -r / |(c - C) normal to t|.
+    """
     N = s.shape[0]
     centres = np.empty((N, 3))
     tangents = np.empty((N, 3))
@@ -355,8 +364,10 @@ def _bilinear(mask, x, y):
 
 @numba.njit(cache=True, nogil=True)
 def _crossing(before, after, tau_after, step):
-    """Where the mask's 0.5 level lies between two samples ``step`` apart along a normal (the
-    later at ``tau_after``), if it goes from inside to outside there; else NaN."""
+    """Where the mask's 0.5 level lies between two samples ``step`` apart along a normal.
+
+    The later sample is at ``tau_after``; NaN unless the mask goes from inside to outside.
+    """
     if before >= 0.5 and 0.0 <= after < 0.5:
         return tau_after - step + step * (before - 0.5) / (before - after)
     return np.nan
@@ -374,11 +385,14 @@ _LABEL_REJECT_PX = 1.0
 
 @numba.njit(cache=True, nogil=True)
 def _find_edges(masks, outline, axis, expected, search_px, normals, offsets):
-    """For every outline point, its outward normal (C, N, 2, 2) and the signed distance along
-    it to the inside-to-outside crossing of the mask nearest to where the edge is expected,
-    ``expected[c]`` pixels out along the normal, within ``search_px`` of there (C, N, 2); NaN
+    """For every outline point, its outward normal and the distance along it to its edge.
+
+    The normals (C, N, 2, 2); the signed distance along each to the inside-to-outside
+    crossing of the mask nearest to where the edge is expected, ``expected[c]`` pixels out
+    along the normal, within ``search_px`` of there (C, N, 2); NaN
     where there is none. The search walks from the expected place in both directions at once
-    and stops at the first crossing."""
+    and stops at the first crossing.
+    """
     step = _SEARCH_STEP_PX
     n_steps = int(search_px / step)
     for c in range(outline.shape[0]):
@@ -420,9 +434,12 @@ def _find_edges(masks, outline, axis, expected, search_px, normals, offsets):
 
 @numba.njit(cache=True, nogil=True)
 def _residuals(offsets, bias, scale, r, w):
-    """Signed distances ``r`` (C, N, 2) of the outline points outside their edges, plus each
+    """Residuals, Cauchy weights and the robust cost of the outline points' edges.
+
+    ``r`` (C, N, 2): the signed distances of the outline points outside their edges, plus each
     camera's edge offset ``bias`` (C,), and their Cauchy weights ``w`` (0 without an edge);
-    returns the robust cost (points without an edge cost as much as one 3 scales off)."""
+    returns the robust cost (points without an edge cost as much as one 3 scales off).
+    """
     cost = 0.0
     far = scale * scale * 0.5 * math.log(1.0 + 9.0)
     for c in range(offsets.shape[0]):
@@ -444,15 +461,19 @@ def _residuals(offsets, bias, scale, r, w):
 
 @numba.njit(cache=True, nogil=True)
 def _reach(search_px, scale):
-    """How far the edges are searched at a loss scale (mask pixels): a few scales, as edges
-    farther away have next to no weight, and at most ``search_px``."""
+    """How far the edges are searched at a loss scale, mask pixels.
+
+    A few scales, as edges farther away have next to no weight, and at most ``search_px``.
+    """
     return min(search_px, 4.0 * scale + 2.0)
 
 
 @numba.njit(cache=True, nogil=True)
 def _forget_beyond(offsets, bias, reach):
-    """Drop (NaN) the edges (C, N, 2) found farther than ``reach`` from where they were
-    expected (``bias`` (C,)): what a search within ``reach`` would have found."""
+    """Drop (NaN) the edges (C, N, 2) found farther than ``reach`` from where expected.
+
+    Expected at ``bias`` (C,); what is left is what a search within ``reach`` would find.
+    """
     limit = int(reach / _SEARCH_STEP_PX) * _SEARCH_STEP_PX
     for c in range(offsets.shape[0]):
         for j in range(offsets.shape[1]):
@@ -463,8 +484,10 @@ def _forget_beyond(offsets, bias, reach):
 
 @numba.njit(cache=True, nogil=True)
 def _first_moved(lengths, s):
-    """(2 n,) per bending component the first cross-section (of arc lengths ``s`` (N,)) it
-    moves: those beyond its section's start."""
+    """(2 n,) per bending component the first cross-section (of arc lengths ``s`` (N,)) it moves.
+
+    It moves those beyond its section's start.
+    """
     n = lengths.shape[0]
     first = np.empty(2 * n, dtype=np.int64)
     start = 0.0
@@ -480,10 +503,13 @@ def _first_moved(lengths, s):
 
 @numba.njit(cache=True, nogil=True)
 def _normal_jacobian(kxy, lengths, s, radius, cams, outline, normals, first, fit_bias, J):
-    """Fill ``J`` (C, N, 2, P): the outline points' motion along their (fixed) normals per
-    unit change of each bending component (forward differences; only the cross-sections a
+    """Fill ``J`` (C, N, 2, P), the outline's Jacobian along its normals.
+
+    The outline points' motion along their (fixed) normals per unit change of each bending
+    component (forward differences; only the cross-sections a
     component moves are projected again), then 1 for each camera's edge offset when it is
-    fitted."""
+    fitted.
+    """
     n = kxy.shape[0]
     C, N = outline.shape[0], outline.shape[1]
     h = 1e-6
@@ -508,8 +534,10 @@ def _normal_jacobian(kxy, lengths, s, radius, cams, outline, normals, first, fit
 
 @numba.njit(cache=True, nogil=True)
 def _normal_equations(J, r, w):
-    """Gauss-Newton's ``A = J^T W J`` (P, P) and ``g = J^T W r`` (P,) for the Jacobian ``J``
-    (C, N, 2, P), residuals ``r`` and weights ``w`` (C, N, 2)."""
+    """Gauss-Newton's ``A = J^T W J`` (P, P) and ``g = J^T W r`` (P,).
+
+    For the Jacobian ``J`` (C, N, 2, P), residuals ``r`` and weights ``w`` (C, N, 2).
+    """
     P = J.shape[3]
     A = np.zeros((P, P))
     g = np.zeros(P)
@@ -548,11 +576,13 @@ def _fit(
     label_scale_px,
     label_max_wrong,
 ):
-    """Levenberg-Marquardt with iteratively re-searched edges and a shrinking Cauchy scale,
-    then ``label_iterations`` on the pixel labels of the binary masks ``labels`` (C, S, S).
+    """Levenberg-Marquardt with iteratively re-searched edges and a shrinking Cauchy scale.
+
+    Then ``label_iterations`` on the pixel labels of the binary masks ``labels`` (C, S, S).
 
     Returns (kxy (n, 2), bias (C,), residual r (C, N, 2), weights (C, N, 2), offsets (C, N,
-    2), iterations, converged)."""
+    2), iterations, converged).
+    """
     n = kxy0.shape[0]
     C = cams.shape[0]
     N = s.shape[0]
@@ -633,8 +663,11 @@ def _fit(
 
 @numba.njit(cache=True, nogil=True)
 def _outline_normals(outline, axis, normals):
-    """Unit outward normals (C, N, 2, 2) of the outline points: from the projected backbone
-    ``axis`` (C, N, 2) to the point; 0 where undefined (behind the camera)."""
+    """Unit outward normals (C, N, 2, 2) of the outline points.
+
+    From the projected backbone ``axis`` (C, N, 2) to the point; 0 where undefined (behind
+    the camera).
+    """
     for c in range(outline.shape[0]):
         for j in range(outline.shape[1]):
             for side in range(2):
@@ -657,9 +690,11 @@ def _logistic_loss(z):
 
 @numba.njit(cache=True, nogil=True)
 def _chord(outline, c, j, side, orientation):
-    """The chord from outline point ``j`` to ``j + 1`` (camera ``c``, side ``side``): its
-    start (2), unit direction (2), length and unit normal (2), the normal turned outward by
-    ``orientation`` (+1 or -1)."""
+    """The chord from outline point ``j`` to ``j + 1`` (camera ``c``, side ``side``).
+
+    Its start (2), unit direction (2), length and unit normal (2), the normal turned outward by
+    ``orientation`` (+1 or -1).
+    """
     ax, ay = outline[c, j, side, 0], outline[c, j, side, 1]
     bx, by = outline[c, j + 1, side, 0], outline[c, j + 1, side, 1]
     length = max(math.hypot(bx - ax, by - ay), 1e-9)
@@ -669,14 +704,16 @@ def _chord(outline, c, j, side, orientation):
 
 @numba.njit(cache=True, nogil=True)
 def _label_pixels(labels, outline, normals, bias, matched):
-    """The mask pixels that the pixel-label fit uses: those within :data:`_LABEL_BAND_PX`
-    of the model's edge (the outline moved ``bias[c]`` out along its normals) beside a chord
-    between two matched outline points (``matched`` (C, N, 2)), but not an isolated pixel
-    (none of its 4 neighbours has its label: speckle).
+    """The mask pixels that the pixel-label fit uses.
+
+    Those within :data:`_LABEL_BAND_PX` of the model's edge (the outline moved ``bias[c]``
+    out along its normals) beside a chord between two matched outline points (``matched``
+    (C, N, 2)), but not an isolated pixel (none of its 4 neighbours has its label: speckle).
 
     Returns (M, 6) int64 rows: camera, chord's first outline point j, side, pixel column,
     row, and the label +1 outside (False) or -1 inside (True); and (C, N, 2) the orientation
-    (+1 or -1) that turns each chord's normal outward."""
+    (+1 or -1) that turns each chord's normal outward.
+    """
     C, N = outline.shape[0], outline.shape[1]
     S = labels.shape[1]
     orientation = np.ones((C, N, 2))
@@ -737,8 +774,10 @@ def _label_pixels(labels, outline, normals, bias, matched):
 
 @numba.njit(cache=True, nogil=True)
 def _label_loss(pixels, orientation, outline, bias, scale_px, J, H, grad, derivatives):
-    """The pixel-label loss of an outline (C, N, 2, 2) and edge offsets ``bias`` (C,) over
-    the pixels of :func:`_label_pixels`, and with ``derivatives`` its gradient ``grad`` (P,)
+    """The pixel-label loss of an outline, and optionally its gradient and Hessian.
+
+    The loss of the outline (C, N, 2, 2) and edge offsets ``bias`` (C,) over the pixels of
+    :func:`_label_pixels`, and with ``derivatives`` its gradient ``grad`` (P,)
     and Gauss-Newton Hessian ``H`` (P, P) in the parameters whose outline Jacobian along the
     normals is ``J`` (C, N, 2, P).
 
@@ -750,7 +789,8 @@ def _label_loss(pixels, orientation, outline, bias, scale_px, J, H, grad, deriva
     fit put the edge midway between the nearest pixel centres of either label (the binary
     mask's own information), not where a blurred staircase crosses 0.5. A pixel on the wrong
     side by more than :data:`_LABEL_REJECT_PX` (clutter) costs a constant and pulls nothing.
-    Returns the loss."""
+    Returns the loss.
+    """
     P = J.shape[3]
     if derivatives:
         H[:] = 0.0
@@ -806,8 +846,10 @@ def _label_loss(pixels, orientation, outline, bias, scale_px, J, H, grad, deriva
 
 @numba.njit(cache=True, nogil=True)
 def _share_on_wrong_side(pixels, orientation, outline, bias):
-    """The share of the pixels of :func:`_label_pixels` whose centre lies on the other side of
-    the model's edge than their label says (0 when there are none)."""
+    """The share of the pixels of :func:`_label_pixels` on the wrong side of the model's edge.
+
+    The other side than their label says; 0 when there are no pixels.
+    """
     wrong = 0
     for i in range(pixels.shape[0]):
         c, j, side = pixels[i, 0], pixels[i, 1], pixels[i, 2]
@@ -823,14 +865,16 @@ def _fit_labels(
     labels, kxy, bias, lengths, s, radius, cams, matched, J, iterations, scale_px, max_wrong,
     fit_bias,
 ):  # fmt: skip
-    """Levenberg-Marquardt on the pixel-label loss (:func:`_label_loss`) of the binary masks
-    ``labels`` (C, S, S) from ``kxy`` (n, 2) and ``bias`` (C,), for at most ``iterations``
-    iterations, with the pixels beside the outline points ``matched`` (C, N, 2). ``J`` (C, N,
-    2, P) is the outline's Jacobian along its normals at the start or one small step before
-    it (the edge fit's last); the later iterations compute their own into it. When more
-    than ``max_wrong`` of the pixels lie on the wrong side of the start's edge, the mask is
-    no sampled tube (a rough rim) and the start is returned. Returns the new kxy and bias,
-    and whether they moved."""
+    """Levenberg-Marquardt on the pixel-label loss (:func:`_label_loss`).
+
+    On the binary masks ``labels`` (C, S, S), from ``kxy`` (n, 2) and ``bias`` (C,), for at
+    most ``iterations`` iterations, with the pixels beside the outline points ``matched``
+    (C, N, 2). ``J`` (C, N, 2, P) is the outline's Jacobian along its normals at the start or
+    one small step before it (the edge fit's last); the later iterations compute their own
+    into it. When more than ``max_wrong`` of the pixels lie on the wrong side of the start's
+    edge, the mask is no sampled tube (a rough rim) and the start is returned. Returns the
+    new kxy and bias, and whether they moved.
+    """
     n = kxy.shape[0]
     C, N = cams.shape[0], s.shape[0]
     P = 2 * n + (C if fit_bias else 0)
@@ -883,9 +927,11 @@ def _fit_labels(
 
 @numba.njit(cache=True, nogil=True)
 def _circle_start(ends, lengths):
-    """Bending components (n, 2) from the section ends (n, 3): section by section the arc
-    tangent to its start frame through its measured end (as
-    :func:`voke.shapes.pcc.fit_pcc_points` starts)."""
+    """Bending components (n, 2) from the section ends (n, 3).
+
+    Section by section the arc tangent to its start frame through its measured end (as
+    :func:`voke.shapes.pcc.fit_pcc_points` starts).
+    """
     n = lengths.shape[0]
     kxy = np.zeros((n, 2))
     R = np.eye(3)
@@ -907,9 +953,11 @@ def _circle_start(ends, lengths):
 
 @numba.njit(cache=True, nogil=True)
 def _fit_keypoints(points, lengths, s, kxy0, max_iterations):
-    """Bending components (n, 2) whose backbone passes closest to ``points`` (K, 3) at arc
-    lengths ``s`` (K,): Levenberg-Marquardt from ``kxy0`` (least squares, as
-    :func:`voke.shapes.pcc.fit_pcc_points`)."""
+    """Bending components (n, 2) whose backbone passes closest to ``points`` (K, 3).
+
+    At arc lengths ``s`` (K,): Levenberg-Marquardt from ``kxy0`` (least squares, as
+    :func:`voke.shapes.pcc.fit_pcc_points`).
+    """
     n = lengths.shape[0]
     K = s.shape[0]
     P = 2 * n
@@ -964,9 +1012,12 @@ _N_DIST = 8
 
 
 def _pack_camera(camera: CameraGeometry, mask_size: int) -> np.ndarray:
-    """A camera as the compiled kernels read it, (30,): R_cam_base row-major (9),
+    """A camera as the compiled kernels read it, (30,).
+
+    R_cam_base row-major (9),
     t_cam_base (3), camera centre in the base frame (3), fx, fy, cx, cy, 8 distortion
-    coefficients, crop x, crop y, mask size / crop size."""
+    coefficients, crop x, crop y, mask size / crop size.
+    """
     intr = camera.intrinsics
     dist = np.zeros(_N_DIST)
     if len(intr.dist) > _N_DIST or any(intr.dist[_N_DIST:]):
@@ -1007,9 +1058,11 @@ def rig_cameras(
     poses: dict[str, np.ndarray] | None = None,
     base_dir: str | os.PathLike = ".",
 ) -> list[CameraGeometry]:
-    """The geometry of the named cameras of ``rig``: intrinsics and crop box from the rig,
-    ``T_base_cam`` from ``poses`` (e.g. a reference saved by ``voke-align save``) or, for the
-    cameras not in it, from the rig's simulated poses.
+    """The geometry of the named cameras of ``rig``.
+
+    Intrinsics and crop box from the rig, ``T_base_cam`` from ``poses`` (e.g. a reference
+    saved by ``voke-align save``) or, for the cameras not in it, from the rig's simulated
+    poses.
 
     Args:
         rig: the cameras' configs.
@@ -1047,8 +1100,10 @@ def pack_cameras(cameras: Sequence[CameraGeometry], mask_size: int) -> np.ndarra
 
 
 def outline_samples(robot: RobotConfig, n_samples: int) -> np.ndarray:
-    """Arc lengths (n_samples,) of the tube's cross-sections, metres: evenly spaced over the
-    robot's whole length (tip cap included), centred in their intervals."""
+    """Arc lengths (n_samples,) of the tube's cross-sections, metres.
+
+    Evenly spaced over the robot's whole length (tip cap included), centred in their intervals.
+    """
     return robot.length_m * (np.arange(n_samples) + 0.5) / n_samples
 
 
@@ -1088,8 +1143,11 @@ def tube_outline(
 
 
 def backbone_points(kxy: np.ndarray, robot: RobotConfig, s: np.ndarray) -> np.ndarray:
-    """Backbone positions (M, 3), metres, base frame, at arc lengths ``s`` (M,) (compiled; as
-    :func:`voke.shapes.pcc.pcc_forward` within the sections, straight beyond them)."""
+    """Backbone positions (M, 3), metres, base frame, at arc lengths ``s`` (M,).
+
+    Compiled; as :func:`voke.shapes.pcc.pcc_forward` within the sections, straight beyond
+    them.
+    """
     s = np.ascontiguousarray(s, dtype=float).ravel()
     centres = np.empty((len(s), 3))
     tangents = np.empty((len(s), 3))
@@ -1104,8 +1162,10 @@ def backbone_points(kxy: np.ndarray, robot: RobotConfig, s: np.ndarray) -> np.nd
 
 
 def blurred_masks(masks: np.ndarray, sigma_px: float) -> np.ndarray:
-    """(C, S, S) bool masks as float32 in [0, 1], each blurred by a Gaussian of standard
-    deviation ``sigma_px`` pixels (kernel of 2 ceil(2 sigma) + 1 taps; none for 0)."""
+    """(C, S, S) bool masks as float32 in [0, 1], each blurred by a Gaussian.
+
+    Of standard deviation ``sigma_px`` pixels (kernel of 2 ceil(2 sigma) + 1 taps; none for 0).
+    """
     if sigma_px == 0:
         return np.ascontiguousarray(masks, dtype=np.float32)
     # filtering the 0/1 bytes straight into float32 equals cv2.GaussianBlur of the floats
@@ -1119,11 +1179,13 @@ def blurred_masks(masks: np.ndarray, sigma_px: float) -> np.ndarray:
 
 
 def start_from_keypoints(keypoints: np.ndarray, robot: RobotConfig) -> np.ndarray:
-    """A start for :func:`refine_silhouette` from key points: the PCC shape whose key points
-    lie closest to them, by least squares as :func:`voke.shapes.pcc.fit_pcc_points` at the key
-    points' arc lengths, but compiled and stopped after 5 iterations: with noisy key points the
-    least-squares valley is so flat that further iterations move the key points by less than
-    a millimetre (tested), far less than the network's error that the refinement removes.
+    """A start for :func:`refine_silhouette` from key points.
+
+    The PCC shape whose key points lie closest to them, by least squares as
+    :func:`voke.shapes.pcc.fit_pcc_points` at the key points' arc lengths, but compiled and
+    stopped after 5 iterations: with noisy key points the least-squares valley is so flat that
+    further iterations move the key points by less than a millimetre (tested), far less than
+    the network's error that the refinement removes.
 
     Args:
         keypoints: (K, 3) metres, base frame.
@@ -1143,9 +1205,11 @@ def start_from_keypoints(keypoints: np.ndarray, robot: RobotConfig) -> np.ndarra
 def start_off_by(
     kxy: np.ndarray, robot: RobotConfig, tip_offset_m: float, rng: np.random.Generator
 ) -> np.ndarray:
-    """A perturbed start for measurements: ``kxy`` (n, 2) moved along a random direction of
-    the bending components until the tip is ``tip_offset_m`` (metres) away from its true
-    position; returns (n, 2), 1/m."""
+    """A perturbed start for measurements, (n, 2), 1/m.
+
+    ``kxy`` (n, 2) moved along a random direction of the bending components until the tip
+    is ``tip_offset_m`` (metres) away from its true position.
+    """
     s = np.asarray(robot.keypoint_s_m)
     tip = backbone_points(kxy, robot, s)[-1]
     while True:  # a direction along which the tip never gets that far is drawn again
