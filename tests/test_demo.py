@@ -7,6 +7,7 @@ The preparations here are real and tiny: 20 rendered frame pairs and one or two 
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 
 with contextlib.suppress(ImportError):
     # see test_train.py: triton must be loaded before any fixture renders
@@ -173,6 +174,20 @@ def test_a_rendering_does_not_continue_another_datasets_frames(tmp_path, robot, 
         write_sim_dataset(tmp_path / "ds", robot, rig, board, 4, rate_hz=6.0, resume=True)
     with pytest.raises(DatasetError, match="not empty"):
         write_sim_dataset(tmp_path / "ds", robot, rig, board, 4, rate_hz=30.0, progress=False)
+
+
+def test_the_demo_live_source_repeats_the_models_test_block():
+    from voke.config import TrainConfig, load_config
+    from voke_align.app.demo import DEMO_DATASET_RATE_HZ, DEMO_FRAMES, held_out_window_s
+
+    recipe = load_config("vgg-s-bn-cpu", TrainConfig)
+    start_s, length_s = held_out_window_s(DEMO_FRAMES, DEMO_DATASET_RATE_HZ, recipe)
+    span_s = DEMO_FRAMES / DEMO_DATASET_RATE_HZ
+    assert start_s + length_s == pytest.approx(span_s)  # the block split tests on the end
+    assert length_s == pytest.approx(0.1 * span_s)  # 120 of 1200 frames
+    shuffled = dataclasses.replace(recipe, split="shuffled")
+    with pytest.raises(ValueError):  # a shuffled split has no test window to repeat
+        held_out_window_s(DEMO_FRAMES, DEMO_DATASET_RATE_HZ, shuffled)
 
 
 # -- a whole preparation, interrupted and resumed ----------------------------------------------

@@ -203,6 +203,18 @@ def test_sim_source_realtime_follows_the_clock(sim_rig):
     assert times[-1] >= 2 / 20 - 1e-3  # paced at (at most) 20 Hz
 
 
+def test_sim_source_repeats_a_window_of_the_motion(sim_rig):
+    with SimSource(
+        sim=sim_rig, rate_hz=10, realtime=False, frames=5, start_time_s=180.0, loop_s=0.2
+    ) as source:
+        frames = list(source)
+    assert [f.time_s for f in frames] == pytest.approx([180.0, 180.1, 180.0, 180.1, 180.0])
+    np.testing.assert_allclose(frames[2].truth.keypoints, frames[0].truth.keypoints)
+    assert not np.allclose(frames[1].truth.keypoints, frames[0].truth.keypoints)
+    with pytest.raises(ValueError, match="loop_s must be > 0"):
+        SimSource(sim=sim_rig, loop_s=0.0)
+
+
 # -- a camera that stops -----------------------------------------------------------------------
 
 

@@ -152,7 +152,7 @@ def main() -> int:
         ready_s = log.wait_for(r"^demo: ready", args.timeout_min * 60)
         live = watch_live_view(url, args.live_seconds, args.out / "live.png")
     finally:
-        server.send_signal(signal.SIGINT)
+        server.send_signal(signal.SIGTERM)  # a background job ignores SIGINT
         server.wait(60)
     text = timeline_markdown(page_s, ready_s, log.lines, live)
     (args.out / "timeline.md").write_text(text)

@@ -32,6 +32,9 @@ class SimSource(SourceBase):
         realtime: pace frames on the host clock (see above).
         frames: stop after this many frames (None: never).
         start_time_s: simulated time of the first frame.
+        loop_s: repeat the motion from ``start_time_s`` every this many seconds of simulated
+            time (None: run on forever), e.g. to show a window of the motion a network was
+            tested on.
         sim: an existing :class:`voke.sim.rig.SimRig` to render with (not closed by this
             source); its cameras may be moved between reads with ``source.sim.nudge_camera``.
     """
@@ -46,11 +49,14 @@ class SimSource(SourceBase):
         realtime: bool = True,
         frames: int | None = None,
         start_time_s: float = 0.0,
+        loop_s: float | None = None,
         sim=None,
     ) -> None:
         super().__init__()
         if rate_hz <= 0:
             raise ValueError(f"rate_hz must be > 0, got {rate_hz}")
+        if loop_s is not None and not loop_s > 0:
+            raise ValueError(f"loop_s must be > 0, got {loop_s}")
         if sim is None:
             if robot is None or rig is None or board is None:
                 raise ValueError("SimSource needs robot, rig and board, or an existing sim")
@@ -66,6 +72,7 @@ class SimSource(SourceBase):
         self.realtime = realtime
         self.frames = frames
         self.start_time_s = float(start_time_s)
+        self.loop_s = loop_s
         self._pacer = Pacer(rate_hz if realtime else None)
         self._t0: float | None = None
 
@@ -81,9 +88,12 @@ class SimSource(SourceBase):
         if self.realtime:
             if self._t0 is None:
                 self._t0 = t_host
-            t_sim = self.start_time_s + (t_host - self._t0)
+            elapsed_s = t_host - self._t0
         else:
-            t_sim = self.start_time_s + self._seq / self.rate_hz
+            elapsed_s = self._seq / self.rate_hz
+        if self.loop_s is not None:
+            elapsed_s %= self.loop_s
+        t_sim = self.start_time_s + elapsed_s
         rendered = self.sim.render(t_sim)
         t_ready = time.time()  # like a camera's arrival time: the image exists from now on
         truth = GroundTruth(

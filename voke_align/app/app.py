@@ -88,7 +88,7 @@ class AppOptions:
     pose_options: PoseOptions = field(default_factory=PoseOptions)
     live: LiveConfig = field(default_factory=LiveConfig)
     start_live: bool = False
-    preparing_rate_hz: float = 4.0
+    preparing_rate_hz: float = 1.0
 
 
 def network_warning(host: str) -> str | None:

@@ -66,6 +66,9 @@ class DemoSetup:
     robot_path: Path
     reference_path: Path
     run_dir: Path
+    #: (start, length) in seconds of the simulated motion that the demo model is tested on
+    #: (its test block, never trained on): the demo's live source repeats it.
+    motion_window_s: tuple[float, float]
 
 
 @dataclass(frozen=True)
@@ -575,5 +578,27 @@ def demo_setup(
         epochs_at_most=epochs_at_most,
         progress_bars=progress_bars,
     )
-    setup = DemoSetup(rig_path, board_path, robot_path, reference, preparation.run_dir)
+    window = held_out_window_s(frames, DEMO_DATASET_RATE_HZ, preparation.train_config())
+    setup = DemoSetup(rig_path, board_path, robot_path, reference, preparation.run_dir, window)
     return setup, preparation
+
+
+def held_out_window_s(frames: int, rate_hz: float, cfg) -> tuple[float, float]:
+    """The test block of a dataset of ``frames`` pairs at ``rate_hz`` split by recipe ``cfg``.
+
+    Returns:
+        (start, length) in seconds of the motion, from the first test frame to one frame past
+        the last.
+    """
+    import numpy as np
+
+    from voke.training.splits import recipe_split, split_indices
+
+    time_s = np.arange(frames) / rate_hz
+    test = split_indices(recipe_split(time_s, None, cfg))["test"]
+    if len(test) == 0 or test.max() - test.min() + 1 != len(test):
+        raise ValueError(
+            f"the recipe's split of a {frames}-frame demo dataset has no single test block "
+            "(the demo repeats the motion the model was tested on; use split: blocks)"
+        )
+    return float(time_s[test.min()]), float((test.max() - test.min() + 1) / rate_hz)

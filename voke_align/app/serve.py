@@ -144,10 +144,11 @@ def _source_spec(rig) -> str:
         raise CommandError(f"{err}; give --source") from None
 
 
-def open_app_source(spec: str, rig, *, robot, board, rate_hz: float):
+def open_app_source(spec: str, rig, *, robot, board, rate_hz: float, motion_window_s=None):
     """The frame source and, for the simulated rig, the SimRig it owns.
 
-    The SimRig is for nudging; it is closed with the source.
+    The SimRig is for nudging; it is closed with the source. ``motion_window_s`` (start, length
+    in seconds), for the simulated rig: the robot repeats that window of its motion.
 
     Returns:
         (source, sim or None).
@@ -159,7 +160,10 @@ def open_app_source(spec: str, rig, *, robot, board, rate_hz: float):
             raise CommandError(
                 f"rig {rig.name!r} is simulated: give --robot (configs/robots/*.yaml) or --run"
             )
-        source = SimSource(robot, rig, board, rate_hz=rate_hz, realtime=True)
+        start_s, loop_s = motion_window_s or (0.0, None)
+        source = SimSource(
+            robot, rig, board, rate_hz=rate_hz, realtime=True, start_time_s=start_s, loop_s=loop_s
+        )
         return source, source.sim
     return open_source(spec, rig=rig, robot=robot, board=board, rate_hz=rate_hz), None
 
@@ -170,9 +174,11 @@ def _apply_demo(args: argparse.Namespace):
     Makes the reference when it is missing.
 
     Returns:
-        The preparation of the demo model (not started; the app starts it), or None when
-        ``--run`` names another run. It prints one line per stage, and per epoch when stdout is
-        not a terminal (on a terminal, progress bars).
+        (preparation, motion window): the preparation of the demo model (not started; the app
+        starts it), or None when ``--run`` names another run; it prints one line per stage, and
+        per epoch when stdout is not a terminal (on a terminal, progress bars). The motion
+        window (start, length in seconds) is the demo model's test block, which the simulated
+        robot repeats, so that the live view shows motion the model was not trained on.
     """
     from voke_align.app.demo import demo_setup, terminal_reporter
 
@@ -192,10 +198,10 @@ def _apply_demo(args: argparse.Namespace):
     args.reference = args.reference or str(demo.reference_path)
     args.robot = args.robot or str(demo.robot_path)
     if args.run is not None:
-        return None
+        return None, None
     args.run = str(demo.run_dir)
     preparation.add_listener(terminal_reporter(detailed=not on_terminal))
-    return preparation
+    return preparation, demo.motion_window_s
 
 
 def build_app(args: argparse.Namespace):
@@ -212,7 +218,7 @@ def build_app(args: argparse.Namespace):
     from voke_align.app.app import AppOptions, VokeApp
     from voke_align.compare import alignment_tolerances
 
-    preparation = _apply_demo(args) if args.demo else None
+    preparation, motion_window_s = _apply_demo(args) if args.demo else (None, None)
     if args.rig is None or args.board is None:
         raise CommandError("give --rig and --board (or --demo for the simulated rig)")
     if args.live and args.run is None:
@@ -237,7 +243,9 @@ def build_app(args: argparse.Namespace):
     else:
         raise CommandError("give --robot (for the rest shape) or --run")
     spec = args.source or _source_spec(rig)
-    source, sim = open_app_source(spec, rig, robot=robot, board=board, rate_hz=args.rate)
+    source, sim = open_app_source(
+        spec, rig, robot=robot, board=board, rate_hz=args.rate, motion_window_s=motion_window_s
+    )
     reference = Path(args.reference) if args.reference else default_reference_path(rig_path)
     options = AppOptions(
         host=args.host,
