@@ -140,3 +140,16 @@ def test_the_sources_package_exports_what_users_call():
     for name in ("FrameSource", "StereoFrame", "SimSource", "DatasetSource", "open_source"):
         assert name in sources.__all__ and hasattr(sources, name)
     assert callable(sources.source_spec)
+
+
+def test_the_lint_rules_hold_docstring_rules_included():
+    """``ruff check`` with the project's rules (pyproject.toml: Google-style docstrings on
+    public functions among them) passes on the whole repository."""
+    result = subprocess.run(
+        [sys.executable, "-m", "ruff", "check", "--output-format", "concise", "."],
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
+        timeout=300,
+    )
+    assert result.returncode == 0, result.stdout[-3000:]
