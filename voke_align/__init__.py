@@ -17,7 +17,7 @@ Each name is imported on first use, so ``import voke_align`` stays light (no Ope
 viser until a name is used).
 """
 
-import importlib
+from voke.lazy import lazy_exports
 
 #: The names this package exports, and the module each comes from.
 _EXPORTS = {
@@ -47,15 +47,6 @@ _EXPORTS = {
 }
 
 
-def __getattr__(name: str):
-    module = _EXPORTS.get(name)
-    if module is None:
-        raise AttributeError(f"module 'voke_align' has no attribute {name!r}")
-    return getattr(importlib.import_module(module), name)
-
-
-def __dir__() -> list[str]:
-    return sorted([*globals(), *_EXPORTS])
-
+__getattr__, __dir__ = lazy_exports(__name__, _EXPORTS, globals())
 
 __all__ = list(_EXPORTS)

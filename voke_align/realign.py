@@ -426,7 +426,30 @@ def check_rig(
     Raises:
         PoseError: a camera without a usable measurement (named by its label).
     """
-    checks = {}
+    checks = check_cameras(
+        reference, frames, board, intrinsics, tolerances=tolerances, options=options
+    )
+    for cam, check in checks.items():
+        if isinstance(check, PoseError):
+            raise frames.labelled(cam, check) from None
+    return checks
+
+
+def check_cameras(
+    reference: Reference,
+    frames: RigFrames,
+    board: BoardConfig,
+    intrinsics: Mapping[str, Intrinsics],
+    *,
+    tolerances: Tolerances | None = None,
+    options: PoseOptions | None = None,
+) -> dict[str, CameraCheck | PoseError]:
+    """Every camera of the reference against its saved pose, in the reference's order.
+
+    Returns:
+        ``{camera: its check, or the PoseError of a camera without a usable measurement}``.
+    """
+    checks: dict[str, CameraCheck | PoseError] = {}
     for cam in reference.camera_names:
         try:
             checks[cam] = check_saved_camera(
@@ -438,7 +461,7 @@ def check_rig(
                 options=options,
             )
         except PoseError as err:
-            raise frames.labelled(cam, err) from None
+            checks[cam] = err
     return checks
 
 
@@ -498,22 +521,14 @@ def watch_rig(
     done = 0
     while updates == 0 or done < updates:
         frames = read_live_frames(source, n_frames, board, intrinsics)
-        checks: dict[str, CameraCheck | PoseError] = {}
-        for cam in reference.camera_names:
-            try:
-                checks[cam] = check_saved_camera(
-                    reference.camera(cam),
-                    frames.detections[cam],
-                    board,
-                    intrinsics[cam],
-                    tolerances=tolerances,
-                    options=options,
-                )
-            except PoseError as err:
+        checks = check_cameras(
+            reference, frames, board, intrinsics, tolerances=tolerances, options=options
+        )
+        for cam, check in checks.items():
+            if isinstance(check, PoseError):
                 states[cam].aligned = False
-                checks[cam] = err
-                continue
-            states[cam].update(checks[cam].delta)
+            else:
+                states[cam].update(check.delta)
         done += 1
         yield WatchUpdate(checks, {cam: state.aligned for cam, state in states.items()})
 
@@ -523,6 +538,7 @@ __all__ = [
     "RigFrames",
     "SavedReference",
     "WatchUpdate",
+    "check_cameras",
     "check_rig",
     "check_saved_camera",
     "detect_frames",

@@ -17,7 +17,7 @@ For :class:`ShapeSensor`, the shortest way from images to key points, see :mod:`
 Each name is imported on first use, so ``import voke.live`` loads neither torch nor OpenCV.
 """
 
-import importlib
+from voke.lazy import lazy_exports
 
 #: The names this package exports, and the module each comes from.
 _EXPORTS = {
@@ -35,15 +35,6 @@ _EXPORTS = {
 }
 
 
-def __getattr__(name: str):
-    module = _EXPORTS.get(name)
-    if module is None:
-        raise AttributeError(f"module 'voke.live' has no attribute {name!r}")
-    return getattr(importlib.import_module(module), name)
-
-
-def __dir__() -> list[str]:
-    return sorted([*globals(), *_EXPORTS])
-
+__getattr__, __dir__ = lazy_exports(__name__, _EXPORTS, globals())
 
 __all__ = list(_EXPORTS)
