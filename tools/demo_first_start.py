@@ -15,6 +15,7 @@ Debian's chromium (``/usr/bin/chromium``) and the Python package playwright.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import os
 import re
 import signal
@@ -70,8 +71,9 @@ def wait_for_page(url: str, t0: float, timeout_s: float) -> float:
     raise TimeoutError(f"{url} did not answer within {timeout_s:.0f} s")
 
 
-def screenshot_training(url: str, path: Path) -> None:
-    """The realign view while the model trains (the progress line shows an epoch)."""
+@contextlib.contextmanager
+def browser_page(url: str):
+    """A page of headless Chromium (1280 x 800) showing ``url``; closed on exit."""
     from playwright.sync_api import sync_playwright
 
     with sync_playwright() as playwright:
@@ -81,29 +83,28 @@ def screenshot_training(url: str, path: Path) -> None:
         page = browser.new_page(viewport={"width": 1280, "height": 800})
         page.set_default_timeout(120_000)
         page.goto(url)
+        try:
+            yield page
+        finally:
+            browser.close()
+
+
+def screenshot_training(url: str, path: Path) -> None:
+    """The realign view while the model trains (the progress line shows an epoch)."""
+    with browser_page(url) as page:
         page.get_by_text(re.compile(r"validation tip error [0-9.]+ mm")).first.wait_for()
         time.sleep(3)  # let the 3D view draw
         page.screenshot(path=str(path))
-        browser.close()
 
 
 def watch_live_view(url: str, seconds: float, path: Path) -> tuple[float, float, str]:
     """Press Start live estimation, watch for ``seconds``; (mean, max tip error mm, its text)."""
-    from playwright.sync_api import sync_playwright
-
-    with sync_playwright() as playwright:
-        browser = playwright.chromium.launch(
-            executable_path=CHROMIUM, headless=True, args=CHROMIUM_ARGS
-        )
-        page = browser.new_page(viewport={"width": 1280, "height": 800})
-        page.set_default_timeout(120_000)
-        page.goto(url)
+    with browser_page(url) as page:
         page.get_by_role("button", name="Start live estimation").click()
         page.get_by_role("button", name="Back to realign").wait_for()
         time.sleep(seconds)
         text = page.get_by_text(LIVE_ERROR).first.inner_text()
         page.screenshot(path=str(path))
-        browser.close()
     match = LIVE_ERROR.search(text)
     return float(match[1]), float(match[2]), text
 
