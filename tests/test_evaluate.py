@@ -16,7 +16,9 @@ import numpy as np
 import pytest
 from test_train import TINY, mask_cache_dir, tiny_run
 
+from voke.benchmarks.accuracy import clutter_ratio
 from voke.cli import main
+from voke.config import TrainConfig, load_config
 from voke.data.dataset import read_dataset
 from voke.evaluate import evaluate_run, keypoint_stats
 from voke.nets import count_parameters
@@ -156,6 +158,30 @@ def test_cli_bench_accuracy_end_to_end(tmp_path, capsys):
     blocks = json.loads((work / "run" / "splits.json").read_text())["test"]
     mixed = json.loads((work / "run-shuffled" / "splits.json").read_text())["test"]
     assert sorted(mixed) != sorted(blocks)
+    # the cluttered scene with the same recipe: its own rendering, colour-key masks, and the
+    # ratio to the plain scene's mean tip error
+    cluttered = [*args, "--config", str(config), "--no-progress", "--scene", "cluttered"]
+    assert main(cluttered) == 1
+    out = capsys.readouterr().out
+    assert "scene: cluttered" in out and "against the plain scene (same recipe" in out
+    summary = json.loads((work / "summary-cluttered.json").read_text())
+    plain = json.loads((work / "summary.json").read_text())
+    assert summary["scene"] == "cluttered" and summary["split"] == "blocks"
+    assert summary["clutter_ratio"] == pytest.approx(
+        summary["test_tip_mean_mm"] / plain["test_tip_mean_mm"]
+    )
+    assert summary["clutter_passed"] == (summary["clutter_ratio"] <= 1.5)
+    cluttered_run = load_config(work / "run-cluttered" / "train.yaml", TrainConfig)
+    assert cluttered_run.preprocess.threshold_method == "color_key"
+    assert cluttered_run.preprocess.largest_component
+    source = read_dataset(work / "waxcast-stripes-30-cluttered").meta.source
+    assert "textured" in source and "clutter" in source
+    assert (work / "rig-autocrop-cluttered.yaml").is_file()
+    # only the same recipe on as many frames compares
+    assert clutter_ratio(work, summary, cluttered_run)["clutter_ratio"] == summary["clutter_ratio"]
+    assert clutter_ratio(work, summary | {"frames": 31}, cluttered_run) == {}
+    other = dataclasses.replace(cluttered_run, lr=cluttered_run.lr * 2)
+    assert clutter_ratio(work, summary, other) == {}
     # a recipe search: every variant for the same epochs on the benchmark's data, one table
     variants = tmp_path / "search.yaml"
     variants.write_text(f"base: {config}\nvariants:\n  - {{name: a}}\n  - {{name: b, lr: 0.01}}\n")

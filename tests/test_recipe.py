@@ -77,7 +77,11 @@ def test_weight_average_follows_then_settles_to_its_time_constant():
         average.update(net)
     assert average.network[0].weight[0, 0].item() == pytest.approx(1.0, abs=1e-6)
     # the batch-norm step counter is copied, not averaged
+    net.train()
+    net(torch.randn(4, 2))
+    average.update(net)
     assert average.network[1].num_batches_tracked.dtype == torch.int64
+    assert average.network[1].num_batches_tracked.item() == 1
 
 
 def test_precision_auto_follows_the_hardware():
@@ -173,6 +177,25 @@ def test_mask_augmentation_shifts_within_bounds_and_keeps_binary_masks():
     assert not torch.equal(out[:, 0], out[:, 1])
     torch.manual_seed(0)
     assert torch.equal(recipe.augment_masks(x, cfg), out)  # seeded: repeatable
+
+
+def test_mask_augmentation_shifts_whole_pixels_and_leaves_the_batch_alone():
+    size = 32
+    x = torch.zeros(6, 2, size, size)
+    x[:, :, 10:20, 12:16] = 1.0
+    x[:, 1, 5, 5] = 1.0  # a second blob, so the cameras' masks differ
+    before = x.clone()
+    torch.manual_seed(3)
+    out = recipe.augment_masks(x, TrainConfig(augment_shift_px=3))
+    assert torch.equal(x, before)  # the caller's batch is not changed
+    for b in range(6):
+        for c in range(2):
+            rows, cols = torch.nonzero(out[b, c], as_tuple=True)
+            dy, dx = int(rows.min()) - (5 if c else 10), int(cols.min()) - (5 if c else 12)
+            assert abs(dy) <= 3 and abs(dx) <= 3
+            assert torch.equal(out[b, c], torch.roll(x[b, c], (dy, dx), dims=(0, 1)))
+    erased = recipe.augment_masks(x, TrainConfig(augment_erase=1.0))
+    assert torch.equal(x, before) and (erased <= x).all() and not torch.equal(erased, x)
 
 
 def test_mask_augmentation_rotates_scales_and_erases():

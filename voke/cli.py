@@ -1066,7 +1066,7 @@ def _add_compare(sub: argparse._SubParsersAction) -> None:
 
 
 def _cmd_bench_accuracy(args: argparse.Namespace) -> int:
-    from voke.benchmarks.accuracy import bench_accuracy, bench_search
+    from voke.benchmarks.accuracy import bench_accuracy, bench_search, run_suffix
     from voke.builtin import config_path
 
     if args.search:
@@ -1090,9 +1090,9 @@ def _cmd_bench_accuracy(args: argparse.Namespace) -> int:
         progress=not args.no_progress,
         epochs=args.epochs,
         split=args.split,
+        scene=args.scene,
     )
-    suffix = "" if args.split == "blocks" else f"-{args.split}"
-    print((result.workdir / f"summary{suffix}.md").read_text())
+    print((result.workdir / f"summary{run_suffix(args.split, args.scene)}.md").read_text())
     return EXIT_OK if result.passed else EXIT_PROBLEMS
 
 
@@ -1106,7 +1106,8 @@ def _add_bench_accuracy(sub: argparse._SubParsersAction) -> None:
             "hour on a quiet 2-core CPU; the wall time is reported beside the result), "
             "evaluate on the test split and write summary.md, the report and the learning "
             "curve. An interrupted benchmark resumes its run. --split shuffled trains a "
-            "second run on the paper's shuffled frame split. --search VARIANTS --epochs N "
+            "second run on the paper's shuffled frame split; --scene cluttered another on a "
+            "cluttered scene. --search VARIANTS --epochs N "
             "trains every variant of a recipe search file (configs/search/cpu.yaml) "
             "for N epochs on the same data and writes a table and a plot. Exit status 0 when "
             "the mean tip error is at most 0.5 % and the maximum "
@@ -1133,6 +1134,14 @@ def _add_bench_accuracy(sub: argparse._SubParsersAction) -> None:
         choices=("blocks", "shuffled"),
         default="blocks",
         help="blocks of time (default, honest) or the paper's shuffled frames",
+    )
+    p.add_argument(
+        "--scene",
+        choices=("plain", "cluttered"),
+        default="plain",
+        help="plain (default) or cluttered: a textured floor and walls, 12 objects behind the "
+        "robot, an orange robot masked by its colour key; the summary compares it with the "
+        "plain scene's run of the same recipe (goal: at most 1.5 times its mean tip error)",
     )
     p.add_argument(
         "--search",

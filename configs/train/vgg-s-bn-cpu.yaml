@@ -11,17 +11,20 @@
 # - bf16 autocast on CPUs with bf16 hardware, fp32 elsewhere (precision: auto);
 # - mask-space augmentation: each camera's mask shifted by up to 2 px, a rectangle erased from
 #   one in ten (less overfitting, and some tolerance of a camera that moved a little).
-# A fixed amount of work, so the result does not depend on the machine's load: 75 epochs of the
-# benchmark's 4860 training frames took 65 minutes on the 2-core reference machine (load about 2;
-# README, "Accuracy benchmark"): about 52 s per epoch. The demo trains 30 epochs of its 1200
-# frames (voke_align/app/demo.py).
+# - weight decay 0.05: the benchmark's network fitted its training frames four times better than
+#   its test block (0.45 against 1.77 mm with 0.01); at the demo's size 0.05 gave 3.02 against
+#   3.18 mm (README, "Choosing the CPU recipe").
+# A fixed amount of work, so the result does not depend on the machine's load: 80 epochs of the
+# benchmark's 4860 training frames, chosen to fit 60 minutes on the quiet 2-core reference
+# machine (README, "Accuracy benchmark"). The demo trains 30 epochs of its 1200 frames
+# (voke_align/app/demo.py).
 net: vgg_s_bn
 target: keypoints
 optimizer: adamw
 lr: 1.0e-3
 lr_schedule: cosine
 warmup_epochs: 1
-weight_decay: 1.0e-2
+weight_decay: 5.0e-2
 loss: keypoint_mm
 batch_size: 32
 dropout: 0.0
@@ -29,7 +32,7 @@ ema_epochs: 1
 precision: auto
 augment_shift_px: 2
 augment_erase: 0.1
-max_epochs: 75
+max_epochs: 80
 early_stopping_patience: 0
 split: blocks
 train_fraction: 0.9

@@ -13,7 +13,11 @@ folder (default ``.cache/bench-accuracy``):
 - ``summary.md``, ``summary.json`` (``summary-shuffled.*``): the figures and whether the goals
   were met (mean tip error at most 0.5 % of the robot length, maximum below 3 %);
 - ``search-<file>-<N>ep/``: a recipe search (:mod:`voke.benchmarks.search`) on this dataset,
-  when asked for.
+  when asked for;
+- with ``scene="cluttered"``: ``waxcast-stripes-<frames>-cluttered/``, ``run-cluttered/`` and
+  ``summary-cluttered.*``, the same motion in front of a textured, cluttered background with an
+  orange robot, masked by its colour (:data:`SCENES`); the summary gives the ratio to the plain
+  scene's mean tip error when the plain benchmark ran with the same recipe.
 """
 
 from __future__ import annotations
@@ -35,9 +39,38 @@ from voke.training.run import read_run_meta
 
 GOAL_MEAN_PCT = 0.5
 GOAL_MAX_PCT = 3.0
+#: the cluttered scene's mean tip error may be at most this many times the plain scene's
+GOAL_CLUTTER_RATIO = 1.5
 #: issue 16's goals for the refined estimates (percent of the robot length)
 REFINED_GOAL_MEAN_PCT = 0.3
 REFINED_GOAL_MAX_PCT = 1.5
+
+
+@dataclass(frozen=True)
+class BenchScene:
+    """A scene the benchmark renders, and the masks it trains on.
+
+    Attributes:
+        sim_options: :class:`voke.sim.rig.SimOptions` fields of the rendering.
+        masks: :class:`voke.config.PreprocessConfig` fields replacing the recipe's.
+    """
+
+    sim_options: dict
+    masks: dict
+
+
+_ORANGE_RGB = (0.95, 0.45, 0.1)
+
+#: ``plain``: the default simulated scene, the paper's masks. ``cluttered``: a textured floor and
+#: walls, 12 objects behind the robot, an orange robot keyed on its colour (README, "Harder
+#: scenes").
+SCENES = {
+    "plain": BenchScene({}, {}),
+    "cluttered": BenchScene(
+        {"background": "textured", "clutter_objects": 12, "robot_color_rgb": _ORANGE_RGB},
+        {"threshold_method": "color_key", "key_color_rgb": _ORANGE_RGB, "largest_component": True},
+    ),
+}
 
 
 @dataclass(frozen=True)
@@ -56,21 +89,36 @@ class BenchResult:
 
 
 def ensure_dataset(
-    path: Path, frames: int, robot_path: str, rig_path: str, board_path: str, progress: bool = True
+    path: Path,
+    frames: int,
+    robot_path: str,
+    rig_path: str,
+    board_path: str,
+    progress: bool = True,
+    sim_options: dict | None = None,
 ) -> Path:
-    """The benchmark dataset at ``path``, rendered when missing."""
+    """The benchmark dataset at ``path``, rendered when missing.
+
+    An interrupted rendering continues from its first missing frame.
+    """
     if (path / "dataset.yaml").is_file():
         n = len(read_dataset(path))
-        if n != frames:
+        if n > frames:
             raise ValueError(
-                f"{path}: holds {n} frames, the benchmark needs {frames} (an interrupted "
-                f"rendering?); delete the folder to render it again"
+                f"{path}: holds {n} frames, the benchmark needs {frames}; delete the folder or "
+                f"give --workdir another folder"
             )
-        return path
+        if n == frames:
+            return path
     from voke.sim.dataset import write_sim_dataset
+    from voke.sim.rig import SimOptions
 
     robot, rig, board = load_robot(robot_path), load_rig(rig_path), load_board(board_path)
-    write_sim_dataset(path, robot, rig, board, frames, progress=progress)
+    options = SimOptions(**(sim_options or {}))
+    resume = (path / "dataset.yaml").is_file()
+    write_sim_dataset(
+        path, robot, rig, board, frames, options=options, progress=progress, resume=resume
+    )
     return path
 
 
@@ -96,15 +144,67 @@ def prepare_benchmark_data(
     board: str,
     margin_frac: float,
     progress: bool = True,
+    scene: str = "plain",
 ) -> tuple[Path, Path]:
     """(dataset, rig with crop boxes) of the benchmark in ``workdir``, made when missing."""
     workdir.mkdir(parents=True, exist_ok=True)
     robot_cfg = load_robot(robot)
+    suffix = "" if scene == "plain" else f"-{scene}"
     dataset_path = ensure_dataset(
-        workdir / f"{robot_cfg.name}-{frames}", frames, robot, rig, board, progress
+        workdir / f"{robot_cfg.name}-{frames}{suffix}",
+        frames,
+        robot,
+        rig,
+        board,
+        progress,
+        SCENES[scene].sim_options,
     )
-    rig_path = ensure_autocrop_rig(dataset_path, workdir / "rig-autocrop.yaml", margin_frac)
+    rig_path = ensure_autocrop_rig(
+        dataset_path, workdir / f"rig-autocrop{suffix}.yaml", margin_frac
+    )
     return dataset_path, rig_path
+
+
+def run_suffix(split: str, scene: str) -> str:
+    """The suffix of a benchmark's run folder and summary.
+
+    ``""``, ``-shuffled``, ``-cluttered`` or ``-cluttered-shuffled``.
+    """
+    return "".join(f"-{part}" for part in (scene, split) if part not in ("plain", "blocks"))
+
+
+def scene_recipe(cfg: TrainConfig, scene: str) -> TrainConfig:
+    """The recipe with the scene's mask settings (:data:`SCENES`)."""
+    masks = SCENES[scene].masks
+    if not masks:
+        return cfg
+    return dataclasses.replace(cfg, preprocess=dataclasses.replace(cfg.preprocess, **masks))
+
+
+def clutter_ratio(workdir: Path, summary: dict, cfg: TrainConfig) -> dict:
+    """Figures that compare a cluttered run with the plain scene's run of the same split.
+
+    Returns ``{}`` when the plain benchmark has no summary, or trained another recipe (its
+    ``train.yaml`` differs in more than the masks) on another number of frames, since only the
+    same recipe compares.
+    """
+    suffix = run_suffix(summary["split"], "plain")
+    plain_path, plain_run = workdir / f"summary{suffix}.json", workdir / f"run{suffix}"
+    if not (plain_path.is_file() and (plain_run / "train.yaml").is_file()):
+        return {}
+    plain = json.loads(plain_path.read_text())
+    plain_cfg = load_config(plain_run / "train.yaml", TrainConfig)
+    if plain["frames"] != summary["frames"] or recipe_fingerprint(plain_cfg) != recipe_fingerprint(
+        cfg
+    ):
+        return {}
+    ratio = summary["test_tip_mean_mm"] / plain["test_tip_mean_mm"]
+    return {
+        "plain_tip_mean_mm": plain["test_tip_mean_mm"],
+        "clutter_ratio": ratio,
+        "goal_clutter_ratio": GOAL_CLUTTER_RATIO,
+        "clutter_passed": ratio <= GOAL_CLUTTER_RATIO,
+    }
 
 
 def bench_accuracy(
@@ -119,6 +219,7 @@ def bench_accuracy(
     progress: bool = True,
     epochs: int | None = None,
     split: str = "blocks",
+    scene: str = "plain",
 ) -> BenchResult:
     """Build (if needed), train, evaluate and summarise.
 
@@ -136,19 +237,22 @@ def bench_accuracy(
         epochs: train this many epochs instead of the recipe's ``max_epochs``.
         split: ``blocks`` (the honest split, run ``run/``) or ``shuffled`` (the paper's,
             run ``run-shuffled/``).
+        scene: ``plain`` or ``cluttered`` (:data:`SCENES`; runs ``run-cluttered*/``).
     """
     from voke.evaluate import evaluate_run, plot_learning_curve
     from voke.training.loop import train
 
     workdir = Path(workdir)
+    if scene not in SCENES:
+        raise ValueError(f"unknown scene {scene!r}; expected one of {sorted(SCENES)}")
     dataset_path, rig_path = prepare_benchmark_data(
-        workdir, frames, robot, rig, board, margin_frac, progress
+        workdir, frames, robot, rig, board, margin_frac, progress, scene
     )
     changes = {"time_budget_min": budget_min, "split": split}
     if epochs is not None:
         changes["max_epochs"] = epochs
-    cfg = dataclasses.replace(load_config(config, TrainConfig), **changes)
-    suffix = "" if split == "blocks" else f"-{split}"
+    cfg = scene_recipe(dataclasses.replace(load_config(config, TrainConfig), **changes), scene)
+    suffix = run_suffix(split, scene)
     run_dir = workdir / f"run{suffix}"
     resume = (run_dir / "last.pt").is_file()
     start, cpu_start, load_start = time.perf_counter(), time.process_time(), os.getloadavg()[0]
@@ -169,6 +273,7 @@ def bench_accuracy(
         "config": str(config),
         "net": cfg.net,
         "split": split,
+        "scene": scene,
         "precision": read_run_meta(run_dir).get("precision", "fp32"),
         "epochs": result.epochs,
         "best_epoch": result.best_epoch,
@@ -201,9 +306,23 @@ def bench_accuracy(
         "learning_curve": str(run_dir / "learning_curve.png"),
         "report": str(report.out_dir / "report.md"),
     }
+    if scene != "plain":
+        summary.update(clutter_ratio(workdir, summary, cfg))
     atomic_write_text(workdir / f"summary{suffix}.json", json.dumps(summary, indent=2) + "\n")
     atomic_write_text(workdir / f"summary{suffix}.md", summary_markdown(summary))
     return BenchResult(summary, passed, workdir)
+
+
+def recipe_fingerprint(cfg: TrainConfig) -> dict:
+    """The recipe's fields that decide the training.
+
+    Without the scene's masks, the split and the time budget: what may differ between two
+    benchmark runs that compare.
+    """
+    fields = dataclasses.asdict(cfg)
+    for name in ("preprocess", "split", "time_budget_min"):
+        fields.pop(name)
+    return fields
 
 
 def summary_markdown(s: dict) -> str:
@@ -215,9 +334,21 @@ def summary_markdown(s: dict) -> str:
         "shuffled": "shuffled frames (the paper's protocol: test frames have near-duplicate "
         "neighbours in the training split, so this scores lower than the honest block split)",
     }[s.get("split", "blocks")]
+    scene = ""
+    if s.get("scene", "plain") != "plain":
+        scene = f"- scene: {s['scene']} ({SCENES[s['scene']].sim_options}), masks {SCENES[s['scene']].masks}\n"
+        if "clutter_ratio" in s:
+            scene += (
+                f"- against the plain scene (same recipe, `summary.json`): {s['clutter_ratio']:.2f} "
+                f"times its {s['plain_tip_mean_mm']:.2f} mm; goal at most "
+                f"{s['goal_clutter_ratio']} times: {'met' if s['clutter_passed'] else 'NOT met'}\n"
+            )
+        else:
+            scene += "- against the plain scene: no plain run with the same recipe to compare\n"
     return (
         "# Accuracy benchmark\n\n"
         f"- dataset: `{s['dataset']}` ({s['frames']} simulated frame pairs)\n"
+        f"{scene}"
         f"- training: {s['net']} with `{s['config']}` ({s['precision']}), {s['epochs']} epochs "
         f"in {s['training_min']:.1f} min ({budget}stopped by {s['stop_reason']}; best epoch "
         f"{s['best_epoch']}) on {s['machine']}\n"

@@ -102,14 +102,17 @@ class WeightAverage:
     def __init__(self, net: nn.Module, time_constant_epochs: float, steps_per_epoch: int):
         target = 1.0 - 1.0 / max(1.0, time_constant_epochs * max(1, steps_per_epoch))
 
-        def ema(averaged: torch.Tensor, current: torch.Tensor, n_averaged: torch.Tensor):
-            if not averaged.is_floating_point():  # batch norm's step counter
-                return current
+        def ema(averaged: list[torch.Tensor], current: list[torch.Tensor], n_averaged):
+            # called once per dtype group; one fused update per group instead of one Python
+            # call per tensor (30 ms -> a few ms per step for VGG-s-bn's 8.3 M weights)
+            if not averaged[0].is_floating_point():  # batch norm's step counters
+                torch._foreach_copy_(averaged, current)
+                return
             n = float(n_averaged)
             decay = min(target, (1.0 + n) / (10.0 + n))
-            return averaged + (current - averaged) * (1.0 - decay)
+            torch._foreach_lerp_(averaged, current, 1.0 - decay)
 
-        self.model = AveragedModel(net, avg_fn=ema, use_buffers=True)
+        self.model = AveragedModel(net, multi_avg_fn=ema, use_buffers=True)
 
     def update(self, net: nn.Module) -> None:
         """Fold the network's current weights into the average."""
@@ -199,7 +202,9 @@ def augment_masks(x: torch.Tensor, cfg: TrainConfig) -> torch.Tensor:
     b, c, size, _ = x.shape
     flat = x.reshape(b * c, 1, size, size)
     n = b * c
-    if cfg.augment_shift_px or cfg.augment_rotate_deg or cfg.augment_scale:
+    if cfg.augment_shift_px and not (cfg.augment_rotate_deg or cfg.augment_scale):
+        flat = _shift_masks(flat, cfg.augment_shift_px)  # whole pixels: slices, not resampling
+    elif cfg.augment_shift_px or cfg.augment_rotate_deg or cfg.augment_scale:
         angle = torch.deg2rad((torch.rand(n) * 2 - 1) * cfg.augment_rotate_deg)
         scale = 1 + (torch.rand(n) * 2 - 1) * cfg.augment_scale
         shift = (torch.rand(n, 2) * 2 - 1) * cfg.augment_shift_px * 2 / size  # in [-1, 1] units
@@ -215,15 +220,39 @@ def augment_masks(x: torch.Tensor, cfg: TrainConfig) -> torch.Tensor:
         flat = functional.grid_sample(
             flat, grid, mode="nearest", padding_mode="zeros", align_corners=False
         )
+    else:
+        flat = flat.clone()  # the erasing below works in place: keep the caller's batch
     if cfg.augment_erase:
         erase = torch.rand(n) < cfg.augment_erase
         h = (torch.rand(n) * size / 4).long() + 1
         w = (torch.rand(n) * size / 4).long() + 1
         top = (torch.rand(n) * (size - h + 1)).long()
         left = (torch.rand(n) * (size - w + 1)).long()
-        rows = torch.arange(size)
-        inside_r = (rows[None, :] >= top[:, None]) & (rows[None, :] < (top + h)[:, None])
-        inside_c = (rows[None, :] >= left[:, None]) & (rows[None, :] < (left + w)[:, None])
-        box = (inside_r[:, :, None] & inside_c[:, None, :]) & erase[:, None, None]
-        flat = flat.masked_fill(box[:, None].to(x.device), 0.0)
+        for i in torch.nonzero(erase).flatten().tolist():
+            flat[i, :, top[i] : top[i] + h[i], left[i] : left[i] + w[i]] = 0.0
     return flat.reshape(b, c, size, size)
+
+
+def _shift_masks(flat: torch.Tensor, max_shift_px: float) -> torch.Tensor:
+    """Shift every mask by a random whole number of pixels, zeros flowing in.
+
+    The shift along each axis is a uniform draw in ``+-max_shift_px`` rounded to the nearest
+    pixel, which is what nearest-neighbour resampling of a shifted grid gives; copying slices
+    takes about 1 ms per batch of 32 pairs where ``grid_sample`` takes about 40 ms.
+
+    Args:
+        flat: (N, 1, S, S) masks.
+        max_shift_px: the largest shift in pixels.
+
+    Returns:
+        (N, 1, S, S) shifted masks.
+    """
+    n, _, size, _ = flat.shape
+    shift = torch.round((torch.rand(n, 2) * 2 - 1) * max_shift_px).long().tolist()
+    out = torch.zeros_like(flat)
+    for i, (dx, dy) in enumerate(shift):
+        dx, dy = max(-size, min(size, dx)), max(-size, min(size, dy))
+        src_x, dst_x = slice(max(0, -dx), size - max(0, dx)), slice(max(0, dx), size - max(0, -dx))
+        src_y, dst_y = slice(max(0, -dy), size - max(0, dy)), slice(max(0, dy), size - max(0, -dy))
+        out[i, :, dst_y, dst_x] = flat[i, :, src_y, src_x]
+    return out
