@@ -336,10 +336,11 @@ def summary_markdown(s: dict) -> str:
     }[s.get("split", "blocks")]
     scene = ""
     if s.get("scene", "plain") != "plain":
-        scene = f"- scene: {s['scene']} ({SCENES[s['scene']].sim_options}), masks {SCENES[s['scene']].masks}\n"
+        bench_scene = SCENES[s["scene"]]
+        scene = f"- scene: {s['scene']} ({bench_scene.sim_options}), masks {bench_scene.masks}\n"
         if "clutter_ratio" in s:
             scene += (
-                f"- against the plain scene (same recipe, `summary.json`): {s['clutter_ratio']:.2f} "
+                f"- against the plain scene (same recipe and split): {s['clutter_ratio']:.2f} "
                 f"times its {s['plain_tip_mean_mm']:.2f} mm; goal at most "
                 f"{s['goal_clutter_ratio']} times: {'met' if s['clutter_passed'] else 'NOT met'}\n"
             )
