@@ -101,7 +101,8 @@ def ensure_dataset(
 
     An interrupted rendering continues from its first missing frame.
     """
-    if (path / "dataset.yaml").is_file():
+    started = (path / "dataset.yaml").is_file()
+    if started:
         n = len(read_dataset(path))
         if n > frames:
             raise ValueError(
@@ -115,9 +116,8 @@ def ensure_dataset(
 
     robot, rig, board = load_robot(robot_path), load_rig(rig_path), load_board(board_path)
     options = SimOptions(**(sim_options or {}))
-    resume = (path / "dataset.yaml").is_file()
     write_sim_dataset(
-        path, robot, rig, board, frames, options=options, progress=progress, resume=resume
+        path, robot, rig, board, frames, options=options, progress=progress, resume=started
     )
     return path
 

@@ -380,9 +380,11 @@ def train(
     net.to(d.device, memory_format=layout)
     steps_per_epoch = len(_batches(splits["train"], cfg.batch_size, cfg.seed, 1))
     # the fused AdamW step takes 7 ms per step for VGG-s-bn on 2 CPU cores, the default 25-45 ms
-    fused = d.device.type in ("cpu", "cuda")
     optimizer = torch.optim.AdamW(
-        net.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay, fused=fused or None
+        net.parameters(),
+        lr=cfg.lr,
+        weight_decay=cfg.weight_decay,
+        fused=d.device.type in ("cpu", "cuda"),
     )
     scheduler = torch.optim.lr_scheduler.LambdaLR(optimizer, recipe.lr_factor(cfg, steps_per_epoch))
     scaler = recipe.grad_scaler(precision, d.device)
