@@ -1,5 +1,6 @@
 """A rig file's relative ``calibration_file`` resolves against the rig file's folder, from any
-working folder, on every path that builds a camera's intrinsics."""
+working folder, on every path that builds a camera's intrinsics; so does ``background_file``,
+and a bad background image is a config error."""
 
 from __future__ import annotations
 
@@ -99,3 +100,56 @@ def test_the_realign_measure_path_gets_the_rig_intrinsics(rig_file):
 
     with open_rig_source(load_rig(rig_file), load_board("base")) as source:
         assert _fx(source.intrinsics) == FX
+
+
+def _with_background_files(rig_file: Path, names: tuple[str, ...]) -> Path:
+    """A copy of ``rig_file`` beside it whose cameras name ``names`` as their background_file."""
+    text = rig_file.read_text()
+    for i, name in enumerate(names):
+        line = f"    calibration_file: calib/cam{i}.yml\n"
+        text = text.replace(line, f"{line}    background_file: {name}\n")
+    path = rig_file.with_name("with-backgrounds.yaml")
+    path.write_text(text)
+    return path
+
+
+def test_background_files_resolve_against_the_rig_folder(rig_file, tmp_path):
+    from voke.config import RigConfig, load_config
+    from voke.preprocess import rig_backgrounds
+
+    images = []
+    for i in range(len(FX)):
+        bgr = np.zeros((HEIGHT, WIDTH, 3), np.uint8)
+        bgr[..., 0], bgr[..., 2] = 10 + i, 200  # blue, red: the channel order shows
+        (rig_file.parent / "empty").mkdir(exist_ok=True)
+        cv2.imwrite(str(rig_file.parent / "empty" / f"cam{i}.png"), bgr)
+        images.append(bgr[..., ::-1])
+    path = _with_background_files(rig_file, ("empty/cam0.png", "empty/cam1.png"))
+    raw = load_config(path, RigConfig)
+    assert raw.camera("cam1").background_file == "empty/cam1.png", "as written in the file"
+    copy = tmp_path / "copy.yaml"
+    dump_config(raw, copy)
+    assert load_config(copy, RigConfig) == raw, "the field round-trips"
+    rig = load_rig(path)
+    for i, cam in enumerate(rig.cameras):
+        assert Path(cam.background_file) == rig_file.parent / "empty" / f"cam{i}.png"
+    dump_config(rig, tmp_path / "run" / "rig.yaml")  # a written copy keeps resolving
+    for loaded in (rig, load_rig(tmp_path / "run" / "rig.yaml")):
+        backgrounds = rig_backgrounds(loaded, ("cam1", "cam0"))
+        np.testing.assert_array_equal(backgrounds[0], images[1])
+        np.testing.assert_array_equal(backgrounds[1], images[0])
+    assert rig_backgrounds(load_rig(rig_file), ("cam0",)) == [None], "no background_file"
+
+
+def test_a_missing_or_wrong_sized_background_file_is_a_config_error(rig_file):
+    from voke.config import ConfigError
+    from voke.preprocess import rig_backgrounds
+
+    cv2.imwrite(str(rig_file.parent / "small.png"), np.zeros((HEIGHT // 2, WIDTH, 3), np.uint8))
+    rig = load_rig(_with_background_files(rig_file, ("missing.png", "small.png")))
+    with pytest.raises(
+        ConfigError, match=r"missing\.png: cannot read the background_file of camera 'cam0'"
+    ):
+        rig_backgrounds(rig, ("cam0",))
+    with pytest.raises(ConfigError, match="of camera 'cam1' is 64x24, its images are 64x48"):
+        rig_backgrounds(rig, ("cam1",))

@@ -1,5 +1,6 @@
-"""Harder simulated scenes (voke.sim.rig's scene options) and the mask methods for them
-(voke.preprocess's otsu, color_key and largest_component; the live masker's equality)."""
+"""Harder simulated scenes (voke.sim.rig's scene options, the empty scene) and the mask methods
+for them (voke.preprocess's otsu, color_key, background and largest_component; the live
+masker's equality)."""
 
 from __future__ import annotations
 
@@ -11,10 +12,18 @@ import pytest
 
 from voke.config import ConfigError, PreprocessConfig, load_rig
 from voke.live.fast_preprocess import FastMasker, PairMasker
-from voke.preprocess import key_similarity, largest_component, preprocess_image
+from voke.preprocess import (
+    background_difference,
+    key_similarity,
+    largest_component,
+    median_background,
+    preprocess_image,
+    preprocess_pair,
+)
 from voke.sim.rig import SimOptions, SimRig, background_texture, exposure_gain, scene_description
 from voke.sim.scenes import (
     SCENES,
+    empty_scene_backgrounds,
     format_iou_table,
     mask_iou,
     method_config,
@@ -149,6 +158,21 @@ def plain_small_kxy(robot):
     return motion_kxy(robot, T, 0)
 
 
+def test_the_empty_scene_is_the_scene_without_the_robot(robot, small_rig, board):
+    options = {"background": "textured", "clutter_objects": 12}
+    scene = _render(robot, small_rig, board, **options)
+    empty = _render(robot, small_rig, board, empty_scene=True, **options)
+    for cam in ("cam0", "cam1"):
+        robot_px = scene.silhouettes[cam]
+        assert not empty.silhouettes[cam].any(), "no robot in view"
+        difference = background_difference(scene.images[cam], empty.images[cam])
+        assert difference[~robot_px].max() == 0, "everything else renders as before"
+        assert (difference[robot_px] > 30).mean() > 0.8, f"{cam}: the robot is gone"
+    np.testing.assert_array_equal(empty.keypoints, scene.keypoints)
+    desc = scene_description(SimOptions(empty_scene=True))
+    assert desc == "voke sim (seed 0; empty_scene=True)"
+
+
 @pytest.mark.parametrize(
     "changes",
     [
@@ -177,6 +201,25 @@ def test_key_similarity_ignores_brightness_and_darkness():
         key_similarity(orange[..., 0], ORANGE, 0.06)
 
 
+def test_background_difference_and_median_background():
+    background = np.full((4, 5, 3), 100, np.uint8)
+    image = background.copy()
+    image[1, 2] = (100, 160, 40)  # +60 in green, -60 in blue
+    image[3, 4] = (90, 100, 100)
+    difference = background_difference(image, background)
+    assert difference.dtype == np.uint8 and difference.shape == (4, 5)
+    assert difference[1, 2] == 60 and difference[3, 4] == 10 and difference.sum() == 70
+    assert background_difference(image[..., 0], background[..., 0])[3, 4] == 10, "gray"
+    with pytest.raises(ValueError, match="background image is"):
+        background_difference(image, background[:3])
+    frames = [background.copy() for _ in range(5)]
+    frames[0][0, 0] = frames[3][2, 2] = 255  # the robot passes, in fewer than half the frames
+    frames[1][..., 1] = 104  # and a frame a little brighter in green
+    np.testing.assert_array_equal(median_background(frames), background)
+    with pytest.raises(ValueError, match="frames of one size"):
+        median_background([background, background[:3]])
+
+
 def test_largest_component_keeps_the_biggest_region():
     mask = np.zeros((20, 20), bool)
     mask[1:4, 1:4] = True  # 9 px
@@ -191,6 +234,8 @@ def test_mask_config_rules():
         PreprocessConfig(threshold_method="color_key")
     with pytest.raises(ConfigError, match="key_tolerance"):
         PreprocessConfig(key_tolerance=0.0)
+    with pytest.raises(ConfigError, match="background_threshold"):
+        PreprocessConfig(threshold_method="background", background_threshold=-1.0)
     assert PreprocessConfig().threshold_method == "mean", "the paper's threshold stays default"
 
 
@@ -213,6 +258,33 @@ def test_mask_methods_on_a_cluttered_frame(cluttered_orange):
     assert iou["color key + largest"] > iou["otsu"] > iou["paper (adaptive mean)"], iou
     table = format_iou_table({"cluttered": {m: np.array([v]) for m, v in iou.items()}})
     assert table.splitlines()[2].startswith("| cluttered | ")
+
+
+@pytest.fixture(scope="module")
+def cluttered_white(robot, rig, board):
+    """Two full-size frames of the cluttered scene with the white robot, their crops, and each
+    camera's image of the empty scene (the median of five renders without the robot)."""
+    options = SimOptions(**SCENES["cluttered"])
+    with SimRig(robot, rig, board, options) as sim:
+        frames = [sim.render(t, silhouettes=True) for t in (0.4, 6.1)]
+    return frames, scene_crops(frames), empty_scene_backgrounds(robot, rig, board, options)
+
+
+def test_background_method_finds_the_white_robot_in_clutter(cluttered_white):
+    frames, crops, backgrounds = cluttered_white
+    white = (0.92, 0.92, 0.88)
+    iou = {
+        method: method_ious(frames, crops, method_config(method, white), backgrounds)
+        for method in ("otsu", "background + largest")
+    }
+    assert iou["otsu"].mean() < 0.3, f"a global threshold fails here: {iou}"
+    assert iou["background + largest"].min() > 0.9, f"every frame above 0.9: {iou}"
+    without_largest = dataclasses.replace(
+        method_config("background + largest", white), largest_component=False
+    )
+    assert method_ious(frames, crops, without_largest, backgrounds).mean() > 0.9
+    with pytest.raises(ValueError, match="needs each camera's image of the empty scene"):
+        method_ious(frames, crops, method_config("background + largest", white))
 
 
 def test_silhouette_mask_and_iou(cluttered_orange):
@@ -250,6 +322,54 @@ def test_live_masks_equal_the_reference_for_every_method(cluttered_orange, chang
         )
     finally:
         pair.close()
+
+
+@pytest.mark.parametrize(
+    "changes",
+    [
+        {"largest_component": True},
+        {"background_threshold": 12.0, "median_ksize": 5, "invert": False},
+    ],
+)
+def test_live_background_masks_equal_the_reference(cluttered_white, changes):
+    frames, crops, backgrounds = cluttered_white
+    cfg = dataclasses.replace(PreprocessConfig(threshold_method="background"), **changes)
+    for frame in frames:
+        for cam in crops:
+            for crop in (crops[cam], None):  # None: 480 px to 256 px, the compiled resize
+                expected = preprocess_image(frame.images[cam], crop, cfg, backgrounds[cam])
+                masker = FastMasker(crop, cfg, backgrounds[cam])
+                np.testing.assert_array_equal(masker(frame.images[cam]), expected)
+                assert expected.any()
+    images = [frames[0].images["cam0"], frames[0].images["cam1"]]
+    reference = preprocess_pair(images, list(crops.values()), cfg, list(backgrounds.values()))
+    for parallel in (True, False):
+        pair = PairMasker(list(crops.values()), cfg, parallel, list(backgrounds.values()))
+        try:
+            np.testing.assert_array_equal(pair(images), reference)
+        finally:
+            pair.close()
+
+
+def test_background_masks_need_a_background_of_the_image_size(cluttered_white):
+    frames, crops, backgrounds = cluttered_white
+    cfg = PreprocessConfig(threshold_method="background")
+    image, crop = frames[0].images["cam0"], crops["cam0"]
+    with pytest.raises(ValueError, match="needs each camera's image of the empty scene"):
+        FastMasker(crop, cfg)
+    with pytest.raises(ValueError, match="needs each camera's image of the empty scene"):
+        preprocess_image(image, crop, cfg)
+    small = backgrounds["cam0"][:-8, :-8]
+    with pytest.raises(ValueError, match="background image is"):
+        FastMasker(crop, cfg, small)(image)
+    with pytest.raises(ValueError, match="background image is"):
+        preprocess_image(image, crop, cfg, small)
+    with pytest.raises(ValueError, match="one background per camera"):
+        PairMasker([crop, crop], cfg, backgrounds=[backgrounds["cam0"]])
+    other = PreprocessConfig()  # other methods ignore a background
+    np.testing.assert_array_equal(
+        FastMasker(crop, other, small)(image), preprocess_image(image, crop, other)
+    )
 
 
 # -- commands ----------------------------------------------------------------------------------

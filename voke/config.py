@@ -191,6 +191,10 @@ class CameraConfig:
             in the file, absolute once :func:`load_rig` has loaded it.
         crop: square crop for preprocessing, or None for a centred square.
         sim_pose: pose of the camera in the simulated rig; None for real cameras.
+        background_file: an image of the empty scene as this camera sees it from its place
+            (the whole ``image_size`` image; ``voke preprocess background`` makes one), for
+            the ``background`` mask method, or None: relative to the rig file's folder in the
+            file, absolute once :func:`load_rig` has loaded it.
     """
 
     name: str
@@ -200,6 +204,7 @@ class CameraConfig:
     calibration_file: str | None = None
     crop: CropConfig | None = None
     sim_pose: SimPoseConfig | None = None
+    background_file: str | None = None
 
     def __post_init__(self) -> None:
         if (self.intrinsics is None) == (self.calibration_file is None):
@@ -233,16 +238,23 @@ class RigConfig:
             f"camera {name!r} is not in rig {self.name!r} (cameras: {self.camera_names})"
         )
 
-    def with_calibration_files_in(self, folder: str | os.PathLike) -> RigConfig:
-        """This rig with each relative ``calibration_file`` made absolute against ``folder``.
+    def with_files_in(self, folder: str | os.PathLike) -> RigConfig:
+        """This rig with each camera's relative file paths made absolute against ``folder``.
 
-        ``folder`` is the rig file's folder; absolute paths and inline intrinsics stay as they are.
+        The paths are ``calibration_file`` and ``background_file``; ``folder`` is the rig
+        file's folder; absolute paths and absent files stay as they are.
         """
         folder = Path(folder).absolute()
+
+        def resolved(path: str | None) -> str | None:
+            return path if path is None or Path(path).is_absolute() else str(folder / path)
+
         cameras = tuple(
-            cam
-            if cam.calibration_file is None or Path(cam.calibration_file).is_absolute()
-            else dataclasses.replace(cam, calibration_file=str(folder / cam.calibration_file))
+            dataclasses.replace(
+                cam,
+                calibration_file=resolved(cam.calibration_file),
+                background_file=resolved(cam.background_file),
+            )
             for cam in self.cameras
         )
         return dataclasses.replace(self, cameras=cameras)
@@ -308,7 +320,9 @@ class PreprocessConfig:
 
     Defaults are the paper's values: 256x256 output, 7x7 median, adaptive threshold, erosion and
     dilation with a 7x7 kernel three times each. For a coloured robot in a textured or cluttered
-    scene: ``color_key`` with ``largest_component`` (README, "Harder scenes").
+    scene: ``color_key`` with ``largest_component``; for any robot in front of a busy but fixed
+    scene, with each camera's image of the empty scene: ``background`` with
+    ``largest_component`` (README, "Harder scenes").
 
     Attributes:
         output_size: edge of the square mask, pixels.
@@ -316,12 +330,17 @@ class PreprocessConfig:
         threshold_method: adaptive threshold over the local ``mean`` or a ``gaussian``-weighted
             mean (the paper's); ``otsu``: one global threshold per image (Otsu's), bright
             pixels count as the robot; ``color_key``: pixels whose chromaticity lies within
-            ``key_tolerance`` of ``key_color_rgb`` count as the robot.
+            ``key_tolerance`` of ``key_color_rgb`` count as the robot; ``background``:
+            pixels that differ from the camera's image of the empty scene (the rig's
+            ``background_file``) by more than ``background_threshold`` count as the robot.
         threshold_block_size: neighbourhood of the adaptive threshold (odd, >= 3), pixels.
         threshold_c: constant subtracted from the local mean, grey levels.
         key_color_rgb: the robot's colour for ``color_key`` (each channel 0..1).
         key_tolerance: largest chromaticity distance from the key colour that counts as the
             robot (chromaticity: RGB over R + G + B, so brightness and exposure drop out).
+        background_threshold: for ``background``: the largest per-channel difference from the
+            empty scene (after the resize and the median) above which a pixel is the robot's,
+            grey levels.
         morph_ksize: edge of the square erosion/dilation kernel, pixels.
         erode_iterations: erosions (first).
         dilate_iterations: dilations (after the erosions).
@@ -333,11 +352,12 @@ class PreprocessConfig:
 
     output_size: int = 256
     median_ksize: int = 7
-    threshold_method: Literal["mean", "gaussian", "otsu", "color_key"] = "mean"
+    threshold_method: Literal["mean", "gaussian", "otsu", "color_key", "background"] = "mean"
     threshold_block_size: int = 11
     threshold_c: float = 2.0
     key_color_rgb: tuple[float, float, float] | None = None
     key_tolerance: float = 0.06
+    background_threshold: float = 30.0
     morph_ksize: int = 7
     erode_iterations: int = 3
     dilate_iterations: int = 3
@@ -363,6 +383,11 @@ class PreprocessConfig:
             )
         if not 0 < self.key_tolerance < 1:
             raise ConfigError(f"key_tolerance must lie in (0, 1), got {self.key_tolerance}")
+        if not 0 <= self.background_threshold < 255:
+            raise ConfigError(
+                f"background_threshold must lie in 0..255 grey levels, got "
+                f"{self.background_threshold}"
+            )
         if self.morph_ksize < 1:
             raise ConfigError(f"morph_ksize must be >= 1, got {self.morph_ksize}")
         if self.erode_iterations < 0 or self.dilate_iterations < 0:
@@ -700,12 +725,13 @@ def load_robot(path: str | os.PathLike) -> RobotConfig:
 def load_rig(path: str | os.PathLike) -> RigConfig:
     """Load ``configs/rigs/*.yaml``, or a built-in rig by name.
 
-    Each camera's relative ``calibration_file`` is resolved against the rig file's folder (see
-    :meth:`RigConfig.with_calibration_files_in`), so the loaded rig gives the same intrinsics
-    from any working folder, and so does a copy of it written into a dataset or a run.
+    Each camera's relative ``calibration_file`` and ``background_file`` are resolved against
+    the rig file's folder (see :meth:`RigConfig.with_files_in`), so the loaded rig gives the
+    same intrinsics and backgrounds from any working folder, and so does a copy of it written
+    into a dataset (a run copies the background images into itself, :mod:`voke.training.run`).
     """
     path = config_path("rig", path)
-    return load_config(path, RigConfig).with_calibration_files_in(path.parent)
+    return load_config(path, RigConfig).with_files_in(path.parent)
 
 
 def load_board(path: str | os.PathLike) -> BoardConfig:

@@ -3,7 +3,8 @@
 Steps, each a :class:`~voke.config.PreprocessConfig` parameter (defaults: the paper's values):
 
 1. grayscale (``cv2.COLOR_RGB2GRAY``; with ``color_key``: the similarity of each pixel's
-   chromaticity to the robot's colour, :func:`key_similarity`),
+   chromaticity to the robot's colour, :func:`key_similarity`; with ``background``: how far
+   each pixel is from the camera's image of the empty scene, :func:`background_difference`),
 2. square crop around the robot (the camera's ``crop`` in the rig config, else the centred
    square of edge ``min(W, H)``),
 3. resize to ``output_size`` x ``output_size`` (``INTER_AREA``),
@@ -11,7 +12,7 @@ Steps, each a :class:`~voke.config.PreprocessConfig` parameter (defaults: the pa
 5. threshold (:func:`threshold_image`): the paper's adaptive threshold (local mean or
    Gaussian-weighted mean over ``threshold_block_size`` pixels, minus ``threshold_c``), or for
    textured and cluttered scenes one global threshold (``otsu``: Otsu's on the grey levels;
-   ``color_key``: half the key similarity),
+   ``color_key``: half the key similarity; ``background``: ``background_threshold``),
 6. erosion, then dilation, with a ``morph_ksize`` square kernel, ``erode_iterations`` and
    ``dilate_iterations`` times.
 
@@ -20,32 +21,34 @@ except a dark rim just outside the robot's outline and its dark stripes; the ero
 and stripes into one black blob and the dilation shrinks it back to the robot's outline. With
 ``invert`` (the default) the mask is True on that blob, i.e. on the robot.
 
-The global thresholds (``otsu``, ``color_key``) mark robot-like pixels black instead (bright
-ones, or those near the key colour), so that the same erosion closes the stripes and the same
-dilation shrinks the robot back to its outline, and ``invert`` keeps its meaning. Background
-that passes a global threshold stays as separate blobs; ``largest_component`` keeps only the
-largest region, the robot.
+The global thresholds (``otsu``, ``color_key``, ``background``) mark robot-like pixels black
+instead (bright ones, those near the key colour, or those unlike the empty scene), so that the
+same erosion closes the stripes and the same dilation shrinks the robot back to its outline,
+and ``invert`` keeps its meaning. Background that passes a global threshold stays as separate
+blobs; ``largest_component`` keeps only the largest region, the robot.
 
 The two cameras' masks stack into the network input, (2, S, S) bool (:func:`preprocess_pair`).
-All functions are pure.
+All functions are pure, except the readers of background images (:func:`read_background`,
+:func:`rig_backgrounds`).
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from pathlib import Path
 
 import cv2
 import numpy as np
 
-from voke.config import CropConfig, PreprocessConfig, RigConfig
+from voke.config import CameraConfig, ConfigError, CropConfig, PreprocessConfig, RigConfig
 
 _ADAPTIVE_METHODS = {
     "mean": cv2.ADAPTIVE_THRESH_MEAN_C,
     "gaussian": cv2.ADAPTIVE_THRESH_GAUSSIAN_C,
 }
 #: every threshold method :func:`threshold_image` knows
-THRESHOLD_METHODS = ("mean", "gaussian", "otsu", "color_key")
+THRESHOLD_METHODS = ("mean", "gaussian", "otsu", "color_key", "background")
 #: pixels whose brightest channel is darker than this (grey levels) have no reliable colour:
 #: their key similarity is 0
 KEY_MIN_VALUE = 40
@@ -121,13 +124,57 @@ def key_similarity(image: np.ndarray, key_rgb: Sequence[float], tolerance: float
     return np.clip(similarity, 0, 255).round().astype(np.uint8)
 
 
-def to_channel(image: np.ndarray, cfg: PreprocessConfig) -> np.ndarray:
+def check_background_shape(image: np.ndarray, background: np.ndarray) -> None:
+    """Raise ``ValueError`` unless ``background`` is a uint8 image of ``image``'s shape."""
+    if background.dtype != np.uint8 or background.shape != image.shape:
+        raise ValueError(
+            f"the background image is {background.shape} {background.dtype}; the camera image "
+            f"it is compared with is {image.shape} {image.dtype}"
+        )
+
+
+def background_difference(image: np.ndarray, background: np.ndarray) -> np.ndarray:
+    """How different each pixel is from the empty scene: the largest per-channel difference.
+
+    Pure per pixel, so the difference of two crops equals the crop of the difference.
+
+    Args:
+        image: (H, W, 3) uint8 RGB (or (H, W) uint8 gray).
+        background: the camera's image of the empty scene, of ``image``'s shape and dtype.
+
+    Returns:
+        (H, W) uint8, ``max_c |image_c - background_c|`` in grey levels.
+    """
+    check_background_shape(image, background)
+    difference = cv2.absdiff(image, background)
+    if difference.ndim == 2:
+        return difference
+    return np.maximum(np.maximum(difference[..., 0], difference[..., 1]), difference[..., 2])
+
+
+def check_background_given(cfg: PreprocessConfig, background: np.ndarray | None) -> None:
+    """Raise ``ValueError`` when ``cfg``'s threshold method needs a background and has none."""
+    if cfg.threshold_method == "background" and background is None:
+        raise ValueError(
+            "threshold_method background needs each camera's image of the empty scene: give "
+            "the cameras a background_file in the rig config (voke preprocess background)"
+        )
+
+
+def to_channel(
+    image: np.ndarray, cfg: PreprocessConfig, background: np.ndarray | None = None
+) -> np.ndarray:
     """Step 1: the one channel the pipeline thresholds, (H, W) uint8.
 
-    The grayscale image, or with ``color_key`` the key similarity (:func:`key_similarity`).
+    The grayscale image, with ``color_key`` the key similarity (:func:`key_similarity`), with
+    ``background`` the difference from ``background``, the camera's image of the empty scene
+    of ``image``'s shape (:func:`background_difference`); other methods ignore ``background``.
     """
     if cfg.threshold_method == "color_key":
         return key_similarity(image, cfg.key_color_rgb, cfg.key_tolerance)
+    if cfg.threshold_method == "background":
+        check_background_given(cfg, background)
+        return background_difference(image, background)
     return to_gray(image)
 
 
@@ -149,7 +196,9 @@ def threshold_image(median: np.ndarray, cfg: PreprocessConfig) -> np.ndarray:
 
     ``mean``/``gaussian``: the paper's adaptive threshold (white above the local mean minus
     ``threshold_c``). ``otsu``: black above Otsu's global threshold (the bright robot);
-    ``color_key``: black where the key similarity exceeds 127 (within ``key_tolerance``).
+    ``color_key``: black where the key similarity exceeds 127 (within ``key_tolerance``);
+    ``background``: black where the difference from the empty scene exceeds
+    ``background_threshold``.
     """
     method = cfg.threshold_method
     check_threshold_method(method)
@@ -164,7 +213,8 @@ def threshold_image(median: np.ndarray, cfg: PreprocessConfig) -> np.ndarray:
         )
     if method == "otsu":
         return cv2.threshold(median, 0, 255, cv2.THRESH_BINARY_INV | cv2.THRESH_OTSU)[1]
-    return cv2.threshold(median, 127, 255, cv2.THRESH_BINARY_INV)[1]  # color_key
+    level = cfg.background_threshold if method == "background" else 127  # else color_key
+    return cv2.threshold(median, level, 255, cv2.THRESH_BINARY_INV)[1]
 
 
 def largest_component(mask: np.ndarray) -> np.ndarray:
@@ -216,7 +266,8 @@ class PreprocessSteps:
     """Every intermediate image of the pipeline for one camera (for previews and tests).
 
     Attributes:
-        gray: (H, W) uint8, the whole grayscale image (the key similarity with ``color_key``).
+        gray: (H, W) uint8, the whole grayscale image (the key similarity with ``color_key``,
+            the difference from the empty scene with ``background``).
         crop: the crop box used.
         resized: (S, S) uint8 after crop and resize.
         median: (S, S) uint8 after the median filter.
@@ -246,7 +297,10 @@ def _mask_from_resized(resized: np.ndarray, cfg: PreprocessConfig) -> tuple[np.n
 
 
 def preprocess_steps(
-    image: np.ndarray, crop: CropConfig | None, cfg: PreprocessConfig
+    image: np.ndarray,
+    crop: CropConfig | None,
+    cfg: PreprocessConfig,
+    background: np.ndarray | None = None,
 ) -> PreprocessSteps:
     """Run the pipeline on one camera image and keep every intermediate image.
 
@@ -254,8 +308,10 @@ def preprocess_steps(
         image: (H, W, 3) uint8 RGB (or (H, W) uint8 gray).
         crop: the camera's square crop box, or None for the centred square.
         cfg: the pipeline's parameters.
+        background: the camera's image of the empty scene, of ``image``'s shape (needed by
+            the ``background`` method only).
     """
-    gray = to_channel(image, cfg)
+    gray = to_channel(image, cfg, background)
     box = resolve_crop(crop, gray.shape[1], gray.shape[0])
     resized = crop_and_resize(gray, box, cfg.output_size)
     median, thr, eroded, dilated, mask = _mask_from_resized(resized, cfg)
@@ -263,7 +319,10 @@ def preprocess_steps(
 
 
 def preprocess_image(
-    image: np.ndarray, crop: CropConfig | None, cfg: PreprocessConfig
+    image: np.ndarray,
+    crop: CropConfig | None,
+    cfg: PreprocessConfig,
+    background: np.ndarray | None = None,
 ) -> np.ndarray:
     """One camera image -> its binary mask.
 
@@ -271,16 +330,21 @@ def preprocess_image(
         image: (H, W, 3) uint8 RGB (or (H, W) uint8 gray).
         crop: the camera's square crop box, or None for the centred square.
         cfg: the pipeline's parameters.
+        background: the camera's image of the empty scene, of ``image``'s shape (needed by
+            the ``background`` method only).
 
     Returns:
         (S, S) bool, S = ``cfg.output_size``; True on the robot (with ``cfg.invert``).
     """
-    resized = crop_and_resize(to_channel(image, cfg), crop, cfg.output_size)
+    resized = crop_and_resize(to_channel(image, cfg, background), crop, cfg.output_size)
     return _mask_from_resized(resized, cfg)[-1]
 
 
 def preprocess_pair(
-    images: Sequence[np.ndarray], crops: Sequence[CropConfig | None], cfg: PreprocessConfig
+    images: Sequence[np.ndarray],
+    crops: Sequence[CropConfig | None],
+    cfg: PreprocessConfig,
+    backgrounds: Sequence[np.ndarray | None] | None = None,
 ) -> np.ndarray:
     """Both cameras' images -> the network input.
 
@@ -288,13 +352,25 @@ def preprocess_pair(
         images: one (H, W, 3) uint8 RGB image per camera, in the rig's camera order.
         crops: one crop box (or None) per camera, same order.
         cfg: the pipeline's parameters.
+        backgrounds: one image of the empty scene (or None) per camera, same order
+            (:func:`rig_backgrounds`); None: none for any camera.
 
     Returns:
         (C, S, S) bool, C = number of cameras (2 for VOKE).
     """
     if len(images) != len(crops):
         raise ValueError(f"expected one crop per image, got {len(images)} images, {len(crops)}")
-    return np.stack([preprocess_image(img, c, cfg) for img, c in zip(images, crops)])
+    backgrounds = [None] * len(images) if backgrounds is None else backgrounds
+    if len(backgrounds) != len(images):
+        raise ValueError(
+            f"expected one background per image, got {len(images)} images, {len(backgrounds)}"
+        )
+    return np.stack(
+        [
+            preprocess_image(image, crop, cfg, background)
+            for image, crop, background in zip(images, crops, backgrounds)
+        ]
+    )
 
 
 def rig_crops(rig: RigConfig | None, cameras: Sequence[str]) -> list[CropConfig | None]:
@@ -302,6 +378,69 @@ def rig_crops(rig: RigConfig | None, cameras: Sequence[str]) -> list[CropConfig 
     if rig is None:
         return [None] * len(cameras)
     return [rig.camera(name).crop for name in cameras]
+
+
+def read_background(camera: CameraConfig) -> np.ndarray:
+    """The camera's image of the empty scene, its ``background_file``.
+
+    Returns:
+        (H, W, 3) uint8 RGB, (W, H) = the camera's ``image_size``.
+
+    Raises:
+        ConfigError: the file is missing, unreadable or of another size than the camera's
+            images.
+    """
+    path = camera.background_file
+    image = cv2.imread(path, cv2.IMREAD_COLOR) if Path(path).is_file() else None
+    if image is None:
+        raise ConfigError(
+            f"{path}: cannot read the background_file of camera {camera.name!r} (missing or "
+            f"not an image)"
+        )
+    width, height = camera.image_size
+    if image.shape[:2] != (height, width):
+        raise ConfigError(
+            f"{path}: the background image of camera {camera.name!r} is {image.shape[1]}x"
+            f"{image.shape[0]}, its images are {width}x{height}"
+        )
+    return cv2.cvtColor(image, cv2.COLOR_BGR2RGB)
+
+
+def rig_backgrounds(rig: RigConfig | None, cameras: Sequence[str]) -> list[np.ndarray | None]:
+    """The image of the empty scene of each named camera in ``rig`` (:func:`read_background`).
+
+    None where the camera has no ``background_file`` or there is no rig.
+    """
+    if rig is None:
+        return [None] * len(cameras)
+    return [
+        None if rig.camera(name).background_file is None else read_background(rig.camera(name))
+        for name in cameras
+    ]
+
+
+def median_background(images: Sequence[np.ndarray]) -> np.ndarray:
+    """The per-pixel median of one camera's frames: its image of the empty scene.
+
+    Frames of the empty scene give it exactly (the median also drops noise and passing
+    changes); frames of the moving robot give it wherever the robot is in fewer than half of
+    them.
+
+    Args:
+        images: N >= 1 frames (H, W, 3) uint8 of one fixed camera.
+
+    Returns:
+        (H, W, 3) uint8, the median rounded to whole grey levels.
+    """
+    if len(images) == 0:
+        raise ValueError("need at least one frame for a background image")
+    for index, image in enumerate(images):
+        if image.shape != images[0].shape or image.dtype != np.uint8:
+            raise ValueError(
+                f"frame {index} is {image.shape} {image.dtype}, frame 0 {images[0].shape} uint8: "
+                f"a background image needs frames of one size"
+            )
+    return np.median(np.stack(images), axis=0).round().astype(np.uint8)
 
 
 # --------------------------------------------------------------------------------------------
@@ -379,25 +518,32 @@ def preview_image(
     crops: Sequence[CropConfig | None],
     cfg: PreprocessConfig,
     names: Sequence[str],
+    backgrounds: Sequence[np.ndarray | None] | None = None,
 ) -> np.ndarray:
     """One picture of the pipeline, a row per camera.
 
-    Each row shows the raw image (crop box in green), the cropped grayscale, the median-filtered
-    image, the threshold and the final mask.
+    Each row shows the raw image (crop box in green), the cropped channel (grayscale, key
+    similarity or difference from the empty scene), the median-filtered image, the threshold
+    and the final mask.
 
     Args:
         images: one (H, W, 3) uint8 RGB image per camera.
         crops: one crop box (or None) per camera.
         cfg: the pipeline's parameters.
         names: camera names for the labels.
+        backgrounds: one image of the empty scene (or None) per camera; None: none.
 
     Returns:
         (rows * S, W', 3) uint8 RGB.
     """
     size = cfg.output_size
+    backgrounds = [None] * len(images) if backgrounds is None else backgrounds
+    channel = {"color_key": "key crop", "background": "difference crop"}.get(
+        cfg.threshold_method, "gray crop"
+    )
     rows = []
-    for image, crop, name in zip(images, crops, names):
-        steps = preprocess_steps(image, crop, cfg)
+    for image, crop, name, background in zip(images, crops, names, backgrounds):
+        steps = preprocess_steps(image, crop, cfg, background)
         raw = np.ascontiguousarray(
             image if image.ndim == 3 else cv2.cvtColor(image, cv2.COLOR_GRAY2RGB)
         )
@@ -421,7 +567,6 @@ def preview_image(
                 steps.mask.astype(np.uint8) * 255,
             )
         ]
-        channel = "key crop" if cfg.threshold_method == "color_key" else "gray crop"
         labels = [f"{name} raw", channel, f"median {cfg.median_ksize}", "threshold", "mask"]
         for panel, label in zip(panels, labels):
             cv2.putText(

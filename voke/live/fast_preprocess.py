@@ -6,8 +6,9 @@ The same masks as :func:`voke.preprocess.preprocess_image`, bit for bit, in less
 ``tests/test_live_fast_preprocess.py``, which compares both on rendered frames for several
 configs). What differs here:
 
-1. Grayscale conversion (or the colour key's similarity) of the crop box only (both are per
-   pixel, so converting the crop equals cropping the converted image).
+1. Grayscale conversion (or the colour key's similarity, or the difference from the empty
+   scene) of the crop box only (all are per pixel, so converting the crop equals cropping the
+   converted image).
 2. The INTER_AREA resize of a non-integer shrink (480 -> 256 px) by a compiled kernel with
    OpenCV's arithmetic (:class:`voke.live.kernels.AreaResize`); integer shrinks and
    enlargements stay with OpenCV, whose paths for them are fast.
@@ -41,6 +42,8 @@ import numpy as np
 from voke.config import CropConfig, PreprocessConfig
 from voke.live.kernels import AreaResize, run_min_max_network
 from voke.preprocess import (
+    check_background_given,
+    check_background_shape,
     check_threshold_method,
     mask_from_median,
     median_filter,
@@ -257,20 +260,29 @@ class FastMasker:
     Args:
         crop: the camera's square crop box, or None for the centred square.
         cfg: the preprocessing parameters.
+        background: the camera's image of the empty scene, (H, W, 3) uint8 RGB like its images
+            (needed by the ``background`` method only).
     """
 
-    def __init__(self, crop: CropConfig | None, cfg: PreprocessConfig) -> None:
+    def __init__(
+        self,
+        crop: CropConfig | None,
+        cfg: PreprocessConfig,
+        background: np.ndarray | None = None,
+    ) -> None:
         check_threshold_method(cfg.threshold_method)
+        check_background_given(cfg, background)
         self.crop = crop
         self.cfg = cfg
+        self.background = background if cfg.threshold_method == "background" else None
         self._median = Median7(cfg.output_size, cfg.output_size) if cfg.median_ksize == 7 else None
         self._resizers: dict[int, AreaResize] = {}  # by crop edge
 
     def resized(self, image: np.ndarray) -> np.ndarray:
         """Steps 1-3: (H, W, 3) uint8 RGB (or (H, W) gray) -> (S, S) uint8 crop.
 
-        The crop is of the channel the pipeline thresholds (grayscale, or the colour key's
-        similarity).
+        The crop is of the channel the pipeline thresholds (grayscale, the colour key's
+        similarity, or the difference from the empty scene).
         """
         image = np.asarray(image)
         if image.dtype != np.uint8 or image.ndim not in (2, 3):
@@ -281,7 +293,11 @@ class FastMasker:
         square = image[box.y : box.y + box.size, box.x : box.x + box.size]
         if square.ndim == 3 and square.shape[2] != 3:
             raise ValueError(f"expected 3 colour channels, got shape {image.shape}")
-        gray = to_channel(square, self.cfg)
+        background_square = None
+        if self.background is not None:
+            check_background_shape(image, self.background)
+            background_square = self.background[box.y : box.y + box.size, box.x : box.x + box.size]
+        gray = to_channel(square, self.cfg, background_square)
         if square.ndim == 2:
             gray = np.ascontiguousarray(gray)
         size = self.cfg.output_size
@@ -324,6 +340,8 @@ class PairMasker:
         crops: one crop box (or None for the centred square) per camera, in camera order.
         cfg: the preprocessing parameters (the run's).
         parallel: use worker threads.
+        backgrounds: one image of the empty scene (or None) per camera, same order; None:
+            none for any camera.
     """
 
     def __init__(
@@ -331,11 +349,18 @@ class PairMasker:
         crops: Sequence[CropConfig | None],
         cfg: PreprocessConfig,
         parallel: bool = True,
+        backgrounds: Sequence[np.ndarray | None] | None = None,
     ) -> None:
         self.crops = list(crops)
         self.cfg = cfg
         self.parallel = parallel and len(self.crops) > 1
-        self._maskers = [FastMasker(crop, cfg) for crop in self.crops]
+        backgrounds = [None] * len(self.crops) if backgrounds is None else list(backgrounds)
+        if len(backgrounds) != len(self.crops):
+            raise ValueError(
+                f"expected one background per camera, got {len(self.crops)} crops, "
+                f"{len(backgrounds)} backgrounds"
+            )
+        self._maskers = [FastMasker(c, cfg, b) for c, b in zip(self.crops, backgrounds)]
         self._lock = threading.Lock()
         self._pool: ThreadPoolExecutor | None = None
 

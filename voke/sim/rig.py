@@ -15,7 +15,9 @@ the arm on the board in front of a black void): a textured floor and walls aroun
 clutter objects behind the robot, a coloured and orbiting key light, per-frame exposure changes,
 another robot colour, motion blur over a shutter time and defocus blur. Every random choice is
 drawn from the seed (scene layout) or from the seed and the frame's time (exposure), so a frame
-renders the same whenever it is rendered.
+renders the same whenever it is rendered. ``empty_scene`` renders the same scene without the
+robot (the board, the room and the clutter stay): the images of the empty scene that the
+``background`` mask method compares with.
 """
 
 from __future__ import annotations
@@ -86,6 +88,9 @@ CLUTTER_AZIMUTH_DEG = (105.0, 255.0)
 ORBIT_LIGHT_TILT_DEG = 40.0
 #: renders averaged over the shutter time for motion blur
 MOTION_BLUR_SAMPLES = 5
+#: a MuJoCo geom group that renderers leave out by default (groups 0-2 are drawn): the robot's
+#: geoms go there to render the empty scene
+HIDDEN_GEOM_GROUP = 3
 #: separate random streams (added to the seed) of the scene's random choices
 _TEXTURE_STREAM, _CLUTTER_STREAM, _EXPOSURE_STREAM = 1, 2, 3
 
@@ -116,6 +121,8 @@ class SimOptions:
         motion_blur_s: shutter time, seconds: each image is the mean of renders over
             [t - motion_blur_s, t] (the ground truth and silhouettes are at t).
         defocus_blur_px: radius of the defocus disc, pixels (0: sharp).
+        empty_scene: leave the robot out of the images (and its silhouettes empty); the
+            ground truth still says where it would be.
     """
 
     backbone: BackboneOptions = field(default_factory=BackboneOptions)
@@ -133,6 +140,7 @@ class SimOptions:
     exposure_jitter_stops: float = 0.0
     motion_blur_s: float = 0.0
     defocus_blur_px: float = 0.0
+    empty_scene: bool = False
 
     def __post_init__(self) -> None:
         if self.background not in ("plain", "textured"):
@@ -453,6 +461,8 @@ class SimRig:
                 if self.model.geom(g).name.startswith(("piece", "joint", "tipcap"))
             ]
         )
+        if self.options.empty_scene:
+            self.model.geom_group[self._robot_geoms] = HIDDEN_GEOM_GROUP
         self._renderers = {}
         self._cam_ids = {cam.name: self.model.camera(cam.name).id for cam in rig.cameras}
         self.T_base_cam: dict[str, np.ndarray] = {}

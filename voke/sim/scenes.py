@@ -5,7 +5,10 @@
 (each a set of :class:`~voke.config.PreprocessConfig` changes). :func:`compare_mask_methods`
 renders a few frames of every scene with the simulator's exact robot silhouettes and scores
 every method's masks by their intersection over union with the silhouettes, cropped and resized
-like the masks (:func:`silhouette_mask`). ``voke preprocess compare-methods`` prints the table.
+like the masks (:func:`silhouette_mask`). The ``background`` method compares with each camera's
+median of renders of the same scene without the robot at other instants
+(:func:`empty_scene_backgrounds`), as ``voke preprocess background`` makes it from a recording
+of the empty rig. ``voke preprocess compare-methods`` prints the table.
 """
 
 from __future__ import annotations
@@ -17,7 +20,7 @@ import cv2
 import numpy as np
 
 from voke.config import BoardConfig, CropConfig, PreprocessConfig, RigConfig, RobotConfig
-from voke.preprocess import crop_around, preprocess_image
+from voke.preprocess import crop_around, median_background, preprocess_image
 from voke.sim.rig import SimOptions, SimRig
 
 _CLUTTER = {"background": "textured", "clutter_objects": 12}
@@ -33,6 +36,7 @@ SCENES: dict[str, dict] = {
         "light_orbit_period_s": 4.0,
     },
     "cluttered, exposure +-1 stop": {**_CLUTTER, "exposure_jitter_stops": 1.0},
+    "cluttered, exposure +-0.25 stop": {**_CLUTTER, "exposure_jitter_stops": 0.25},
     "cluttered, motion + defocus blur": {
         **_CLUTTER,
         "motion_blur_s": 1 / 30,
@@ -56,10 +60,15 @@ MASK_METHODS: dict[str, dict] = {
     "otsu": {"threshold_method": "otsu"},
     "otsu + largest": {"threshold_method": "otsu", "largest_component": True},
     "color key + largest": {"threshold_method": "color_key", "largest_component": True},
+    "background + largest": {"threshold_method": "background", "largest_component": True},
 }
 
 #: where the frames are taken, seconds of the simulated motion: varied bending states
 FRAME_TIMES_S = (0.4, 2.3, 4.2, 6.1, 8.0, 9.9, 11.8, 13.7)
+#: when the empty scene is rendered for the background images, seconds: a short recording of
+#: the empty rig at other instants than :data:`FRAME_TIMES_S`, over most of the orbiting
+#: light's 4 s turn, with its own exposures
+BACKGROUND_TIMES_S = (0.0, 0.8, 1.6, 2.4, 3.2)
 
 
 def method_config(method: str, robot_rgb: Sequence[float]) -> PreprocessConfig:
@@ -102,6 +111,24 @@ def render_scene(
         return [sim.render(t, silhouettes=True) for t in times_s]
 
 
+def empty_scene_backgrounds(
+    robot: RobotConfig,
+    rig: RigConfig,
+    board: BoardConfig,
+    options: SimOptions,
+    times_s: Sequence[float] = BACKGROUND_TIMES_S,
+) -> dict[str, np.ndarray]:
+    """Each camera's image of the scene without the robot, ``{camera: (H, W, 3) uint8 RGB}``.
+
+    The per-pixel median of renders of the empty scene (``options`` with ``empty_scene``) at
+    ``times_s`` (:func:`voke.preprocess.median_background`).
+    """
+    empty = dataclasses.replace(options, empty_scene=True)
+    with SimRig(robot, rig, board, empty) as sim:
+        frames = [sim.render(t) for t in times_s]
+    return {cam: median_background([f.images[cam] for f in frames]) for cam in rig.camera_names}
+
+
 def scene_crops(frames: Sequence, margin_frac: float = 0.1) -> dict[str, CropConfig]:
     """Per camera the square crop around the union of the frames' silhouettes.
 
@@ -115,16 +142,21 @@ def scene_crops(frames: Sequence, margin_frac: float = 0.1) -> dict[str, CropCon
 
 
 def method_ious(
-    frames: Sequence, crops: dict[str, CropConfig], cfg: PreprocessConfig
+    frames: Sequence,
+    crops: dict[str, CropConfig],
+    cfg: PreprocessConfig,
+    backgrounds: dict[str, np.ndarray] | None = None,
 ) -> np.ndarray:
     """IoU of ``cfg``'s mask with the exact silhouette for every frame and camera.
 
-    Returns (frames * cameras,) float.
+    ``backgrounds``: each camera's image of the empty scene (:func:`empty_scene_backgrounds`),
+    for the ``background`` method. Returns (frames * cameras,) float.
     """
     scores = []
     for frame in frames:
         for cam, crop in crops.items():
-            mask = preprocess_image(frame.images[cam], crop, cfg)
+            background = None if backgrounds is None else backgrounds[cam]
+            mask = preprocess_image(frame.images[cam], crop, cfg, background)
             truth = silhouette_mask(frame.silhouettes[cam], crop, cfg.output_size)
             scores.append(mask_iou(mask, truth))
     return np.array(scores)
@@ -153,14 +185,18 @@ def compare_mask_methods(
     """
     if not 1 <= n_frames <= len(FRAME_TIMES_S):
         raise ValueError(f"n_frames must be in 1..{len(FRAME_TIMES_S)}, got {n_frames}")
+    needs_background = any(MASK_METHODS[m].get("threshold_method") == "background" for m in methods)
     results: dict[str, dict[str, np.ndarray]] = {}
     for scene in scenes:
         options = SimOptions(seed=seed, **SCENES[scene])
         frames = render_scene(robot, rig, board, options, FRAME_TIMES_S[:n_frames])
         crops = scene_crops(frames)
+        backgrounds = (
+            empty_scene_backgrounds(robot, rig, board, options) if needs_background else None
+        )
         robot_rgb = options.robot_color_rgb or robot.color_rgb
         results[scene] = {
-            method: method_ious(frames, crops, method_config(method, robot_rgb))
+            method: method_ious(frames, crops, method_config(method, robot_rgb), backgrounds)
             for method in methods
         }
     return results
