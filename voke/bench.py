@@ -101,6 +101,7 @@ class BenchSetup:
         arch: its registry name.
         crops: one crop box (or None) per camera.
         preprocess: the preprocessing config.
+        backgrounds: one image of the empty scene (or None) per camera: the run's.
         decode: (B, D) outputs -> (B, K, 3) key points.
         run: the loaded run, or None.
         robot: the robot in the frames (for the refinement), or None.
@@ -114,6 +115,7 @@ class BenchSetup:
     arch: str
     crops: list
     preprocess: PreprocessConfig
+    backgrounds: list
     decode: Callable[[np.ndarray], np.ndarray]
     run: object = None
     robot: RobotConfig | None = None
@@ -170,6 +172,7 @@ def make_setup(
         run = load_run(run_dir)
         net, arch = run.net, run.meta["net"]
         crops, cfg, robot = list(run.crops), run.preprocess, robot or run.robot
+        backgrounds = list(run.backgrounds)
 
         def decode(outputs: np.ndarray) -> np.ndarray:
             return run.codec.keypoints(outputs, run.robot)
@@ -179,6 +182,7 @@ def make_setup(
         arch, cfg = "vgg_s_bn", PreprocessConfig(invert=True)
         net = build_net(arch, 9).eval()
         crops = [None, None] if rig is None else [c.crop for c in rig.cameras]
+        backgrounds = [None] * len(crops)  # the paper's threshold uses none
 
         def decode(outputs: np.ndarray) -> np.ndarray:
             return outputs.reshape(len(outputs), -1, 3).astype(float)
@@ -190,7 +194,7 @@ def make_setup(
         if robot is None or rig is None or board is None:
             raise ValueError("rendering frames needs a robot, a rig and a board (or a dataset)")
         pairs, truth_kxy = render_pairs(robot, rig, board, frames)
-    return BenchSetup(pairs, net, arch, crops, cfg, decode, run, robot, rig, truth_kxy)
+    return BenchSetup(pairs, net, arch, crops, cfg, backgrounds, decode, run, robot, rig, truth_kxy)
 
 
 def _reference_path(setup: BenchSetup, forward) -> Callable[[int], object]:
@@ -198,7 +202,7 @@ def _reference_path(setup: BenchSetup, forward) -> Callable[[int], object]:
 
     def estimate(i: int):
         images = setup.pairs[i % len(setup.pairs)]
-        masks = preprocess_pair(images, setup.crops, setup.preprocess)
+        masks = preprocess_pair(images, setup.crops, setup.preprocess, setup.backgrounds)
         return setup.decode(forward(masks[None].astype(np.float32)))
 
     return estimate
@@ -256,7 +260,9 @@ def accuracy_vs_fp32(
     if len(rows) == 0:
         raise ValueError(f"{run.path}: splits.json names no test frame of {ds.root}")
     rows = rows[np.linspace(0, len(rows) - 1, min(limit, len(rows))).astype(int)]
-    packed = load_or_compute_masks(ds, run.preprocess, run.crops, cache_dir, progress=False)
+    packed = load_or_compute_masks(
+        ds, run.preprocess, run.crops, cache_dir, progress=False, backgrounds=run.backgrounds
+    )
     masks = unpack_masks(packed[rows], run.preprocess.output_size).astype(np.float32)
     size = run.preprocess.output_size
     shape = (1, len(run.cameras), size, size)
@@ -422,8 +428,8 @@ def run_bench(
     result["backend"] = default_backend
     result["frame_size"] = list(frames[0].shape[1::-1])
 
-    masker = FastMasker(crops[0], cfg)
-    pair_masker = PairMasker(crops, cfg, parallel=True)
+    masker = FastMasker(crops[0], cfg, setup.backgrounds[0])
+    pair_masker = PairMasker(crops, cfg, parallel=True, backgrounds=setup.backgrounds)
     masks = [pair_masker(pair)[None].astype(np.float32) for pair in pairs]
     forwards = {name: make_backend(name, setup.net, shape, threads) for name in backends}
 
@@ -435,7 +441,9 @@ def run_bench(
     outputs = forwards[default_backend](masks[0])
     fns: dict[str, Callable[[int], object]] = {
         "preprocess_ms": lambda i: masker(frames[i % nf]),
-        "preprocess_reference_ms": lambda i: preprocess_image(frames[i % nf], crops[0], cfg),
+        "preprocess_reference_ms": lambda i: preprocess_image(
+            frames[i % nf], crops[0], cfg, setup.backgrounds[0]
+        ),
         "preprocess_pair_ms": lambda i: pair_masker(pairs[i % npairs]),
         "decode_ms": lambda i: setup.decode(outputs),
         "end_to_end_ms": lambda i: estimator.estimate(pairs[i % npairs]),

@@ -52,6 +52,7 @@ def _scene_options(args: argparse.Namespace, **changes):
         exposure_jitter_stops=args.exposure_jitter,
         motion_blur_s=args.motion_blur,
         defocus_blur_px=args.defocus,
+        empty_scene=args.empty_scene,
         **changes,
     )
 
@@ -89,6 +90,12 @@ def _add_scene_arguments(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument(
         "--defocus", type=non_negative_float, default=0.0, help="defocus blur radius, pixels"
+    )
+    p.add_argument(
+        "--empty-scene",
+        action="store_true",
+        help="leave the robot out (board, room and clutter stay): frames of the empty scene for "
+        "'voke preprocess background'",
     )
 
 
@@ -633,21 +640,38 @@ def _cmd_preprocess_preview(args: argparse.Namespace) -> int:
 
     from voke.data.dataset import read_dataset
     from voke.io import atomic_write_bytes
-    from voke.preprocess import preview_image, rig_crops
+    from voke.preprocess import preview_image, rig_backgrounds, rig_crops
 
     dataset = read_dataset(args.dataset)
     if not 0 <= args.frame < len(dataset):
         raise CommandError(f"--frame must be in 0..{len(dataset) - 1}, got {args.frame}")
     cfg = _load_train_config(args.config).preprocess
-    crops = rig_crops(_dataset_rig(dataset, args.rig), dataset.meta.cameras)
-    images = [dataset.load_image(cam, args.frame) for cam in dataset.meta.cameras]
-    picture = preview_image(images, crops, cfg, list(dataset.meta.cameras))
+    rig, cameras = _dataset_rig(dataset, args.rig), dataset.meta.cameras
+    images = [dataset.load_image(cam, args.frame) for cam in cameras]
+    picture = preview_image(
+        images, rig_crops(rig, cameras), cfg, list(cameras), rig_backgrounds(rig, cameras)
+    )
     suffix = Path(args.out).suffix or ".png"
     ok, encoded = cv2.imencode(suffix, cv2.cvtColor(picture, cv2.COLOR_RGB2BGR))
     if not ok:
         raise CommandError(f"could not encode {args.out} (use .png or .jpg)")
     atomic_write_bytes(args.out, encoded.tobytes())
     print(f"wrote {args.out} ({picture.shape[1]}x{picture.shape[0]})")
+    return EXIT_OK
+
+
+def _cmd_preprocess_background(args: argparse.Namespace) -> int:
+    from voke.data.dataset import read_dataset
+    from voke.training.backgrounds import make_backgrounds
+
+    dataset = read_dataset(args.dataset)
+    rig = _dataset_rig(dataset, args.rig)
+    written = make_backgrounds(
+        dataset, args.out, args.frames, rig, force=args.force, progress=not args.no_progress
+    )
+    print(f"wrote {', '.join(str(path) for path in written)}")
+    if rig is None:
+        print("(no rig: give each camera's background_file in the rig config yourself)")
     return EXIT_OK
 
 
@@ -678,7 +702,7 @@ def _cmd_preprocess_compare_methods(args: argparse.Namespace) -> int:
 def _add_preprocess(sub: argparse._SubParsersAction) -> None:
     pre = sub.add_parser(
         "preprocess",
-        help="the mask pipeline: crop boxes and previews",
+        help="the mask pipeline: crop boxes, previews, background images",
         description="The image pipeline that turns camera images into the network's masks.",
     )
     presub = pre.add_subparsers(dest="preprocess_command", required=True, metavar="COMMAND")
@@ -715,8 +739,8 @@ def _add_preprocess(sub: argparse._SubParsersAction) -> None:
         help="show raw, gray and mask of one frame for both cameras",
         description=(
             "Write one picture with a row per camera: the raw image with its crop box, the "
-            "cropped grayscale, the median-filtered image, the adaptive threshold, and the "
-            "final mask the network sees."
+            "cropped grayscale (or the method's channel), the median-filtered image, the "
+            "threshold, and the final mask the network sees."
         ),
     )
     p.add_argument("dataset", help="dataset folder")
@@ -728,13 +752,41 @@ def _add_preprocess(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--out", required=True, help="picture to write (.png)")
     p.set_defaults(handler=_cmd_preprocess_preview)
     p = presub.add_parser(
+        "background",
+        help="each camera's image of the empty scene, for threshold_method background",
+        description=(
+            "Make each camera's image of the empty scene for the background mask method "
+            "(threshold_method: background): the per-pixel median of --frames evenly spaced "
+            "frames of the dataset, written as OUT/CAMERA.png, and OUT/rig.yaml, the rig "
+            "(--rig, else the dataset's) with each camera's background_file naming its image. "
+            "Record the empty scene from the cameras' places (voke record; for the simulated "
+            "rig voke sim dataset --empty-scene). The median of a recording in which the robot "
+            "moves also works, except where the robot is in half the frames or more (its base, "
+            "a section that hardly moves): there the image shows the robot, and the masks miss "
+            "it."
+        ),
+    )
+    p.add_argument("dataset", help="dataset folder with frames of the empty scene")
+    p.add_argument(
+        "--frames",
+        type=positive_int,
+        default=25,
+        help="frames per camera, evenly spaced (default: %(default)s)",
+    )
+    p.add_argument("--rig", help="rig config to add the images to (default: the dataset's rig)")
+    p.add_argument("--out", required=True, help="folder to write the images and rig.yaml into")
+    p.add_argument("--force", action="store_true", help="replace those files in --out")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.set_defaults(handler=_cmd_preprocess_background)
+    p = presub.add_parser(
         "compare-methods",
         help="mask quality of each mask method on harder simulated scenes",
         description=(
             "Render a few frames of each simulated scene type (plain, textured, cluttered, "
             "coloured moving light, exposure changes, blur, another robot colour) and print a "
             "table of each mask method's intersection over union with the simulator's exact "
-            "robot silhouettes, cropped and resized like the masks."
+            "robot silhouettes, cropped and resized like the masks. The background method "
+            "compares with each camera's median of renders of the same scene without the robot."
         ),
     )
     p.add_argument(

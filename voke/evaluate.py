@@ -307,7 +307,9 @@ def evaluate_run(
     run = load_run(run_dir)
     dataset = read_dataset(dataset_root or run.meta["dataset"])
     _check_dataset_matches(run, dataset)
-    packed = load_or_compute_masks(dataset, run.preprocess, run.crops, cache_dir, progress)
+    packed = load_or_compute_masks(
+        dataset, run.preprocess, run.crops, cache_dir, progress, backgrounds=run.backgrounds
+    )
     indices = split_of(run, dataset, split)
     if len(indices) == 0:
         raise ValueError(f"{dataset.root}: the {split!r} split holds no frame")
@@ -321,7 +323,9 @@ def evaluate_run(
         own, own_packed = dataset, packed
     else:
         own = read_dataset(own_root)
-        own_packed = load_or_compute_masks(own, run.preprocess, run.crops, cache_dir, progress)
+        own_packed = load_or_compute_masks(
+            own, run.preprocess, run.crops, cache_dir, progress, backgrounds=run.backgrounds
+        )
     train_idx = split_of(run, own, "train")
     train_stats = keypoint_stats(
         predict_frames(run, own_packed, train_idx), own.keypoints[train_idx], names, length

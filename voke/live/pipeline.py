@@ -740,7 +740,9 @@ class Estimator:
         size = run.preprocess.output_size
         shape = (1, len(run.cameras), size, size)
         forward = make_backend(backend, run.net, shape, threads, model_file)
-        masker = PairMasker(run.crops, run.preprocess, parallel=parallel)
+        masker = PairMasker(
+            run.crops, run.preprocess, parallel=parallel, backgrounds=run.backgrounds
+        )
         decode = output_decoder(run.codec, run.robot)
         return cls(masker, forward, decode, run.cameras, refiner)
 

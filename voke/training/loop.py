@@ -43,12 +43,18 @@ from voke.config import (
 from voke.data.dataset import Dataset, read_dataset
 from voke.io import atomic_torch_save, atomic_write_text
 from voke.nets import build_net, count_parameters
-from voke.preprocess import rig_crops
+from voke.preprocess import rig_backgrounds, rig_crops
 from voke.progress import progress_bar
 from voke.shapes.points import keypoint_errors_m
 from voke.training import recipe
 from voke.training.masks import load_or_compute_masks, unpack_masks
-from voke.training.run import RUN_FORMAT, load_checkpoint, read_run_meta, write_json
+from voke.training.run import (
+    RUN_FORMAT,
+    load_checkpoint,
+    read_run_meta,
+    rig_with_run_backgrounds,
+    write_json,
+)
 from voke.training.splits import recipe_split, split_indices
 from voke.training.targets import TargetCodec, raw_targets, target_names, tip_index
 
@@ -235,7 +241,7 @@ def _write_run_files(
     dump_config(cfg.preprocess, out / "preprocess.yaml")
     dump_config(dataset.meta.robot, out / "robot.yaml")
     if rig is not None:
-        dump_config(rig, out / "rig.yaml")
+        dump_config(rig_with_run_backgrounds(rig, out), out / "rig.yaml")
     network = {
         "name": cfg.net,
         "output_size": codec.size,
@@ -342,7 +348,7 @@ def train(
     dataset = read_dataset(dataset_root)
     if resume:
         check_resume_config(load_config(out / "train.yaml", TrainConfig), cfg)
-        rig = load_config(out / "rig.yaml", RigConfig) if (out / "rig.yaml").is_file() else None
+        rig = load_rig(out / "rig.yaml") if (out / "rig.yaml").is_file() else None
     elif rig is None:
         rig = dataset.meta.rig
     if cfg.batch_size < d.world:
@@ -351,11 +357,16 @@ def train(
     torch.use_deterministic_algorithms(use_cpu_determinism)
 
     crops = rig_crops(rig, dataset.meta.cameras)
+    backgrounds = rig_backgrounds(rig, dataset.meta.cameras)
     if d.main:
-        packed = load_or_compute_masks(dataset, cfg.preprocess, crops, cache_dir, progress)
+        packed = load_or_compute_masks(
+            dataset, cfg.preprocess, crops, cache_dir, progress, backgrounds=backgrounds
+        )
     _barrier(d)
     if not d.main:
-        packed = load_or_compute_masks(dataset, cfg.preprocess, crops, cache_dir, False)
+        packed = load_or_compute_masks(
+            dataset, cfg.preprocess, crops, cache_dir, False, backgrounds=backgrounds
+        )
 
     targets = raw_targets(cfg.target, dataset.keypoints, dataset.pcc)
     splits = _usable_splits(dataset, cfg, targets)

@@ -10,6 +10,8 @@
       network.yaml      name, output_size, dropout, in_channels, parameters
       robot.yaml        the robot (key point names and arc lengths, section lengths)
       rig.yaml          the cameras with the crop boxes the masks were made with
+      backgrounds/      CAMERA.png: copies of the cameras' images of the empty scene (the
+                        rig's background_file), which rig.yaml names relative to the run
       targets.json      target kind, names, training mean and std
       splits.json       frame numbers of the train / val / test splits
       metrics.csv       one row per epoch
@@ -19,6 +21,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import pickle
@@ -38,12 +41,14 @@ from voke.config import (
     load_config,
     load_rig,
 )
-from voke.io import atomic_write_text
+from voke.io import atomic_write_bytes, atomic_write_text
 from voke.nets import build_net
-from voke.preprocess import preprocess_pair, rig_crops
+from voke.preprocess import preprocess_pair, rig_backgrounds, rig_crops
 from voke.training.targets import TargetCodec
 
 RUN_FORMAT = "voke-run/1"
+#: the run's folder of background images
+BACKGROUNDS_DIRNAME = "backgrounds"
 
 
 def write_json(path: str | os.PathLike, data: object) -> None:
@@ -118,6 +123,8 @@ class LoadedRun:
         rig: the cameras with the crop boxes used.
         cameras: camera names in input-channel order.
         crops: one crop box (or None) per camera, same order.
+        backgrounds: one image of the empty scene, (H, W, 3) uint8 RGB, (or None) per camera,
+            same order.
     """
 
     path: Path
@@ -130,6 +137,7 @@ class LoadedRun:
     rig: RigConfig | None
     cameras: tuple[str, ...]
     crops: list[CropConfig | None]
+    backgrounds: list[np.ndarray | None]
 
     @property
     def kind(self) -> str:
@@ -137,7 +145,7 @@ class LoadedRun:
 
     def masks(self, images: list[np.ndarray]) -> np.ndarray:
         """The network input (C, S, S) bool from one raw RGB image per camera (run's order)."""
-        return preprocess_pair(images, self.crops, self.preprocess)
+        return preprocess_pair(images, self.crops, self.preprocess, self.backgrounds)
 
     @torch.no_grad()
     def predict_outputs(self, masks: np.ndarray) -> np.ndarray:
@@ -198,4 +206,30 @@ def load_run(run_dir: str | os.PathLike, weights: str = "best", device: str = "c
         rig,
         cameras,
         rig_crops(rig, cameras),
+        rig_backgrounds(rig, cameras),
     )
+
+
+def rig_with_run_backgrounds(rig: RigConfig, run_dir: str | os.PathLike) -> RigConfig:
+    """Copy each camera's ``background_file`` into the run and name the copy instead.
+
+    The copies are ``RUN/backgrounds/CAMERA.png`` (the source's suffix), written atomically;
+    the returned rig names them relative to the run folder, where its rig.yaml lies, so the
+    run stays whole when it is moved or the original images change.
+
+    Args:
+        rig: the cameras, with absolute ``background_file`` paths (as :func:`load_rig` gives).
+        run_dir: the run folder.
+
+    Raises:
+        OSError: a background image cannot be read or written.
+    """
+    cameras = []
+    for cam in rig.cameras:
+        if cam.background_file is not None:
+            source = Path(cam.background_file)
+            copy = f"{BACKGROUNDS_DIRNAME}/{cam.name}{source.suffix or '.png'}"
+            atomic_write_bytes(Path(run_dir) / copy, source.read_bytes())
+            cam = dataclasses.replace(cam, background_file=copy)
+        cameras.append(cam)
+    return dataclasses.replace(rig, cameras=tuple(cameras))
