@@ -376,7 +376,8 @@ def train(
         codec = TargetCodec.from_dict(json.loads((out / "targets.json").read_text()))
     else:
         codec = TargetCodec.fit(cfg.target, targets[splits["train"]])
-    encoded = codec.encode(np.nan_to_num(targets))
+    # frames with incomplete targets are in no split; zeros keep their encoding finite
+    encoded = codec.encode(np.nan_to_num(targets, nan=0.0, posinf=0.0, neginf=0.0))
 
     torch.manual_seed(cfg.seed)
     net = build_net(

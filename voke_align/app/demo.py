@@ -39,7 +39,7 @@ from typing import Literal, TextIO
 DEMO_ROBOT = "waxcast-stripes"  # built-in names (voke.builtin): the demo runs from any folder
 #: The demo model's training recipe: the one place to change it.
 DEMO_TRAIN_CONFIG = "vgg-s-bn-cpu"
-#: Epochs of the demo model (the recipe's cosine schedule ends with them): 5.7 minutes, masks
+#: Epochs of the demo model (the recipe's cosine schedule ends with them): 4.7 minutes, masks
 #: included, in a first start of the web app on the quiet 2-core reference machine (README).
 DEMO_EPOCHS = 30
 #: Margin around the robot's silhouettes of the proposed crop boxes (fraction of the box).
