@@ -1,5 +1,6 @@
 """Images of the empty scene for the background mask method: ``voke preprocess background``
-(voke.training.backgrounds), the mask cache's key, a run that keeps its copies, and bad input.
+(voke.training.backgrounds), the mask cache's key, a run that keeps its copies (and of the
+calibration files), and bad input.
 
 The datasets are small simulated cluttered scenes (320 x 240 px, a few frames), the masks 64 px.
 """
@@ -24,6 +25,7 @@ import yaml
 from voke.cli import main
 from voke.config import PreprocessConfig, TrainConfig, dump_config, load_rig
 from voke.data.dataset import read_dataset
+from voke.geometry import rig_intrinsics
 from voke.preprocess import preprocess_pair, rig_backgrounds
 from voke.training import load_run, train
 from voke.training.masks import cache_path
@@ -123,12 +125,31 @@ def test_mask_cache_key_follows_the_background_pixels(robot_dataset, background_
     assert key(dataclasses.replace(BACKGROUND_PREPROCESS, background_threshold=20.0)) != key()
 
 
-def test_a_run_keeps_its_background_images(robot_dataset, background_dir, tmp_path, monkeypatch):
+def _with_calibration_file(rig, camera: str, folder: Path):
+    """``rig`` with ``camera``'s intrinsics in an OpenCV calibration file in ``folder``."""
+    cam = rig.camera(camera)
+    path = folder / f"{camera}-calibration.yml"
+    fs = cv2.FileStorage(str(path), cv2.FILE_STORAGE_WRITE)
+    fs.write("image_width", cam.image_size[0])
+    fs.write("image_height", cam.image_size[1])
+    k = cam.intrinsics
+    fs.write("camera_matrix", np.array([[k.fx, 0, k.cx], [0, k.fy, k.cy], [0, 0, 1]], float))
+    fs.write("distortion_coefficients", np.zeros((1, 5)))
+    fs.release()
+    moved = dataclasses.replace(cam, intrinsics=None, calibration_file=str(path))
+    cameras = tuple(moved if c.name == camera else c for c in rig.cameras)
+    return dataclasses.replace(rig, cameras=cameras)
+
+
+def test_a_run_keeps_its_background_images_and_calibration_files(
+    robot_dataset, background_dir, tmp_path, monkeypatch
+):
     cfg = TrainConfig(batch_size=8, max_epochs=1, preprocess=BACKGROUND_PREPROCESS)
     source = tmp_path / "source"
     shutil.copytree(background_dir, source)
-    rig = load_rig(source / "rig.yaml")
+    rig = _with_calibration_file(load_rig(source / "rig.yaml"), "cam1", source)
     backgrounds = rig_backgrounds(rig, rig.camera_names)
+    intrinsics = rig_intrinsics(rig)
     cache = tmp_path / "cache"
     train(robot_dataset, cfg, tmp_path / "run", rig=rig, cache_dir=cache, progress=False)
     run_rig = yaml.safe_load((tmp_path / "run" / "rig.yaml").read_text())
@@ -136,13 +157,17 @@ def test_a_run_keeps_its_background_images(robot_dataset, background_dir, tmp_pa
         assert cam["background_file"] == f"backgrounds/{cam['name']}.png"
         copy = tmp_path / "run" / cam["background_file"]
         assert copy.read_bytes() == (source / f"{cam['name']}.png").read_bytes()
+    assert run_rig["cameras"][1]["calibration_file"] == "calibration/cam1.yml"
+    copy = tmp_path / "run" / "calibration" / "cam1.yml"
+    assert copy.read_bytes() == (source / "cam1-calibration.yml").read_bytes()
 
-    shutil.rmtree(source)  # the run needs neither the images it was given ...
+    shutil.rmtree(source)  # the run needs neither the files it was given ...
     moved = tmp_path / "moved"
     (tmp_path / "run").rename(moved)  # ... nor its own place
     run = load_run(moved)
     for loaded, original in zip(run.backgrounds, backgrounds):
         np.testing.assert_array_equal(loaded, original)
+    assert rig_intrinsics(run.rig) == intrinsics
     dataset = read_dataset(robot_dataset)
     images = [dataset.load_image(c, 5) for c in run.cameras]
     masks = run.masks(images)

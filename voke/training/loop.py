@@ -52,7 +52,7 @@ from voke.training.run import (
     RUN_FORMAT,
     load_checkpoint,
     read_run_meta,
-    rig_with_run_backgrounds,
+    rig_with_run_files,
     write_json,
 )
 from voke.training.splits import recipe_split, split_indices
@@ -241,7 +241,7 @@ def _write_run_files(
     dump_config(cfg.preprocess, out / "preprocess.yaml")
     dump_config(dataset.meta.robot, out / "robot.yaml")
     if rig is not None:
-        dump_config(rig_with_run_backgrounds(rig, out), out / "rig.yaml")
+        dump_config(rig_with_run_files(rig, out), out / "rig.yaml")
     network = {
         "name": cfg.net,
         "output_size": codec.size,

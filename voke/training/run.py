@@ -12,6 +12,7 @@
       rig.yaml          the cameras with the crop boxes the masks were made with
       backgrounds/      CAMERA.png: copies of the cameras' images of the empty scene (the
                         rig's background_file), which rig.yaml names relative to the run
+      calibration/      CAMERA.yml: copies of the cameras' calibration files, likewise
       targets.json      target kind, names, training mean and std
       splits.json       frame numbers of the train / val / test splits
       metrics.csv       one row per epoch
@@ -47,8 +48,9 @@ from voke.preprocess import preprocess_pair, rig_backgrounds, rig_crops
 from voke.training.targets import TargetCodec
 
 RUN_FORMAT = "voke-run/1"
-#: the run's folder of background images
+#: the run's folders of the cameras' background images and calibration files
 BACKGROUNDS_DIRNAME = "backgrounds"
+CALIBRATION_DIRNAME = "calibration"
 
 
 def write_json(path: str | os.PathLike, data: object) -> None:
@@ -210,26 +212,39 @@ def load_run(run_dir: str | os.PathLike, weights: str = "best", device: str = "c
     )
 
 
-def rig_with_run_backgrounds(rig: RigConfig, run_dir: str | os.PathLike) -> RigConfig:
-    """Copy each camera's ``background_file`` into the run and name the copy instead.
+def _copy_into_run(source: str, run_dir: Path, folder: str, name: str, suffix: str) -> str:
+    """Copy ``source`` to ``RUN/folder/name<suffix>`` atomically; the copy's run-relative path."""
+    copy = f"{folder}/{name}{Path(source).suffix or suffix}"
+    atomic_write_bytes(run_dir / copy, Path(source).read_bytes())
+    return copy
 
-    The copies are ``RUN/backgrounds/CAMERA.png`` (the source's suffix), written atomically;
-    the returned rig names them relative to the run folder, where its rig.yaml lies, so the
-    run stays whole when it is moved or the original images change.
+
+def rig_with_run_files(rig: RigConfig, run_dir: str | os.PathLike) -> RigConfig:
+    """Copy each camera's ``calibration_file`` and ``background_file`` into the run.
+
+    The copies are ``RUN/calibration/CAMERA.yml`` and ``RUN/backgrounds/CAMERA.png`` (each with
+    its source's suffix), written atomically; the returned rig names them relative to the run
+    folder, where its rig.yaml lies, so the run stays whole when it is moved to another machine
+    or the originals change.
 
     Args:
-        rig: the cameras, with absolute ``background_file`` paths (as :func:`load_rig` gives).
+        rig: the cameras, with absolute file paths (as :func:`load_rig` gives).
         run_dir: the run folder.
 
     Raises:
-        OSError: a background image cannot be read or written.
+        OSError: a file cannot be read or written.
     """
+    run_dir = Path(run_dir)
     cameras = []
     for cam in rig.cameras:
+        files = {}
+        if cam.calibration_file is not None:
+            files["calibration_file"] = _copy_into_run(
+                cam.calibration_file, run_dir, CALIBRATION_DIRNAME, cam.name, ".yml"
+            )
         if cam.background_file is not None:
-            source = Path(cam.background_file)
-            copy = f"{BACKGROUNDS_DIRNAME}/{cam.name}{source.suffix or '.png'}"
-            atomic_write_bytes(Path(run_dir) / copy, source.read_bytes())
-            cam = dataclasses.replace(cam, background_file=copy)
-        cameras.append(cam)
+            files["background_file"] = _copy_into_run(
+                cam.background_file, run_dir, BACKGROUNDS_DIRNAME, cam.name, ".png"
+            )
+        cameras.append(dataclasses.replace(cam, **files))
     return dataclasses.replace(rig, cameras=tuple(cameras))
