@@ -27,8 +27,11 @@ these from here; neither command imports the other.
 from __future__ import annotations
 
 import argparse
+import contextlib
+import signal
 import sys
-from collections.abc import Callable, Sequence
+import threading
+from collections.abc import Callable, Iterator, Sequence
 
 #: Exit statuses of every command: success, a check that ran and found problems, bad input.
 EXIT_OK, EXIT_PROBLEMS, EXIT_BAD_INPUT = 0, 1, 2
@@ -96,8 +99,9 @@ def run_command(parser: argparse.ArgumentParser, argv: Sequence[str] | None) -> 
     """Parse ``argv`` and run the chosen handler.
 
     Bad input (:data:`BAD_INPUT_ERRORS`) becomes one ``PROG: error: ...`` line
-    (:func:`error_line`) on stderr and exit status 2; Ctrl-C exit status 130. A bad argument
-    exits with status 2 from argparse itself.
+    (:func:`error_line`) on stderr and exit status 2; Ctrl-C, SIGTERM and SIGHUP
+    (:func:`interrupt_on_termination`) exit status 130. A bad argument exits with status 2 from
+    argparse itself.
 
     Args:
         parser: A parser from :func:`command_parser`.
@@ -108,13 +112,45 @@ def run_command(parser: argparse.ArgumentParser, argv: Sequence[str] | None) -> 
     """
     args = parser.parse_args(argv)
     try:
-        return args.handler(args)
+        with interrupt_on_termination():
+            return args.handler(args)
     except BAD_INPUT_ERRORS as err:
         print(f"{parser.prog}: error: {error_line(err)}", file=sys.stderr)
         return EXIT_BAD_INPUT
     except KeyboardInterrupt:
         print(f"{parser.prog}: interrupted", file=sys.stderr)
         return EXIT_INTERRUPTED
+
+
+#: The signals a command treats like Ctrl-C: what systemd, ``docker stop`` and ROS 2 launch send
+#: (SIGTERM) and a closed terminal (SIGHUP, where the platform has it).
+TERMINATION_SIGNALS = tuple(
+    getattr(signal, name) for name in ("SIGTERM", "SIGHUP") if hasattr(signal, name)
+)
+
+
+def _raise_interrupt(signum: int, frame: object) -> None:
+    """A signal handler: raise ``KeyboardInterrupt`` in the main thread, as Ctrl-C does."""
+    raise KeyboardInterrupt(signal.Signals(signum).name)
+
+
+@contextlib.contextmanager
+def interrupt_on_termination() -> Iterator[None]:
+    """Within the block, SIGTERM and SIGHUP raise ``KeyboardInterrupt`` like SIGINT.
+
+    So every interrupt path (recordings and sinks finalised, files renamed into place, exit
+    status 130) also runs when a service manager stops the command. The previous handlers come
+    back afterwards. Outside the main thread (where Python cannot set handlers) nothing changes.
+    """
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = {sig: signal.signal(sig, _raise_interrupt) for sig in TERMINATION_SIGNALS}
+    try:
+        yield
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
 
 
 # --------------------------------------------------------------------------------------------
