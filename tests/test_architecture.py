@@ -153,3 +153,106 @@ def test_the_lint_rules_hold_docstring_rules_included():
         timeout=300,
     )
     assert result.returncode == 0, result.stdout[-3000:]
+
+
+def _layers() -> dict[str, int]:
+    """Each node of section 3's layer lists and its height: higher layers may import lower ones.
+
+    The lists are the two code blocks of ARCHITECTURE.md section 3, ``voke``'s first; one line a
+    layer, names separated by commas, a comment in parentheses. Every layer of ``voke_align``
+    stands above every layer of ``voke``.
+    """
+    text = (ROOT / "ARCHITECTURE.md").read_text(encoding="utf-8")
+    section = text.split("## 3. Boundaries", 1)[1].split("\n## 4.", 1)[0]
+    blocks = re.findall(r"```\n(.*?)```", section, flags=re.DOTALL)
+    assert len(blocks) == 2, "section 3 lists voke's layers, then voke_align's"
+    heights: dict[str, int] = {}
+    height = 0
+    for package, block in zip(PACKAGES, blocks, strict=True):
+        for line in block.splitlines():
+            names = line.split("(", 1)[0].strip()
+            if not names:
+                continue
+            height += 1
+            for name in names.split(","):
+                heights[f"{package}.{name.strip()}"] = height
+    return heights
+
+
+def test_every_module_imports_only_from_its_layer_or_below():
+    heights = _layers()
+    graph = _folder_graph()
+    nodes = {n for n in graph if n not in PACKAGES and not n.endswith(".__main__")}
+    unlisted = sorted(nodes - heights.keys())
+    assert unlisted == [], f"not in ARCHITECTURE.md section 3's layer lists: {unlisted}"
+    stale = sorted(heights.keys() - nodes)
+    assert stale == [], f"ARCHITECTURE.md section 3 lists what does not exist: {stale}"
+    upward = sorted(
+        f"{source} (layer {heights[source]}) imports {target} (layer {heights[target]})"
+        for source in nodes
+        for target in graph[source]
+        if target in heights and heights[target] > heights[source]
+    )
+    assert upward == []
+
+
+def _file_of(module: str) -> Path | None:
+    """The file that defines ``module`` when it is one of ours (a module or a package's init)."""
+    path = ROOT.joinpath(*module.split("."))
+    if path.with_suffix(".py").is_file():
+        return path.with_suffix(".py")
+    if (path / "__init__.py").is_file():
+        return path / "__init__.py"
+    return None
+
+
+def _file_dependencies(path: Path) -> set[Path]:
+    """The files of ours that ``path`` imports, lazy imports counted: ``from a.b import c``
+    depends on ``a/b/c.py`` when that is a module, else on ``a.b``'s own file."""
+    tree = ast.parse(path.read_text(encoding="utf-8"), filename=str(path))
+    package = _module_name(path).split(".")
+    if path.name != "__init__.py":
+        package = package[:-1]
+    modules: list[str] = []
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            modules += [alias.name for alias in node.names]
+        elif isinstance(node, ast.ImportFrom):
+            base = node.module or ""
+            if node.level:
+                anchor = package[: len(package) - node.level + 1]
+                base = ".".join(anchor + ([node.module] if node.module else []))
+            for alias in node.names:
+                full = f"{base}.{alias.name}"
+                modules.append(full if _file_of(full) else base)
+    files = {_file_of(m) for m in modules if m.split(".")[0] in PACKAGES}
+    return {f for f in files if f is not None and f != path}
+
+
+def test_no_file_level_import_cycle():
+    """Module by module: a package's init re-exporting its modules is no cycle with them; a
+    module importing a sibling that imports it back is."""
+    graph = {path: _file_dependencies(path) for path in _sources()}
+    assert sum(len(targets) for targets in graph.values()) > 200
+    try:
+        list(graphlib.TopologicalSorter(graph).static_order())
+    except graphlib.CycleError as cycle:
+        files = [p.relative_to(ROOT).as_posix() for p in reversed(cycle.args[1])]
+        pytest.fail(f"import cycle between files: {' -> '.join(files)}")
+
+
+@pytest.mark.parametrize("cli", ["voke.cli", "voke_align.cli"])
+def test_building_a_command_line_imports_nothing_heavy(cli):
+    """ARCHITECTURE.md section 3: `voke --help` and `voke-align --help` build every parser without
+    importing torch, OpenCV, MuJoCo, viser, numba, matplotlib or scipy."""
+    code = (
+        "import importlib, sys\n"
+        f"importlib.import_module({cli!r}).build_parser()\n"
+        "heavy = ('torch', 'cv2', 'mujoco', 'viser', 'numba', 'matplotlib', 'scipy')\n"
+        "print(sorted(m for m in heavy if m in sys.modules))\n"
+    )
+    result = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, timeout=300
+    )
+    assert result.returncode == 0, result.stderr
+    assert result.stdout.strip() == "[]"
