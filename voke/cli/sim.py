@@ -1,0 +1,197 @@
+"""``voke sim dataset | frame``: the simulated rig, its datasets and preview pictures."""
+
+from __future__ import annotations
+
+import argparse
+
+from voke.command import (
+    EXIT_OK,
+    CommandError,
+    non_negative_float,
+    non_negative_int,
+    positive_int,
+    rgb_color,
+)
+
+
+def _scene_options(args: argparse.Namespace, **changes):
+    """The SimOptions of ``voke sim dataset`` / ``voke sim frame``.
+
+    The scene flags plus ``changes``.
+    """
+    from voke.sim.rig import SimOptions
+
+    return SimOptions(
+        seed=args.seed,
+        background=args.background,
+        clutter_objects=args.clutter,
+        robot_color_rgb=args.robot_color,
+        light_color_rgb=args.light_color,
+        light_orbit_period_s=args.light_orbit,
+        exposure_jitter_stops=args.exposure_jitter,
+        motion_blur_s=args.motion_blur,
+        defocus_blur_px=args.defocus,
+        empty_scene=args.empty_scene,
+        **changes,
+    )
+
+
+def _add_scene_arguments(p: argparse.ArgumentParser) -> None:
+    """The harder-scene flags (README, "Harder scenes"); all off by default."""
+    p.add_argument(
+        "--background",
+        choices=("plain", "textured"),
+        default="plain",
+        help="plain: black void around the board; textured: a textured floor and walls",
+    )
+    p.add_argument("--clutter", type=non_negative_int, default=0, help="objects behind the robot")
+    p.add_argument("--robot-color", type=rgb_color, help="robot body colour R,G,B (0..1)")
+    p.add_argument(
+        "--light-color",
+        type=rgb_color,
+        default=(1.0, 1.0, 1.0),
+        help="key light colour R,G,B (0..1)",
+    )
+    p.add_argument(
+        "--light-orbit",
+        type=non_negative_float,
+        default=0.0,
+        help="the key light circles once in this many seconds (0: fixed)",
+    )
+    p.add_argument(
+        "--exposure-jitter",
+        type=non_negative_float,
+        default=0.0,
+        help="per-frame exposure change, +- stops",
+    )
+    p.add_argument(
+        "--motion-blur", type=non_negative_float, default=0.0, help="shutter time, seconds"
+    )
+    p.add_argument(
+        "--defocus", type=non_negative_float, default=0.0, help="defocus blur radius, pixels"
+    )
+    p.add_argument(
+        "--empty-scene",
+        action="store_true",
+        help="leave the robot out (board, room and clutter stay): frames of the empty scene for "
+        "'voke preprocess background'",
+    )
+
+
+def _cmd_sim_dataset(args: argparse.Namespace) -> int:
+    import time
+
+    from voke.config import load_board, load_rig, load_robot
+    from voke.sim.dataset import write_sim_dataset
+    from voke.sim.motion import BackboneOptions
+
+    options = _scene_options(
+        args,
+        backbone=BackboneOptions(args.curvature_variation, args.gravity_sag),
+        light_jitter=args.light_jitter,
+        noise_sigma=args.noise,
+    )
+    start = time.perf_counter()
+    out = write_sim_dataset(
+        args.out,
+        load_robot(args.robot),
+        load_rig(args.rig),
+        load_board(args.board),
+        args.frames,
+        rate_hz=args.rate,
+        options=options,
+    )
+    print(f"wrote {args.frames} frame pairs to {out} in {time.perf_counter() - start:.1f} s")
+    return EXIT_OK
+
+
+def _cmd_sim_frame(args: argparse.Namespace) -> int:
+    import cv2
+
+    from voke.config import load_board, load_rig, load_robot
+    from voke.io import atomic_write_bytes
+    from voke.sim.preview import annotate_frame
+    from voke.sim.rig import SimRig
+
+    if not args.out.lower().endswith((".png", ".jpg", ".jpeg")):
+        raise CommandError(f"--out must end in .png or .jpg, got {args.out!r}")
+    robot, rig, board = load_robot(args.robot), load_rig(args.rig), load_board(args.board)
+    with SimRig(robot, rig, board, _scene_options(args)) as sim:
+        picture = annotate_frame(sim, sim.render(args.time))
+    ok, encoded = cv2.imencode(
+        args.out[args.out.rfind(".") :], cv2.cvtColor(picture, cv2.COLOR_RGB2BGR)
+    )
+    if not ok:
+        raise CommandError(f"could not encode {args.out}")
+    atomic_write_bytes(args.out, encoded.tobytes())
+    print(f"wrote {args.out}")
+    return EXIT_OK
+
+
+def add_sim(sub: argparse._SubParsersAction) -> None:
+    """Add ``voke sim dataset | frame``."""
+    sim = sub.add_parser("sim", help="the simulated rig", description="The simulated rig.")
+    simsub = sim.add_subparsers(dest="sim_command", required=True, metavar="COMMAND")
+    p = simsub.add_parser(
+        "dataset",
+        help="render a dataset (format v1) of the simulated robot",
+        description=(
+            "Render N frame pairs of the simulated robot's motion with both rig cameras and write "
+            "them as a VOKE dataset (format v1) with exact ground truth: key points and PCC "
+            "parameters per frame."
+        ),
+    )
+    p.add_argument(
+        "--robot",
+        required=True,
+        help="robot config: a YAML file or a built-in name (voke configs list)",
+    )
+    p.add_argument("--rig", default="sim", help="rig config (default: %(default)s)")
+    p.add_argument("--board", default="base", help="board config (default: %(default)s)")
+    p.add_argument("--frames", type=positive_int, required=True, help="number of frame pairs")
+    p.add_argument(
+        "--seed", type=int, default=0, help="motion and noise seed (default: %(default)s)"
+    )
+    p.add_argument(
+        "--rate", type=float, default=30.0, help="frame rate in Hz (default: %(default)s)"
+    )
+    p.add_argument(
+        "--noise", type=float, default=0.0, help="Gaussian image noise sigma, grey levels"
+    )
+    p.add_argument(
+        "--light-jitter", type=float, default=0.0, help="relative per-frame light change (0..1)"
+    )
+    p.add_argument(
+        "--curvature-variation",
+        type=float,
+        default=0.0,
+        help="relative curvature change along each section (0 = exact PCC)",
+    )
+    p.add_argument(
+        "--gravity-sag", type=float, default=0.0, help="gravity sag, 1/m per m of overhang"
+    )
+    _add_scene_arguments(p)
+    p.add_argument("--out", required=True, help="new dataset folder (must not exist or be empty)")
+    p.set_defaults(handler=_cmd_sim_dataset)
+    p = simsub.add_parser(
+        "frame",
+        help="render one frame pair with its ground truth drawn over it",
+        description=(
+            "Render both rig cameras at one instant of the simulated motion and write a picture "
+            "with the projected ground-truth key points and tag corners, to check a rig or board."
+        ),
+    )
+    p.add_argument(
+        "--robot",
+        default="waxcast-stripes",
+        help="robot config (default: %(default)s)",
+    )
+    p.add_argument("--rig", default="sim", help="rig config (default: %(default)s)")
+    p.add_argument("--board", default="base", help="board config (default: %(default)s)")
+    p.add_argument(
+        "--time", type=float, default=0.0, help="simulated time in seconds (default: %(default)s)"
+    )
+    p.add_argument("--seed", type=int, default=0, help="motion seed (default: %(default)s)")
+    _add_scene_arguments(p)
+    p.add_argument("--out", required=True, help="picture to write (.png or .jpg)")
+    p.set_defaults(handler=_cmd_sim_frame)
