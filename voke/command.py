@@ -13,11 +13,15 @@ holds what every command shares:
   ``PROG: error: ...`` line and exit status 2;
 - the argparse argument types: :func:`positive_int`, :func:`positive_float`,
   :func:`non_negative_int`, :func:`non_negative_float`, :func:`comma_separated_floats`,
-  :func:`rgb_color`, :func:`port_number`.
+  :func:`rgb_color`, :func:`port_number`;
+- the arguments both commands share, defined once: :func:`add_robot_argument`,
+  :func:`add_rig_argument`, :func:`add_board_argument` (:func:`add_config_argument`), and
+  :func:`print_warning`.
 
-Adding a subcommand: write ``_add_NAME(sub)`` that calls ``sub.add_parser(...)``, adds its
-arguments (with the types here) and ``set_defaults(handler=_cmd_NAME)``, then list ``_add_NAME``
-in the command's ``SUBCOMMANDS``. Rules about inputs (defaults, what a file must hold) belong in
+Adding a subcommand: in the module of its group (``voke/cli/``, ``voke_align/cli/``) write
+``add_NAME(sub)`` that calls ``sub.add_parser(...)``, adds its arguments (with the types and
+helpers here) and ``set_defaults(handler=_cmd_NAME)``, then list ``add_NAME`` in the command's
+``SUBCOMMANDS`` (its package's ``__init__``). Rules about inputs (defaults, what a file must hold) belong in
 the library module they concern, not in the handler.
 
 Both ``voke.cli`` and ``voke_align.cli`` (and the web app, for :func:`error_line`) import
@@ -233,3 +237,58 @@ def port_number(text: str) -> int:
     if not 0 <= value <= 65535:
         raise argparse.ArgumentTypeError(f"expected a port number 0..65535, got {value}")
     return value
+
+
+# --------------------------------------------------------------------------------------------
+# Arguments both commands share: the configs a subcommand loads, defined once.
+# --------------------------------------------------------------------------------------------
+
+
+def add_config_argument(
+    p: argparse.ArgumentParser,
+    kind: str,
+    *,
+    required: bool = False,
+    default: str | None = None,
+    use: str | None = None,
+    note: str | None = None,
+) -> None:
+    """Add ``--KIND``: a config of that kind, a YAML file or a built-in name (``voke configs``).
+
+    The help reads ``KIND config[ USE], a YAML file or a built-in name (NOTE; default: DEFAULT)``.
+
+    Args:
+        p: The parser to add the argument to.
+        kind: The flag's name and the config it names: ``robot``, ``rig``, ``board``.
+        required: The flag must be given.
+        default: The built-in name used when the flag is left out.
+        use: What the subcommand does with the config, after ``KIND config`` (``to render``).
+        note: What else the help says in brackets, such as what is used when the flag is left
+            out and there is no default (``default: the dataset's rig``).
+    """
+    default_text = None if default is None else "default: %(default)s"
+    brackets = [text for text in (note, default_text) if text]
+    text = f"{kind} config{f' {use}' if use else ''}, a YAML file or a built-in name"
+    if brackets:
+        text += f" ({'; '.join(brackets)})"
+    p.add_argument(f"--{kind}", required=required, default=default, help=text)
+
+
+def add_robot_argument(p: argparse.ArgumentParser, **options) -> None:
+    """Add ``--robot``, a robot config; ``options`` as for :func:`add_config_argument`."""
+    add_config_argument(p, "robot", **options)
+
+
+def add_rig_argument(p: argparse.ArgumentParser, **options) -> None:
+    """Add ``--rig``, a rig config; ``options`` as for :func:`add_config_argument`."""
+    add_config_argument(p, "rig", **options)
+
+
+def add_board_argument(p: argparse.ArgumentParser, **options) -> None:
+    """Add ``--board``, a tag board config; ``options`` as for :func:`add_config_argument`."""
+    add_config_argument(p, "board", **options)
+
+
+def print_warning(prog: str, text: str) -> None:
+    """Print ``PROG: warning: TEXT`` on stderr: something the user should know, not an error."""
+    print(f"{prog}: warning: {text}", file=sys.stderr)
