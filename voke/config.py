@@ -2,8 +2,11 @@
 
 Every YAML file under ``configs/`` maps onto one of the dataclasses below. Loading is strict: an
 unknown key, a missing required key or a value of the wrong type raises :class:`ConfigError`
-naming the file and the dotted key path. Lists in YAML become tuples so that configs stay frozen
-and hashable. :func:`config_to_dict` and :func:`dump_config` write a config back; reloading the
+naming the file and the dotted key path. Every number is checked where it enters, once, by the
+loader: a float must be finite (no ``.nan``, no ``.inf``), and a field whose metadata holds a
+:class:`Range` (``field(metadata=POSITIVE)``) must lie in it, each entry of a list too
+(:func:`check_config` applies the same rules to a config built in Python). Lists in YAML become
+tuples so that configs stay frozen and hashable. :func:`config_to_dict` and :func:`dump_config` write a config back; reloading the
 written file gives an equal object.
 
 Units follow ARCHITECTURE.md, section 4: metres and radians everywhere.
@@ -12,7 +15,9 @@ Units follow ARCHITECTURE.md, section 4: metres and radians everywhere.
 from __future__ import annotations
 
 import dataclasses
+import math
 import os
+import reprlib
 import types
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -25,6 +30,125 @@ from voke.errors import ConfigError
 from voke.io import atomic_write_text
 
 T = TypeVar("T")
+
+
+# --------------------------------------------------------------------------------------------
+# Ranges: declared on the fields, checked by the loader
+# --------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Range:
+    """The values a numeric field (or each entry of a list field) may take.
+
+    Attributes:
+        low: the smallest value, or None for no lower bound.
+        high: the largest value, or None for no upper bound.
+        low_open: ``low`` itself is excluded (``> low`` instead of ``>= low``).
+        high_open: ``high`` itself is excluded.
+    """
+
+    low: float | None = None
+    high: float | None = None
+    low_open: bool = False
+    high_open: bool = False
+
+    def __contains__(self, value: float) -> bool:
+        low_ok = self.low is None or (value > self.low if self.low_open else value >= self.low)
+        high_ok = self.high is None or (value < self.high if self.high_open else value <= self.high)
+        return low_ok and high_ok
+
+    def __str__(self) -> str:
+        if self.low is not None and self.high is not None:
+            return f"in {'(' if self.low_open else '['}{self.low:g}, {self.high:g}{')' if self.high_open else ']'}"
+        if self.low is not None:
+            return f"{'>' if self.low_open else '>='} {self.low:g}"
+        if self.high is not None:
+            return f"{'<' if self.high_open else '<='} {self.high:g}"
+        return "any value"
+
+
+def within(low: float | None = None, high: float | None = None, **open_ends: bool) -> dict:
+    """Field metadata declaring a :class:`Range`: ``field(metadata=within(0, 1))``."""
+    return {"range": Range(low, high, **open_ends)}
+
+
+#: Common ranges as field metadata.
+POSITIVE = within(0, low_open=True)
+NON_NEGATIVE = within(0)
+UNIT_INTERVAL = within(0, 1)
+#: A length in metres: positive and at most 100 m (larger is a unit mistake).
+LENGTH_M = within(0, 100, low_open=True)
+#: A position in metres: at most 1 km from the origin on each axis.
+POSITION_M = within(-1000, 1000)
+#: An angle in radians: at most ten turns.
+ANGLE_RAD = within(-20 * math.pi, 20 * math.pi)
+#: An image edge in pixels, as image libraries handle it.
+IMAGE_EDGE_PX = within(8, 16384)
+
+#: The tag families the board supports and their number of tags (ids 0 .. n - 1).
+TAG_FAMILY_SIZES = {"tag16h5": 30, "tag25h9": 35, "tag36h10": 2320, "tag36h11": 587}
+
+
+_SHORT_REPR = reprlib.Repr()
+_SHORT_REPR.maxlevel, _SHORT_REPR.maxlist, _SHORT_REPR.maxdict = 1, 4, 4
+_SHORT_REPR.maxstring = _SHORT_REPR.maxother = 40
+
+
+def _shown(value: Any) -> str:
+    """A short ``repr(value)``, with nested and long values cut.
+
+    A YAML alias bomb must not fill an error line, or the memory, with its expansion.
+    """
+    return _SHORT_REPR.repr(value)
+
+
+def _check_number(value: Any, allowed: Range | None, where: str) -> None:
+    """Raise ConfigError naming ``where`` unless ``value`` is finite and in ``allowed``.
+
+    ``value`` may be a number, a tuple of them (each entry is checked) or anything else (left
+    alone: None, strings, nested configs).
+    """
+    if isinstance(value, tuple):
+        for i, item in enumerate(value):
+            _check_number(item, allowed, f"{where}[{i}]")
+        return
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        return
+    if not math.isfinite(value):
+        raise ConfigError(f"{where}: expected a finite number, got {value}")
+    if allowed is not None and value not in allowed:
+        raise ConfigError(f"{where}: expected a number {allowed}, got {value:g}")
+
+
+def check_config(cfg: Any, where: str = "") -> None:
+    """Apply the loader's number rules (finite, each field's :class:`Range`) to a config.
+
+    For configs built or changed in Python (``dataclasses.replace`` with a flag's value).
+
+    Args:
+        cfg: A config dataclass (nested ones are checked too).
+        where: The prefix of the key paths in messages (a file name).
+
+    Raises:
+        ConfigError: ``"<where>: <dotted.key>: expected ..."``.
+    """
+    prefix = f"{where}: " if where else ""
+    try:
+        _check_fields(cfg, "")
+    except ConfigError as err:
+        raise ConfigError(f"{prefix}{err}") from None
+
+
+def _check_fields(cfg: Any, where: str) -> None:
+    for f in dataclasses.fields(cfg):
+        key = f"{where}.{f.name}" if where else f.name
+        value = getattr(cfg, f.name)
+        _check_number(value, f.metadata.get("range"), key)
+        items = value if isinstance(value, tuple) else (value,)
+        for i, item in enumerate(items):
+            if dataclasses.is_dataclass(item):
+                _check_fields(item, f"{key}[{i}]" if isinstance(value, tuple) else key)
 
 
 # --------------------------------------------------------------------------------------------
@@ -42,7 +166,7 @@ class KeypointConfig:
     """
 
     name: str
-    s_m: float
+    s_m: float = field(metadata=within(0, 100))
 
 
 @dataclass(frozen=True)
@@ -54,8 +178,8 @@ class StripesConfig:
         width_m: width of each black stripe along the backbone, metres.
     """
 
-    pitch_m: float
-    width_m: float
+    pitch_m: float = field(metadata=LENGTH_M)
+    width_m: float = field(metadata=LENGTH_M)
 
 
 @dataclass(frozen=True)
@@ -72,8 +196,8 @@ class MotionConfig:
     """
 
     kind: Literal["circles", "random", "strokes"]
-    periods_s: tuple[float, ...]
-    max_curvature: tuple[float, ...]
+    periods_s: tuple[float, ...] = field(metadata=within(0, 1e6, low_open=True))
+    max_curvature: tuple[float, ...] = field(metadata=within(0, 1e4))
 
 
 @dataclass(frozen=True)
@@ -95,12 +219,14 @@ class RobotConfig:
     """
 
     name: str
-    sections_m: tuple[float, ...]
-    length_m: float
-    diameter_m: float
+    sections_m: tuple[float, ...] = field(metadata=LENGTH_M)
+    length_m: float = field(metadata=LENGTH_M)
+    diameter_m: float = field(metadata=LENGTH_M)
     keypoints: tuple[KeypointConfig, ...]
     motion: MotionConfig
-    color_rgb: tuple[float, float, float] = (0.92, 0.92, 0.88)
+    color_rgb: tuple[float, float, float] = field(
+        default=(0.92, 0.92, 0.88), metadata=UNIT_INTERVAL
+    )
     stripes: StripesConfig | None = None
 
     def __post_init__(self) -> None:
@@ -108,6 +234,12 @@ class RobotConfig:
             raise ConfigError(f"robot {self.name!r}: needs at least one section")
         if any(length <= 0 for length in self.sections_m):
             raise ConfigError(f"robot {self.name!r}: section lengths must be > 0")
+        names = self.keypoint_names
+        duplicates = sorted({name for name in names if names.count(name) > 1})
+        if duplicates:
+            raise ConfigError(
+                f"robot {self.name!r}: key point names must be unique, got {duplicates[0]!r} twice"
+            )
         if self.length_m + 1e-9 < sum(self.sections_m):
             raise ConfigError(
                 f"robot {self.name!r}: length_m {self.length_m} is shorter than the sections' "
@@ -149,20 +281,20 @@ class RobotConfig:
 class IntrinsicsConfig:
     """Pinhole intrinsics in pixels with OpenCV's distortion vector (k1, k2, p1, p2[, k3...])."""
 
-    fx: float
-    fy: float
-    cx: float
-    cy: float
-    dist: tuple[float, ...] = (0.0, 0.0, 0.0, 0.0, 0.0)
+    fx: float = field(metadata=within(0, 1e6, low_open=True))
+    fy: float = field(metadata=within(0, 1e6, low_open=True))
+    cx: float = field(metadata=within(-1e5, 1e5))
+    cy: float = field(metadata=within(-1e5, 1e5))
+    dist: tuple[float, ...] = field(default=(0.0, 0.0, 0.0, 0.0, 0.0), metadata=within(-1e6, 1e6))
 
 
 @dataclass(frozen=True)
 class CropConfig:
     """Square crop box in pixels of the raw image: top-left corner and edge length."""
 
-    x: int
-    y: int
-    size: int
+    x: int = field(metadata=within(0, 16384))
+    y: int = field(metadata=within(0, 16384))
+    size: int = field(metadata=IMAGE_EDGE_PX)
 
 
 @dataclass(frozen=True)
@@ -172,9 +304,19 @@ class SimPoseConfig:
     ``up`` is the base-frame direction that appears upward in the image.
     """
 
-    position_m: tuple[float, float, float]
-    look_at_m: tuple[float, float, float]
-    up: tuple[float, float, float] = (0.0, 0.0, 1.0)
+    position_m: tuple[float, float, float] = field(metadata=POSITION_M)
+    look_at_m: tuple[float, float, float] = field(metadata=POSITION_M)
+    up: tuple[float, float, float] = field(default=(0.0, 0.0, 1.0), metadata=within(-1, 1))
+
+    def __post_init__(self) -> None:
+        view = [a - b for a, b in zip(self.look_at_m, self.position_m)]
+        if not math.hypot(*view) > 1e-6:
+            raise ConfigError("sim_pose: look_at_m must differ from position_m")
+        vx, vy, vz = view
+        ux, uy, uz = self.up
+        across = math.hypot(vy * uz - vz * uy, vz * ux - vx * uz, vx * uy - vy * ux)
+        if not across > 1e-9 * math.hypot(*view):
+            raise ConfigError("sim_pose: up must not be zero or along the line of sight")
 
 
 @dataclass(frozen=True)
@@ -199,7 +341,7 @@ class CameraConfig:
 
     name: str
     source: str
-    image_size: tuple[int, int]
+    image_size: tuple[int, int] = field(metadata=IMAGE_EDGE_PX)
     intrinsics: IntrinsicsConfig | None = None
     calibration_file: str | None = None
     crop: CropConfig | None = None
@@ -221,6 +363,8 @@ class RigConfig:
     cameras: tuple[CameraConfig, ...]
 
     def __post_init__(self) -> None:
+        if not self.cameras:
+            raise ConfigError(f"rig {self.name!r}: cameras: needs at least one camera")
         names = [c.name for c in self.cameras]
         if len(set(names)) != len(names):
             raise ConfigError(f"rig {self.name!r}: camera names must be unique, got {names}")
@@ -274,9 +418,9 @@ class TagConfig:
     x-y-z Euler angles of the tag frame in the base frame (radians).
     """
 
-    id: int
-    center_m: tuple[float, float, float]
-    rpy_rad: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    id: int = field(metadata=NON_NEGATIVE)
+    center_m: tuple[float, float, float] = field(metadata=POSITION_M)
+    rpy_rad: tuple[float, float, float] = field(default=(0.0, 0.0, 0.0), metadata=ANGLE_RAD)
 
 
 @dataclass(frozen=True)
@@ -293,9 +437,11 @@ class BoardConfig:
 
     name: str
     family: str
-    tag_size_m: float
+    tag_size_m: float = field(metadata=within(0, 10, low_open=True))
     tags: tuple[TagConfig, ...]
-    board_size_m: tuple[float, float] = (0.3, 0.3)
+    board_size_m: tuple[float, float] = field(
+        default=(0.3, 0.3), metadata=within(0, 10, low_open=True)
+    )
 
     def __post_init__(self) -> None:
         ids = [t.id for t in self.tags]
@@ -303,6 +449,18 @@ class BoardConfig:
             raise ConfigError(f"board {self.name!r}: tag ids must be unique, got {ids}")
         if self.tag_size_m <= 0:
             raise ConfigError(f"board {self.name!r}: tag_size_m must be > 0")
+        n_tags = TAG_FAMILY_SIZES.get(self.family)
+        if n_tags is None:
+            raise ConfigError(
+                f"board {self.name!r}: family: unknown tag family {self.family!r} (known: "
+                f"{sorted(TAG_FAMILY_SIZES)})"
+            )
+        for i, tag in enumerate(self.tags):
+            if not 0 <= tag.id < n_tags:
+                raise ConfigError(
+                    f"board {self.name!r}: tags[{i}].id: {self.family} has ids 0..{n_tags - 1}, "
+                    f"got {tag.id}"
+                )
 
     @property
     def tag_ids(self) -> tuple[int, ...]:
@@ -350,17 +508,17 @@ class PreprocessConfig:
             background that passed the threshold).
     """
 
-    output_size: int = 256
-    median_ksize: int = 7
+    output_size: int = field(default=256, metadata=within(8, 4096))
+    median_ksize: int = field(default=7, metadata=within(1, 255))
     threshold_method: Literal["mean", "gaussian", "otsu", "color_key", "background"] = "mean"
-    threshold_block_size: int = 11
-    threshold_c: float = 2.0
-    key_color_rgb: tuple[float, float, float] | None = None
-    key_tolerance: float = 0.06
-    background_threshold: float = 30.0
-    morph_ksize: int = 7
-    erode_iterations: int = 3
-    dilate_iterations: int = 3
+    threshold_block_size: int = field(default=11, metadata=within(3, 255))
+    threshold_c: float = field(default=2.0, metadata=within(-255, 255))
+    key_color_rgb: tuple[float, float, float] | None = field(default=None, metadata=UNIT_INTERVAL)
+    key_tolerance: float = field(default=0.06, metadata=within(0, 1, low_open=True, high_open=True))
+    background_threshold: float = field(default=30.0, metadata=within(0, 255, high_open=True))
+    morph_ksize: int = field(default=7, metadata=within(1, 255))
+    erode_iterations: int = field(default=3, metadata=within(0, 100))
+    dilate_iterations: int = field(default=3, metadata=within(0, 100))
     invert: bool = True
     largest_component: bool = False
 
@@ -446,28 +604,28 @@ class TrainConfig:
     net: str = "vgg_s_bn"
     target: Literal["keypoints", "pcc"] = "keypoints"
     optimizer: Literal["adamw"] = "adamw"
-    lr: float = 1e-4
+    lr: float = field(default=1e-4, metadata=within(0, 10, low_open=True))
     lr_schedule: Literal["step", "cosine"] = "step"
-    lr_halve_every_epochs: int = 200
-    warmup_epochs: float = 0.0
-    weight_decay: float = 1e-2
+    lr_halve_every_epochs: int = field(default=200, metadata=within(1, 10**6))
+    warmup_epochs: float = field(default=0.0, metadata=within(0, 10**6))
+    weight_decay: float = field(default=1e-2, metadata=within(0, 100))
     loss: Literal["l1", "mse", "keypoint_mm"] = "l1"
-    batch_size: int = 64
-    dropout: float = 0.5
-    ema_epochs: float = 0.0
+    batch_size: int = field(default=64, metadata=within(1, 2**16))
+    dropout: float = field(default=0.5, metadata=within(0, 1, high_open=True))
+    ema_epochs: float = field(default=0.0, metadata=within(0, 10**6))
     precision: Literal["auto", "fp32", "bf16", "amp"] = "auto"
-    augment_shift_px: float = 0.0
-    augment_rotate_deg: float = 0.0
-    augment_scale: float = 0.0
-    augment_erase: float = 0.0
-    max_epochs: int = 450
-    early_stopping_patience: int = 50
+    augment_shift_px: float = field(default=0.0, metadata=within(0, 4096))
+    augment_rotate_deg: float = field(default=0.0, metadata=within(0, 360))
+    augment_scale: float = field(default=0.0, metadata=within(0, 1, high_open=True))
+    augment_erase: float = field(default=0.0, metadata=UNIT_INTERVAL)
+    max_epochs: int = field(default=450, metadata=within(1, 10**6))
+    early_stopping_patience: int = field(default=50, metadata=within(0, 10**6))
     split: Literal["blocks", "shuffled"] = "blocks"
-    train_fraction: float = 0.9
-    val_fraction: float = 0.1
-    split_blocks: int = 1
-    seed: int = 0
-    time_budget_min: float | None = None
+    train_fraction: float = field(default=0.9, metadata=within(0, 1, low_open=True))
+    val_fraction: float = field(default=0.1, metadata=within(0, 1, high_open=True))
+    split_blocks: int = field(default=1, metadata=within(1, 10**6))
+    seed: int = field(default=0, metadata=within(0, 2**32 - 1))
+    time_budget_min: float | None = field(default=None, metadata=within(0, 10**7, low_open=True))
     preprocess: PreprocessConfig = field(default_factory=PreprocessConfig)
 
     def __post_init__(self) -> None:
@@ -531,17 +689,17 @@ class LiveConfig:
             falls below this in some camera.
     """
 
-    queue_size: int = 2
-    max_pair_skew_s: float = 0.010
-    camera_timeout_s: float = 2.0
+    queue_size: int = field(default=2, metadata=within(1, 1000))
+    max_pair_skew_s: float = field(default=0.010, metadata=within(0, 60))
+    camera_timeout_s: float = field(default=2.0, metadata=within(0, 3600, low_open=True))
     reconnect: bool = False
     backend: Literal["torch", "torch-int8", "torchscript", "onnx", "onnx-int8", "compiled"] = (
         "compiled"
     )
-    threads: int = 2
+    threads: int = field(default=2, metadata=within(1, 1024))
     refine: Literal["none", "silhouette"] = "none"
-    refine_max_residual_px: float = 3.0
-    refine_min_matched: float = 0.6
+    refine_max_residual_px: float = field(default=3.0, metadata=within(0, 1e4, low_open=True))
+    refine_min_matched: float = field(default=0.6, metadata=UNIT_INTERVAL)
 
     def __post_init__(self) -> None:
         if self.refine_max_residual_px <= 0 or not 0 <= self.refine_min_matched <= 1:
@@ -587,12 +745,14 @@ def _convert(value: Any, tp: Any, where: str) -> Any:
         raise ConfigError(errors[0] if len(errors) == 1 else f"{where}: no type matched: {errors}")
     if origin is Literal:
         if value not in get_args(tp):
-            raise ConfigError(f"{where}: expected one of {list(get_args(tp))}, got {value!r}")
+            raise ConfigError(f"{where}: expected one of {list(get_args(tp))}, got {_shown(value)}")
         return value
     if origin is tuple:
         args = get_args(tp)
         if not isinstance(value, list | tuple):
-            raise ConfigError(f"{where}: expected a list, got {type(value).__name__} {value!r}")
+            raise ConfigError(
+                f"{where}: expected a list, got {type(value).__name__} {_shown(value)}"
+            )
         if len(args) == 2 and args[1] is Ellipsis:
             return tuple(_convert(v, args[0], f"{where}[{i}]") for i, v in enumerate(value))
         if len(value) != len(args):
@@ -602,19 +762,27 @@ def _convert(value: Any, tp: Any, where: str) -> Any:
         return _from_dict(value, tp, where)
     if tp is float:
         if isinstance(value, bool) or not isinstance(value, int | float):
-            raise ConfigError(f"{where}: expected a number, got {type(value).__name__} {value!r}")
+            raise ConfigError(
+                f"{where}: expected a number, got {type(value).__name__} {_shown(value)}"
+            )
+        if not math.isfinite(value):
+            raise ConfigError(f"{where}: expected a finite number, got {value}")
         return float(value)
     if tp is int:
         if isinstance(value, bool) or not isinstance(value, int):
-            raise ConfigError(f"{where}: expected an integer, got {type(value).__name__} {value!r}")
+            raise ConfigError(
+                f"{where}: expected an integer, got {type(value).__name__} {_shown(value)}"
+            )
         return value
     if tp is bool:
         if not isinstance(value, bool):
-            raise ConfigError(f"{where}: expected true or false, got {value!r}")
+            raise ConfigError(f"{where}: expected true or false, got {_shown(value)}")
         return value
     if tp is str:
         if not isinstance(value, str):
-            raise ConfigError(f"{where}: expected a string, got {type(value).__name__} {value!r}")
+            raise ConfigError(
+                f"{where}: expected a string, got {type(value).__name__} {_shown(value)}"
+            )
         return value
     if tp is Any:
         return value
@@ -623,7 +791,7 @@ def _convert(value: Any, tp: Any, where: str) -> Any:
 
 def _from_dict(data: Any, cls: type[T], where: str) -> T:
     if not isinstance(data, dict):
-        got = "an empty file" if data is None and not where else repr(data)
+        got = "an empty file" if data is None and not where else _shown(data)
         problem = f"expected a mapping for {cls.__name__}, got {got}"
         raise ConfigError(f"{where}: {problem}" if where else problem)
     hints = get_type_hints(cls)
@@ -645,6 +813,7 @@ def _from_dict(data: Any, cls: type[T], where: str) -> T:
                 raise ConfigError(f"{key}: missing required key")
             continue
         kwargs[name] = _convert(data[name], hints[name], key)
+        _check_number(kwargs[name], f.metadata.get("range"), key)
     try:
         return cls(**kwargs)
     except ConfigError as err:
