@@ -598,6 +598,11 @@ class TrainConfig:
         seed: seed of the weights, the batch order, dropout and a shuffled split.
         time_budget_min: training time limit in minutes (None: none): no epoch starts that
             would end after it, judging by the slowest of the last three epochs.
+        pretrain: ``none``, or ``synthetic``: before the recorded frames, train on masks of
+            the robot's model in random poses within its limits drawn through each camera
+            (:mod:`voke.training.synthetic`).
+        pretrain_poses: synthetic poses (frame pairs) rendered for pretraining.
+        pretrain_epochs: epochs over them.
         preprocess: the mask pipeline.
     """
 
@@ -626,6 +631,9 @@ class TrainConfig:
     split_blocks: int = field(default=1, metadata=within(1, 10**6))
     seed: int = field(default=0, metadata=within(0, 2**32 - 1))
     time_budget_min: float | None = field(default=None, metadata=within(0, 10**7, low_open=True))
+    pretrain: Literal["none", "synthetic"] = "none"
+    pretrain_poses: int = field(default=4000, metadata=within(1, 10**7))
+    pretrain_epochs: int = field(default=5, metadata=within(1, 10**6))
     preprocess: PreprocessConfig = field(default_factory=PreprocessConfig)
 
     def __post_init__(self) -> None:
