@@ -30,12 +30,14 @@ import numpy as np
 import yaml
 
 from voke.config import (
+    IMAGE_EDGE_PX,
     ConfigError,
     RigConfig,
     RobotConfig,
     config_from_dict,
     config_to_dict,
     read_text,
+    within,
 )
 from voke.io import atomic_write_bytes, atomic_write_text
 from voke.shapes.points import keypoint_columns
@@ -47,6 +49,9 @@ CUT_ROW = (
     "its last value may be cut too; delete that row or restore the file"
 )
 SPLITS = ("train", "val", "test")
+#: The largest magnitude a ground-truth value of frames.csv may have (metres, 1/m, radians):
+#: larger is a unit mistake or garbage, and would overflow the training's statistics.
+GROUND_TRUTH_LIMIT = 1e4
 _PCC_RE = re.compile(r"^s(\d+)_(kappa|phi|length)$")
 
 
@@ -61,9 +66,9 @@ class DatasetMeta:
     name: str
     robot: RobotConfig
     cameras: tuple[str, ...]
-    image_size: tuple[int, int]
+    image_size: tuple[int, int] = field(metadata=IMAGE_EDGE_PX)
     keypoints: tuple[str, ...]
-    rate_hz: float
+    rate_hz: float = field(metadata=within(0, 1e6, low_open=True))
     units: Literal["m"] = "m"
     frame: Literal["base"] = "base"
     format: Literal["voke-dataset/1"] = FORMAT
@@ -74,6 +79,16 @@ class DatasetMeta:
         if self.name in ("", ".", "..") or any(c in self.name for c in "/\\\0"):
             raise ConfigError(
                 f"name: expected a plain name (it names folders), not a path: {self.name!r}"
+            )
+        if not self.cameras or len(set(self.cameras)) != len(self.cameras):
+            raise ConfigError(
+                f"cameras: expected one or more distinct camera names, got {list(self.cameras)}"
+            )
+        if self.keypoints != self.robot.keypoint_names:
+            raise ConfigError(
+                f"keypoints: lists {len(self.keypoints)} key points {list(self.keypoints)}, but "
+                f"robot {self.robot.name!r} has {len(self.robot.keypoint_names)}: "
+                f"{list(self.robot.keypoint_names)}"
             )
 
 
@@ -176,6 +191,38 @@ def _parse_float(cell: str) -> float:
     return math.nan if cell.strip() == "" else float(cell)
 
 
+def _beyond_limit(cell: str) -> bool:
+    """Whether a ground-truth cell is a finite number beyond :data:`GROUND_TRUTH_LIMIT`.
+
+    Empty and non-finite cells count as missing; text that is no number is reported when the
+    values are parsed.
+    """
+    try:
+        value = _parse_float(cell)
+    except ValueError:
+        return False
+    return math.isfinite(value) and abs(value) > GROUND_TRUTH_LIMIT
+
+
+def ground_truth_problem(cell: str) -> str | None:
+    """Why a ground-truth cell of frames.csv is bad, or None when it is a number or empty.
+
+    Not finite (``nan``, ``inf``) counts as missing for training, but is reported; a finite
+    value beyond :data:`GROUND_TRUTH_LIMIT` is bad input.
+    """
+    if cell.strip() == "":
+        return None
+    try:
+        value = float(cell)
+    except ValueError:
+        return f"expected a finite number or an empty cell, got {cell!r}"
+    if not math.isfinite(value):
+        return f"expected a finite number or an empty cell, got {cell!r}"
+    if abs(value) > GROUND_TRUTH_LIMIT:
+        return f"expected a magnitude of at most {GROUND_TRUTH_LIMIT:g} (m, 1/m, rad), got {cell}"
+    return None
+
+
 def read_dataset(root: str | os.PathLike) -> Dataset:
     """Load a dataset; raises DatasetError on the first structural problem.
 
@@ -192,6 +239,8 @@ def read_dataset(root: str | os.PathLike) -> Dataset:
         if header is None:
             raise DatasetError(f"{csv_path}: empty file (no header)")
         layout = _column_layout(header, meta, csv_path)
+        value_names = keypoint_columns(meta.keypoints) + layout["pcc_names"]
+        value_columns = [(name, header.index(name)) for name in value_names]
         rows = []
         for line_no, row in enumerate(reader, start=2):
             where = f"{csv_path}: line {line_no}"
@@ -201,6 +250,9 @@ def read_dataset(root: str | os.PathLike) -> Dataset:
                 problem = image_path_problem(row[header.index(cam)])
                 if problem:
                     raise DatasetError(f"{where}: {cam}: {problem}")
+            for name, i in value_columns:
+                if _beyond_limit(row[i]):
+                    raise DatasetError(f"{where}: {name}: {ground_truth_problem(row[i])}")
             rows.append(row)
     if rows and _cut_last_row(csv_path):
         raise DatasetError(f"{csv_path}: line {len(rows) + 1}: {CUT_ROW}")
@@ -532,16 +584,9 @@ def validate_dataset(
         except ValueError:
             problems.append(f"{where}: time_s: expected a finite number, got {row[1]!r}")
         for name in value_cols:
-            cell = row[col[name]]
-            if cell.strip() == "":
-                continue
-            try:
-                if not math.isfinite(float(cell)):
-                    raise ValueError
-            except ValueError:
-                problems.append(
-                    f"{where}: {name}: expected a finite number or an empty cell, got {cell!r}"
-                )
+            problem = ground_truth_problem(row[col[name]])
+            if problem:
+                problems.append(f"{where}: {name}: {problem}")
         if "split" in col and row[col["split"]] not in ("", *SPLITS):
             problems.append(
                 f"{where}: split: expected one of {SPLITS} or empty, got {row[col['split']]!r}"
