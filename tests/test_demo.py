@@ -18,12 +18,12 @@ from pathlib import Path
 
 import pytest
 
+from voke.prepare import read_metrics_rows
 from voke_align.app.demo import (
     DemoPreparation,
     PrepState,
     demo_setup,
     expected_epochs,
-    read_metrics,
     terminal_reporter,
     training_seconds_left,
 )
@@ -222,7 +222,7 @@ def test_an_interrupted_preparation_resumes_its_training_on_the_next_start(tmp_p
     assert [s.stage for s in states if s.stage != "rendering"][:2] == ["cropping", "training"]
     assert states[-1].stage == "training" and states[-1].epochs_done == 1  # stopped there
     assert not (cache / "run").exists() and (cache / "run.partial" / "last.pt").is_file()
-    first_epoch = read_metrics(cache / "run.partial")
+    first_epoch = read_metrics_rows(cache / "run.partial")
     assert [row["epoch"] for row in first_epoch] == [1]
 
     _, second = _setup(cache, train_minutes=30.0, epochs_at_most=2)
@@ -235,7 +235,7 @@ def test_an_interrupted_preparation_resumes_its_training_on_the_next_start(tmp_p
     assert training[0].epochs_done == 1  # resumed, with the first epoch's metrics
     assert [s.epochs_done for s in training][-1] == 2
     assert states[-1].ready and "trained 2 epochs" in states[-1].message
-    rows = read_metrics(cache / "run")
+    rows = read_metrics_rows(cache / "run")
     assert [row["epoch"] for row in rows] == [1, 2]
     assert rows[0] == first_epoch[0]  # epoch 1 was not trained again
     assert (cache / "run" / "best.pt").is_file() and not (cache / "run.partial").exists()

@@ -8,8 +8,11 @@ folder (default ``.cache/bench-accuracy``):
 
 - ``waxcast-stripes-<frames>/``: the dataset, rendered when missing (about 8 minutes);
 - ``rig-autocrop.yaml``: the simulated rig with crop boxes from ``voke preprocess auto-crop``;
-- ``run/``: the training run (an interrupted benchmark resumes it), its ``eval-test/`` report
-  and ``learning_curve.png``; ``run-shuffled/`` the same with the paper's shuffled frame split;
+- ``run/``: the training run, its ``eval-test/`` report and ``learning_curve.png``;
+  ``run-shuffled/`` the same with the paper's shuffled frame split. A complete run is not
+  trained again (delete it to retrain);
+- unfinished work in ``NAME.partial/`` (:mod:`voke.prepare`): an interrupted benchmark continues
+  its rendering and resumes its training there;
 - ``summary.md``, ``summary.json`` (``summary-shuffled.*``): the figures and whether the goals
   were met (mean tip error at most 0.5 % of the robot length, maximum below 3 %);
 - ``search-<file>-<N>ep/``: a recipe search (:mod:`voke.benchmarks.search`) on this dataset,
@@ -32,8 +35,7 @@ from pathlib import Path
 
 import torch
 
-from voke.config import TrainConfig, dump_config, load_board, load_config, load_rig, load_robot
-from voke.data.dataset import read_dataset
+from voke.config import TrainConfig, load_board, load_config, load_rig, load_robot
 from voke.io import atomic_write_text
 from voke.training.run import read_run_meta
 
@@ -88,54 +90,6 @@ class BenchResult:
     workdir: Path
 
 
-def ensure_dataset(
-    path: Path,
-    frames: int,
-    robot_path: str,
-    rig_path: str,
-    board_path: str,
-    progress: bool = True,
-    sim_options: dict | None = None,
-) -> Path:
-    """The benchmark dataset at ``path``, rendered when missing.
-
-    An interrupted rendering continues from its first missing frame.
-    """
-    started = (path / "dataset.yaml").is_file()
-    if started:
-        n = len(read_dataset(path))
-        if n > frames:
-            raise ValueError(
-                f"{path}: holds {n} frames, the benchmark needs {frames}; delete the folder or "
-                f"give --workdir another folder"
-            )
-        if n == frames:
-            return path
-    from voke.sim.dataset import write_sim_dataset
-    from voke.sim.rig import SimOptions
-
-    robot, rig, board = load_robot(robot_path), load_rig(rig_path), load_board(board_path)
-    options = SimOptions(**(sim_options or {}))
-    write_sim_dataset(
-        path, robot, rig, board, frames, options=options, progress=progress, resume=started
-    )
-    return path
-
-
-def ensure_autocrop_rig(dataset_path: Path, out: Path, margin_frac: float) -> Path:
-    """A copy of the dataset's rig with auto-crop boxes, written once to ``out``."""
-    if out.is_file():
-        return out
-    from voke.training.autocrop import propose_crops, rig_with_crops, silhouette_unions
-
-    dataset = read_dataset(dataset_path)
-    if dataset.meta.rig is None:
-        raise ValueError(f"{dataset_path}: dataset.yaml holds no rig to add crop boxes to")
-    crops = propose_crops(silhouette_unions(dataset), margin_frac)
-    dump_config(rig_with_crops(dataset.meta.rig, crops), out)
-    return out
-
-
 def prepare_benchmark_data(
     workdir: Path,
     frames: int,
@@ -146,22 +100,27 @@ def prepare_benchmark_data(
     progress: bool = True,
     scene: str = "plain",
 ) -> tuple[Path, Path]:
-    """(dataset, rig with crop boxes) of the benchmark in ``workdir``, made when missing."""
+    """(dataset, rig with crop boxes) of the benchmark in ``workdir``, made when missing.
+
+    Made by :mod:`voke.prepare`: an interrupted rendering continues from its first missing
+    frame.
+    """
+    from voke.prepare import ensure_crop_rig, ensure_sim_dataset
+    from voke.sim.rig import SimOptions
+
     workdir.mkdir(parents=True, exist_ok=True)
     robot_cfg = load_robot(robot)
     suffix = "" if scene == "plain" else f"-{scene}"
-    dataset_path = ensure_dataset(
+    dataset_path = ensure_sim_dataset(
         workdir / f"{robot_cfg.name}-{frames}{suffix}",
+        robot_cfg,
+        load_rig(rig),
+        load_board(board),
         frames,
-        robot,
-        rig,
-        board,
-        progress,
-        SCENES[scene].sim_options,
+        options=SimOptions(**SCENES[scene].sim_options),
+        progress=progress,
     )
-    rig_path = ensure_autocrop_rig(
-        dataset_path, workdir / f"rig-autocrop{suffix}.yaml", margin_frac
-    )
+    rig_path = ensure_crop_rig(dataset_path, workdir / f"rig-autocrop{suffix}.yaml", margin_frac)
     return dataset_path, rig_path
 
 
@@ -240,7 +199,7 @@ def bench_accuracy(
         scene: ``plain`` or ``cluttered`` (:data:`SCENES`; runs ``run-cluttered*/``).
     """
     from voke.evaluate import evaluate_run, plot_learning_curve
-    from voke.training.loop import train
+    from voke.prepare import ensure_run
 
     workdir = Path(workdir)
     if scene not in SCENES:
@@ -254,11 +213,8 @@ def bench_accuracy(
     cfg = scene_recipe(dataclasses.replace(load_config(config, TrainConfig), **changes), scene)
     suffix = run_suffix(split, scene)
     run_dir = workdir / f"run{suffix}"
-    resume = (run_dir / "last.pt").is_file()
     start, cpu_start, load_start = time.perf_counter(), time.process_time(), os.getloadavg()[0]
-    result = train(
-        dataset_path, cfg, run_dir, rig=load_rig(rig_path), resume=resume, progress=progress
-    )
+    result = ensure_run(dataset_path, cfg, run_dir, rig=load_rig(rig_path), progress=progress)
     session_s = time.perf_counter() - start
     session_cpu_s = time.process_time() - cpu_start
     load_end = os.getloadavg()[0]

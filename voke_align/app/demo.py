@@ -16,17 +16,17 @@ In the cache folder (default ``.cache/demo``):
 - ``run/``: VGG-s-bn (the paper's network) trained on it with the recipe ``DEMO_TRAIN_CONFIG``
   for at most ``DEMO_TRAIN_MINUTES`` minutes.
 
-Each step is skipped when its result exists. Unfinished work (an interrupted first start) is in
+The work itself is :mod:`voke.prepare`'s (what the benchmark and the commands call too): each
+step is skipped when its result exists, and unfinished work (an interrupted first start) is in
 ``*.partial`` folders: an unfinished dataset is continued from its first missing frame, an
-unfinished training resumes from its last finished epoch (``last.pt``).
+unfinished training resumes from its last finished epoch (``last.pt``). This module keeps the
+thread, the progress states and the texts.
 """
 
 from __future__ import annotations
 
-import csv
 import dataclasses
 import math
-import shutil
 import sys
 import threading
 import time
@@ -35,6 +35,8 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal, TextIO
+
+from voke.prepare import read_metrics_rows
 
 DEMO_ROBOT = "waxcast-stripes"  # built-in names (voke.builtin): the demo runs from any folder
 #: The demo model's training recipe: the one place to change it.
@@ -200,15 +202,6 @@ def training_seconds_left(rows: Sequence[dict], epochs_expected: int) -> float:
     return remaining * sum(recent) / len(recent)
 
 
-def read_metrics(run_dir: Path) -> list[dict]:
-    """A run's ``metrics.csv`` as one dict of floats per epoch (empty when there is none)."""
-    path = run_dir / "metrics.csv"
-    if not path.is_file():
-        return []
-    with path.open(newline="") as fh:
-        return [{k: float(v) for k, v in row.items()} for row in csv.DictReader(fh)]
-
-
 def terminal_reporter(
     stream: TextIO | None = None, detailed: bool = True
 ) -> Callable[[PrepState], None]:
@@ -356,17 +349,15 @@ class DemoPreparation:
             raise PreparationStoppedError
 
     def _render(self) -> Path:
-        """The demo dataset, rendered when missing.
+        """The demo dataset (:func:`voke.prepare.ensure_sim_dataset`), rendered when missing.
 
         An unfinished one (``sim-dataset.partial``, left by an interrupted start) is continued from
         its first missing frame.
         """
-        from voke.data.dataset import DatasetError
-        from voke.sim.dataset import write_sim_dataset
+        from voke.prepare import ensure_sim_dataset
 
-        if (self.dataset_dir / "dataset.yaml").is_file():
+        if self.dataset_dir.is_dir():  # only a complete dataset has its final name
             return self.dataset_dir
-        partial = self.dataset_dir.with_name(self.dataset_dir.name + ".partial")
         self._publish(stage="rendering", frames_done=0)
         start = time.perf_counter()
         first: list[int] = []  # the first frame this start renders
@@ -375,32 +366,20 @@ class DemoPreparation:
             self._check_stop()
             if not first:
                 first.append(done - 1)
-                if done > 1:
-                    print(f"demo: continuing the rendering at frame pair {done}", flush=True)
             per_frame_s = (time.perf_counter() - start) / (done - first[0])
             self._publish(frames_done=done, seconds_left=(total - done) * per_frame_s)
 
-        def render(resume: bool) -> None:
-            write_sim_dataset(
-                partial,
-                self.robot,
-                self.rig,
-                self.board,
-                self.frames,
-                rate_hz=DEMO_DATASET_RATE_HZ,
-                progress=self.progress_bars,
-                on_frame=on_frame,
-                resume=resume,
-            )
-
-        try:
-            render(resume=True)
-        except DatasetError as error:  # another demo's or a damaged unfinished dataset
-            print(f"demo: rendering again from the start ({error})", flush=True)
-            _fresh(partial)
-            first.clear()
-            render(resume=False)
-        partial.rename(self.dataset_dir)
+        ensure_sim_dataset(
+            self.dataset_dir,
+            self.robot,
+            self.rig,
+            self.board,
+            self.frames,
+            rate_hz=DEMO_DATASET_RATE_HZ,
+            progress=self.progress_bars,
+            on_frame=on_frame,
+            log=_log,
+        )
         print(
             f"demo: rendered {self.frames} frame pairs in {time.perf_counter() - start:.0f} s "
             f"into {self.dataset_dir}",
@@ -409,9 +388,9 @@ class DemoPreparation:
         return self.dataset_dir
 
     def _crop(self, dataset: Path) -> Path:
-        from voke.benchmarks.accuracy import ensure_autocrop_rig
+        from voke.prepare import ensure_crop_rig
 
-        return ensure_autocrop_rig(dataset, self.cache / "rig-autocrop.yaml", DEMO_CROP_MARGIN)
+        return ensure_crop_rig(dataset, self.cache / "rig-autocrop.yaml", DEMO_CROP_MARGIN)
 
     def train_config(self):
         """The recipe ``DEMO_TRAIN_CONFIG`` within this preparation's time and epoch limits."""
@@ -426,21 +405,17 @@ class DemoPreparation:
         return dataclasses.replace(cfg, **changes)
 
     def _train(self, dataset: Path, rig_path: Path) -> None:
-        """Train the demo model into ``run/``.
+        """Train the demo model into ``run/`` (:func:`voke.prepare.ensure_run`).
 
         Trains through ``run.partial/``, resumed when an earlier start left a checkpoint there.
         """
         from voke.config import load_rig
-        from voke.training.loop import train
+        from voke.prepare import ensure_run, resumable_epochs
 
         cfg = self.train_config()
-        partial = self.run_dir.with_name(self.run_dir.name + ".partial")
-        resume = self._can_resume(partial, cfg)
-        if not resume:
-            _fresh(partial)
-        rows = read_metrics(partial) if resume else []
+        rows = resumable_epochs(self.run_dir, cfg)
         print(
-            f"demo: {'resuming' if resume else 'training'} the demo model ({cfg.net}, "
+            f"demo: {'resuming' if rows else 'training'} the demo model ({cfg.net}, "
             f"{DEMO_TRAIN_CONFIG}) for at most {cfg.time_budget_min:g} minutes in all; "
             f"cached in {self.run_dir}",
             flush=True,
@@ -452,32 +427,16 @@ class DemoPreparation:
             self._publish(**self._epoch_fields(rows, cfg))
             self._check_stop()
 
-        train(
+        ensure_run(
             dataset,
             cfg,
-            partial,
+            self.run_dir,
             rig=load_rig(rig_path),
-            resume=resume,
             cache_dir=dataset.parent / "mask-cache",
             progress=self.progress_bars,
             on_epoch=on_epoch,
+            log=_log,
         )
-        partial.rename(self.run_dir)
-
-    @staticmethod
-    def _can_resume(partial: Path, cfg) -> bool:
-        """Whether ``partial`` holds a checkpoint of a training with this recipe."""
-        from voke.config import ConfigError, TrainConfig, load_config
-        from voke.training.loop import check_resume_config
-
-        if not (partial / "last.pt").is_file():
-            return False
-        try:
-            check_resume_config(load_config(partial / "train.yaml", TrainConfig), cfg)
-        except ConfigError as err:
-            print(f"demo: not resuming {partial} ({err})", flush=True)
-            return False
-        return True
 
     @staticmethod
     def _epoch_fields(rows: Sequence[dict], cfg) -> dict:
@@ -499,7 +458,7 @@ class DemoPreparation:
         ``ready: trained 7 epochs in 6.1 min, validation tip error 19.4 mm (.cache/demo/run).`` (the
         best epoch's error: ``best.pt`` holds its weights).
         """
-        rows = read_metrics(self.run_dir)
+        rows = read_metrics_rows(self.run_dir)
         if not rows:
             return f"ready ({self.run_dir})."
         best = min(rows, key=lambda r: r["val_loss"])
@@ -510,12 +469,9 @@ class DemoPreparation:
         )
 
 
-def _fresh(partial: Path) -> Path:
-    """``partial`` removed when an interrupted earlier start left it."""
-    if partial.exists():
-        print(f"demo: removing {partial} (left over from an interrupted first start)", flush=True)
-        shutil.rmtree(partial)
-    return partial
+def _log(message: str) -> None:
+    """What :mod:`voke.prepare` says about the demo's files, on the terminal."""
+    print(f"demo: {message}", flush=True)
 
 
 def ensure_reference(
