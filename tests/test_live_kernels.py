@@ -14,8 +14,10 @@ from voke.live.backends import (
     make_backend,
     onnx_bytes,
 )
-from voke.live.kernels import sparse_linear
+from voke.live.fast_preprocess import max_abs_difference
+from voke.live.kernels import LargestComponent, sparse_linear
 from voke.nets.vgg_s_bn import VGGsBN
+from voke.preprocess import background_difference, largest_component
 
 
 @pytest.fixture(scope="module")
@@ -115,3 +117,41 @@ def test_compiled_backend_is_safe_to_share_between_threads(net):
             results = list(pool.map(backend, inputs))
             for got, want in zip(results, expected):
                 np.testing.assert_array_equal(got, want)
+
+
+def _equal_blobs(rng: np.random.Generator, shape: tuple[int, int]) -> np.ndarray:
+    """Squares of 1-3 px, many of the same size: ties for the largest region."""
+    mask = np.zeros(shape, bool)
+    for _ in range(rng.integers(1, 30)):
+        y, x = rng.integers(0, max(1, shape[0] - 3)), rng.integers(0, max(1, shape[1] - 3))
+        edge = rng.integers(1, 4)
+        mask[y : y + edge, x : x + edge] = True
+    return mask
+
+
+def test_largest_component_equals_opencvs_ties_included():
+    rng = np.random.default_rng(1)
+    cases = [np.zeros((256, 256), bool), np.ones((256, 256), bool)]
+    cases += [rng.random((256, 256)) < p for p in (0.1, 0.3, 0.45, 0.6)]
+    cases += [_equal_blobs(rng, (256, 256)) for _ in range(60)]
+    cases += [rng.random(tuple(rng.integers(1, 40, 2))) < 0.4 for _ in range(40)]
+    cases += [_equal_blobs(rng, tuple(rng.integers(4, 40, 2))) for _ in range(40)]
+    kernels = {}
+    for mask in cases:
+        kernel = kernels.setdefault(mask.shape, LargestComponent(*mask.shape))
+        np.testing.assert_array_equal(kernel(mask), largest_component(mask))
+    with pytest.raises(ValueError, match="bool mask"):
+        LargestComponent(8, 8)(np.zeros((8, 9), bool))
+
+
+def test_max_abs_difference_equals_the_reference_on_crops():
+    rng = np.random.default_rng(2)
+    image = rng.integers(0, 256, (48, 64, 3), dtype=np.uint8)
+    background = rng.integers(0, 256, (48, 64, 3), dtype=np.uint8)
+    for crop in (np.s_[:, :], np.s_[0:48, 8:56], np.s_[5:30, 3:28]):
+        expected = background_difference(image[crop], background[crop])
+        np.testing.assert_array_equal(max_abs_difference(image[crop], background[crop]), expected)
+    gray, empty = image[..., 0], background[..., 1]
+    np.testing.assert_array_equal(
+        max_abs_difference(gray, empty), background_difference(gray, empty)
+    )

@@ -8,7 +8,9 @@ configs). What differs here:
 
 1. Grayscale conversion (or the colour key's similarity, or the difference from the empty
    scene) of the crop box only (all are per pixel, so converting the crop equals cropping the
-   converted image).
+   converted image). The difference from the empty scene's channel maximum is OpenCV's
+   (:func:`max_abs_difference`: split and ``max``, 0.1 ms of a 480 px crop where NumPy's
+   maximum over strided channel views took 0.3-0.4 ms).
 2. The INTER_AREA resize of a non-integer shrink (480 -> 256 px) by a compiled kernel with
    OpenCV's arithmetic (:class:`voke.live.kernels.AreaResize`); integer shrinks and
    enlargements stay with OpenCV, whose paths for them are fast.
@@ -22,16 +24,21 @@ configs). What differs here:
    operations instead of a sort per pixel, run by a compiled kernel strip by strip. Borders are
    replicated as in OpenCV. Min and max of integers are exact, so the result equals
    ``cv2.medianBlur(image, 7)`` exactly.
-4. The cameras run in parallel threads (:class:`PairMasker`; the kernels and OpenCV release the
+4. ``largest_component`` from the mask's runs of pixels (:class:`voke.live.kernels.LargestComponent`,
+   0.03-0.06 ms where OpenCV's ``connectedComponentsWithStats`` takes 0.4-0.6 ms at 256 px),
+   with OpenCV's choice among equally large regions. So the ``background`` method costs what
+   the paper's adaptive threshold costs.
+5. The cameras run in parallel threads (:class:`PairMasker`; the kernels and OpenCV release the
    GIL).
 
 Every other step calls the same OpenCV function with the same arguments as the reference, or
-the reference's own function (the threshold of every method, the morphology and
-``largest_component``: :func:`voke.preprocess.mask_from_median`).
+the reference's own function (the threshold of every method and the morphology:
+:func:`voke.preprocess.mask_from_median`).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import threading
 from collections.abc import Iterator, Sequence
 from concurrent.futures import ThreadPoolExecutor
@@ -40,7 +47,7 @@ import cv2
 import numpy as np
 
 from voke.config import CropConfig, PreprocessConfig
-from voke.live.kernels import AreaResize, run_min_max_network
+from voke.live.kernels import AreaResize, LargestComponent, run_min_max_network
 from voke.preprocess import (
     check_background_given,
     check_background_shape,
@@ -50,6 +57,25 @@ from voke.preprocess import (
     resolve_crop,
     to_channel,
 )
+
+
+def max_abs_difference(image: np.ndarray, background: np.ndarray) -> np.ndarray:
+    """:func:`voke.preprocess.background_difference` of two crops, exactly, by OpenCV alone.
+
+    Args:
+        image: (H, W, 3) uint8 RGB (a crop of a camera image, any strides), or (H, W) gray.
+        background: the same crop of the camera's image of the empty scene.
+
+    Returns:
+        (H, W) uint8, ``max_c |image_c - background_c|``.
+    """
+    check_background_shape(image, background)
+    difference = cv2.absdiff(image, background)
+    if difference.ndim == 2:
+        return difference
+    red, green, blue = cv2.split(difference)
+    return cv2.max(cv2.max(red, green), blue)
+
 
 #: An optimal 16-comparator sorting network for 7 inputs (checked by the 0-1 principle in the
 #: tests).
@@ -276,6 +302,10 @@ class FastMasker:
         self.cfg = cfg
         self.background = background if cfg.threshold_method == "background" else None
         self._median = Median7(cfg.output_size, cfg.output_size) if cfg.median_ksize == 7 else None
+        # the reference's threshold and morphology, then the compiled largest region
+        self._finish_cfg = dataclasses.replace(cfg, largest_component=False)
+        size = cfg.output_size
+        self._largest = LargestComponent(size, size) if cfg.largest_component else None
         self._resizers: dict[int, AreaResize] = {}  # by crop edge
 
     def resized(self, image: np.ndarray) -> np.ndarray:
@@ -293,11 +323,12 @@ class FastMasker:
         square = image[box.y : box.y + box.size, box.x : box.x + box.size]
         if square.ndim == 3 and square.shape[2] != 3:
             raise ValueError(f"expected 3 colour channels, got shape {image.shape}")
-        background_square = None
         if self.background is not None:
             check_background_shape(image, self.background)
             background_square = self.background[box.y : box.y + box.size, box.x : box.x + box.size]
-        gray = to_channel(square, self.cfg, background_square)
+            gray = max_abs_difference(square, background_square)
+        else:
+            gray = to_channel(square, self.cfg)
         if square.ndim == 2:
             gray = np.ascontiguousarray(gray)
         size = self.cfg.output_size
@@ -318,9 +349,10 @@ class FastMasker:
     def finish(self, median: np.ndarray) -> np.ndarray:
         """Steps 5-6: threshold, erosion, dilation (and ``largest_component``) -> (S, S) bool mask.
 
-        Done by the reference's own function.
+        The threshold and morphology are the reference's own function.
         """
-        return mask_from_median(median, self.cfg)[-1]
+        mask = mask_from_median(median, self._finish_cfg)[-1]
+        return mask if self._largest is None else self._largest(mask)
 
     def __call__(self, image: np.ndarray) -> np.ndarray:
         """(H, W, 3) uint8 RGB (or (H, W) uint8 gray) -> (S, S) bool mask."""
@@ -388,4 +420,11 @@ class PairMasker:
                 self._pool = None
 
 
-__all__ = ["SORT7", "FastMasker", "Median7", "PairMasker", "median7_network"]
+__all__ = [
+    "SORT7",
+    "FastMasker",
+    "Median7",
+    "PairMasker",
+    "max_abs_difference",
+    "median7_network",
+]

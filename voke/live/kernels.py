@@ -16,6 +16,8 @@
   PyTorch's up to float rounding.
 * :func:`sparse_linear`: a fully connected layer that reads only the weight rows of non-zero
   inputs (VGG-s-bn's fc1 after ReLU and pooling).
+* :class:`LargestComponent`: :func:`voke.preprocess.largest_component` from the mask's runs of
+  pixels, in OpenCV's label order (``connectedComponentsWithStats`` took 0.4-0.5 ms of a 256 px mask).
 
 The mask kernels equal their OpenCV counterparts bit for bit. Every kernel releases the GIL
 (``nogil``), so that the two cameras' masks are made in parallel threads, and is compiled once
@@ -328,8 +330,111 @@ def sparse_linear(x, weight_t, bias, relu, out):
             out[i] = max(out[i], np.float32(0.0))
 
 
+@numba.njit(nogil=True, cache=True)
+def _root(parent, i):
+    """The root of run ``i`` in the union-find forest ``parent``, halving the path."""
+    while parent[i] != i:
+        parent[i] = parent[parent[i]]
+        i = parent[i]
+    return i
+
+
+@numba.njit(
+    "void(boolean[:, ::1], int64[:, ::1], int64[::1], boolean[:, ::1])",
+    nogil=True,
+    cache=True,
+    boundscheck=False,
+)
+def _largest_component(mask, runs, parent, out):
+    """The largest 8-connected region of ``mask`` into ``out`` (see :class:`LargestComponent`).
+
+    Runs of True pixels per row are joined to the runs of the row above that touch them
+    (8-connected: their column ranges overlap when widened by one pixel), in a union-find
+    forest; a region's area is the sum of its runs' lengths.
+
+    Ties are broken as OpenCV numbers its labels: its 8-connected labelling (Spaghetti, like
+    BBDT before it) scans 2 x 2 blocks, row of blocks by row of blocks, and numbers a region by
+    the first block holding a pixel of it, so of equally large regions the one whose first
+    block comes first wins, as in :func:`voke.preprocess.largest_component`.
+
+    Args:
+        mask: (H, W) bool.
+        runs: (H * (W + 1) / 2 + 1, 3) int64 scratch: row, first and end column of each run.
+        parent: (len(runs),) int64 scratch.
+        out: (H, W) bool result.
+    """
+    height, width = mask.shape
+    n = 0
+    above_start, above_end = 0, 0  # the runs of the row above: [above_start, above_end)
+    for y in range(height):
+        row = mask[y]
+        row_start = n
+        x = 0
+        while x < width:
+            if not row[x]:
+                x += 1
+                continue
+            first = x
+            while x < width and row[x]:
+                x += 1
+            runs[n, 0], runs[n, 1], runs[n, 2] = y, first, x
+            parent[n] = n
+            for j in range(above_start, above_end):
+                if runs[j, 2] >= first and runs[j, 1] <= x:  # touching, diagonals included
+                    a, b = _root(parent, n), _root(parent, j)
+                    if a != b:
+                        parent[max(a, b)] = min(a, b)
+            n += 1
+        above_start, above_end = row_start, n
+    out[:] = False
+    if n == 0:
+        return
+    area = np.zeros(n, np.int64)
+    key = np.full(n, height * width, np.int64)  # a region's first 2 x 2 block, in scan order
+    for i in range(n):
+        r = _root(parent, i)
+        area[r] += runs[i, 2] - runs[i, 1]
+        block = (runs[i, 0] // 2) * width + runs[i, 1] // 2
+        if block < key[r]:
+            key[r] = block
+    best = -1
+    for i in range(n):
+        if parent[i] == i and (
+            best < 0 or area[i] > area[best] or (area[i] == area[best] and key[i] < key[best])
+        ):
+            best = i
+    for i in range(n):
+        if _root(parent, i) == best:
+            out[runs[i, 0], runs[i, 1] : runs[i, 2]] = True
+
+
+class LargestComponent:
+    """:func:`voke.preprocess.largest_component`, equal to it, for (H, W) bool masks.
+
+    One instance per thread (it owns its scratch buffers).
+
+    Args:
+        height, width: the mask size, pixels.
+    """
+
+    def __init__(self, height: int, width: int) -> None:
+        self.shape = (height, width)
+        most_runs = height * ((width + 1) // 2) + 1
+        self._runs = np.empty((most_runs, 3), np.int64)
+        self._parent = np.empty(most_runs, np.int64)
+
+    def __call__(self, mask: np.ndarray) -> np.ndarray:
+        """(H, W) bool -> new (H, W) bool, the largest region (all False when there is none)."""
+        if mask.shape != self.shape or mask.dtype != bool:
+            raise ValueError(f"expected a {self.shape} bool mask, got {mask.shape} {mask.dtype}")
+        out = np.empty(self.shape, bool)
+        _largest_component(np.ascontiguousarray(mask), self._runs, self._parent, out)
+        return out
+
+
 __all__ = [
     "AreaResize",
+    "LargestComponent",
     "affine_into_padded",
     "area_taps",
     "conv3x3_relu_pool_affine",
