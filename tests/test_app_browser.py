@@ -45,7 +45,7 @@ def served(tmp_path_factory):
     good ones), the cameras at 5 Hz, any free port."""
     import argparse
 
-    from voke_align.app.serve import add_serve_arguments, build_app
+    from voke_align.cli.serve import add_serve_arguments, build_app
 
     parser = argparse.ArgumentParser()
     add_serve_arguments(parser)
@@ -216,7 +216,7 @@ def test_serve_live_opens_in_the_live_view(served):
     """``voke-align serve --demo --live`` (the demo's files are prepared by now): no browser."""
     import argparse
 
-    from voke_align.app.serve import add_serve_arguments, build_app
+    from voke_align.cli.serve import add_serve_arguments, build_app
 
     parser = argparse.ArgumentParser()
     add_serve_arguments(parser)

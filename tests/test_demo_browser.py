@@ -55,7 +55,7 @@ def first_start(tmp_path_factory):
     """``voke-align serve --demo`` on an empty cache: 20 frames, one epoch, any free port."""
     import argparse
 
-    from voke_align.app.serve import add_serve_arguments, build_app
+    from voke_align.cli.serve import add_serve_arguments, build_app
 
     parser = argparse.ArgumentParser()
     add_serve_arguments(parser)

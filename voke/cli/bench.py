@@ -7,6 +7,9 @@ import argparse
 from voke.command import (
     EXIT_OK,
     EXIT_PROBLEMS,
+    add_board_argument,
+    add_rig_argument,
+    add_robot_argument,
     positive_int,
 )
 
@@ -179,12 +182,9 @@ def add_bench(sub: argparse._SubParsersAction) -> None:
         "compiled back-end, whose fc1 skips the weights of zero inputs)",
     )
     p.add_argument("--dataset", help="take the frames from this dataset instead of rendering")
-    p.add_argument(
-        "--robot",
-        help="robot to render (default: the run's, or waxcast-stripes)",
-    )
-    p.add_argument("--rig", default="sim", help="rig to render (default: %(default)s)")
-    p.add_argument("--board", default="base", help="board (default: %(default)s)")
+    add_robot_argument(p, use="to render", note="default: the run's, or waxcast-stripes")
+    add_rig_argument(p, default="sim", use="to render")
+    add_board_argument(p, default="base")
     p.add_argument("--backend", help="default back-end to time end to end (default: live's)")
     p.add_argument("--backends", help="comma-separated back-ends to time (default: all)")
     p.add_argument("--threads", type=positive_int, help="threads (default: the live config's)")

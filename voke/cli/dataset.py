@@ -7,6 +7,8 @@ import argparse
 from voke.command import (
     EXIT_OK,
     EXIT_PROBLEMS,
+    add_rig_argument,
+    add_robot_argument,
 )
 
 
@@ -174,9 +176,9 @@ def _add_dataset_collection(dssub: argparse._SubParsersAction) -> None:
         "session's)",
     )
     p.add_argument("--columns", help="column map of a CSV mocap file (YAML)")
-    p.add_argument("--robot", help="robot config (default: the session's)")
+    add_robot_argument(p, note="default: the session's")
     p.add_argument("--markers", help="marker rings YAML (default: the session's markers.yaml)")
-    p.add_argument("--rig", help="rig config to store in dataset.yaml (default: the session's)")
+    add_rig_argument(p, use="to store in dataset.yaml", note="default: the session's")
     p.add_argument("--fps", type=float, help="frame rate of image folders (overrides videos')")
     p.add_argument(
         "--sync",

@@ -6,6 +6,7 @@ import argparse
 
 from voke.command import (
     EXIT_OK,
+    add_board_argument,
     comma_separated_floats,
     positive_int,
 )
@@ -180,11 +181,7 @@ def add_robustness(sub: argparse._SubParsersAction) -> None:
         help="the camera-offset sweep instead (simulated datasets only)",
     )
     p.add_argument("--camera", default="cam0", help="camera the offset sweep moves (default: cam0)")
-    p.add_argument(
-        "--board",
-        default="base",
-        help="board the offset sweep renders (default: %(default)s)",
-    )
+    add_board_argument(p, default="base", use="the offset sweep renders")
     p.add_argument(
         "--translations", type=comma_separated_floats, help="offsets in mm, e.g. 0.5,1,2,5"
     )

@@ -8,6 +8,9 @@ from voke.command import (
     EXIT_OK,
     EXIT_PROBLEMS,
     CommandError,
+    add_board_argument,
+    add_rig_argument,
+    add_robot_argument,
     positive_int,
 )
 from voke.live.backends import BACKENDS
@@ -101,9 +104,9 @@ def add_live(sub: argparse._SubParsersAction) -> None:
         "--config",
         help="live config, a YAML file or a built-in name (default: LiveConfig's defaults)",
     )
-    p.add_argument("--rig", help="rig config (default: the run's rig; sim: its simulated rig)")
-    p.add_argument("--board", default="base", help="board config (sim; %(default)s)")
-    p.add_argument("--robot", help="simulated robot (sim; default: the run's robot)")
+    add_rig_argument(p, note="default: the run's rig; sim: its simulated rig")
+    add_board_argument(p, default="base", note="sim")
+    add_robot_argument(p, use="to simulate", note="sim; default: the run's robot")
     p.add_argument(
         "--rate", type=float, help="source rate in Hz (sim: 30; replays: as fast as processed)"
     )

@@ -7,6 +7,9 @@ import argparse
 from voke.command import (
     EXIT_OK,
     CommandError,
+    add_board_argument,
+    add_rig_argument,
+    add_robot_argument,
     positive_int,
 )
 
@@ -155,7 +158,7 @@ def add_preprocess(sub: argparse._SubParsersAction) -> None:
         default=300,
         help="frames to look at, evenly spaced (default: %(default)s)",
     )
-    p.add_argument("--rig", help="rig config to add the boxes to (default: the dataset's rig)")
+    add_rig_argument(p, use="to add the boxes to", note="default: the dataset's rig")
     p.add_argument("--out", help="write the rig config with the crop boxes here")
     p.add_argument("--force", action="store_true", help="overwrite --out if it exists")
     p.add_argument("--plot", help="write a picture of the silhouettes and boxes (.png)")
@@ -175,7 +178,7 @@ def add_preprocess(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--config", help="training config whose preprocess section to use (default: paper's)"
     )
-    p.add_argument("--rig", help="rig config with crop boxes (default: the dataset's rig)")
+    add_rig_argument(p, use="with crop boxes", note="default: the dataset's rig")
     p.add_argument("--out", required=True, help="picture to write (.png)")
     p.set_defaults(handler=_cmd_preprocess_preview)
     p = presub.add_parser(
@@ -200,7 +203,7 @@ def add_preprocess(sub: argparse._SubParsersAction) -> None:
         default=25,
         help="frames per camera, evenly spaced (default: %(default)s)",
     )
-    p.add_argument("--rig", help="rig config to add the images to (default: the dataset's rig)")
+    add_rig_argument(p, use="to add the images to", note="default: the dataset's rig")
     p.add_argument("--out", required=True, help="folder to write the images and rig.yaml into")
     p.add_argument("--force", action="store_true", help="replace those files in --out")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -216,13 +219,9 @@ def add_preprocess(sub: argparse._SubParsersAction) -> None:
             "compares with each camera's median of renders of the same scene without the robot."
         ),
     )
-    p.add_argument(
-        "--robot",
-        default="waxcast-stripes",
-        help="robot config (default: %(default)s)",
-    )
-    p.add_argument("--rig", default="sim", help="rig config (default: %(default)s)")
-    p.add_argument("--board", default="base", help="board config (default: %(default)s)")
+    add_robot_argument(p, default="waxcast-stripes")
+    add_rig_argument(p, default="sim")
+    add_board_argument(p, default="base")
     p.add_argument(
         "--frames", type=positive_int, default=4, help="frames per scene, at most 8 (default: 4)"
     )

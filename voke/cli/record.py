@@ -7,6 +7,9 @@ import argparse
 from voke.command import (
     EXIT_OK,
     CommandError,
+    add_board_argument,
+    add_rig_argument,
+    add_robot_argument,
     positive_int,
 )
 
@@ -95,9 +98,9 @@ def add_record(sub: argparse._SubParsersAction) -> None:
         help="session: a session folder for voke dataset import (default); mcap: one MCAP file "
         "with JPEG images and, for the simulator, the true key points (for Foxglove)",
     )
-    p.add_argument("--robot", help="robot config (sim: required; stored in the session)")
-    p.add_argument("--rig", help="rig config (cameras, image size)")
-    p.add_argument("--board", default="base", help="board config (sim; %(default)s)")
+    add_robot_argument(p, note="sim: required; stored in the session")
+    add_rig_argument(p, note="the cameras and their image size")
+    add_board_argument(p, default="base", note="sim")
     p.add_argument("--frames", type=positive_int, help="stop after N frame pairs")
     p.add_argument("--duration", type=float, help="stop after this many seconds")
     p.add_argument("--rate", type=float, default=30.0, help="frame rate, Hz (default: 30)")

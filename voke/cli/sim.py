@@ -7,6 +7,9 @@ import argparse
 from voke.command import (
     EXIT_OK,
     CommandError,
+    add_board_argument,
+    add_rig_argument,
+    add_robot_argument,
     non_negative_float,
     non_negative_int,
     positive_int,
@@ -141,13 +144,9 @@ def add_sim(sub: argparse._SubParsersAction) -> None:
             "parameters per frame."
         ),
     )
-    p.add_argument(
-        "--robot",
-        required=True,
-        help="robot config: a YAML file or a built-in name (voke configs list)",
-    )
-    p.add_argument("--rig", default="sim", help="rig config (default: %(default)s)")
-    p.add_argument("--board", default="base", help="board config (default: %(default)s)")
+    add_robot_argument(p, required=True, note="voke configs list")
+    add_rig_argument(p, default="sim")
+    add_board_argument(p, default="base")
     p.add_argument("--frames", type=positive_int, required=True, help="number of frame pairs")
     p.add_argument(
         "--seed", type=int, default=0, help="motion and noise seed (default: %(default)s)"
@@ -181,13 +180,9 @@ def add_sim(sub: argparse._SubParsersAction) -> None:
             "with the projected ground-truth key points and tag corners, to check a rig or board."
         ),
     )
-    p.add_argument(
-        "--robot",
-        default="waxcast-stripes",
-        help="robot config (default: %(default)s)",
-    )
-    p.add_argument("--rig", default="sim", help="rig config (default: %(default)s)")
-    p.add_argument("--board", default="base", help="board config (default: %(default)s)")
+    add_robot_argument(p, default="waxcast-stripes")
+    add_rig_argument(p, default="sim")
+    add_board_argument(p, default="base")
     p.add_argument(
         "--time", type=float, default=0.0, help="simulated time in seconds (default: %(default)s)"
     )

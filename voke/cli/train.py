@@ -6,6 +6,7 @@ import argparse
 
 from voke.command import (
     EXIT_OK,
+    add_rig_argument,
     positive_int,
 )
 
@@ -103,7 +104,7 @@ def add_train(sub: argparse._SubParsersAction) -> None:
         "--resume: the run's train.yaml)",
     )
     p.add_argument("--out", required=True, help="run folder (new, or the run to --resume)")
-    p.add_argument("--rig", help="rig config with crop boxes (default: the dataset's rig)")
+    add_rig_argument(p, use="with crop boxes", note="default: the dataset's rig")
     p.add_argument("--resume", action="store_true", help="continue the run in --out exactly")
     p.add_argument("--epochs", type=positive_int, help="override max_epochs")
     p.add_argument("--batch-size", type=positive_int, help="override batch_size")

@@ -1,8 +1,8 @@
 """The VOKE web app (``voke-align serve``): guided realignment in the browser, then the live view.
 
-The only code in VOKE that imports viser. Modules:
+The only code in VOKE that imports viser; the command that serves it is
+:mod:`voke_align.cli.serve`, which this package does not know. Modules:
 
-- :mod:`~voke_align.app.serve`: the command's options and handler (light to import);
 - :mod:`~voke_align.app.app`: :class:`~voke_align.app.app.VokeApp`, which wires a frame source,
   the realignment monitor (:mod:`voke_align.monitor`: tag detection, board pose and comparison
   off the UI thread, without viser), the viser server, both views and the hand-over together;

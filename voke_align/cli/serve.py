@@ -1,10 +1,11 @@
 """``voke-align serve``: build the web app from config files and serve it until Ctrl-C.
 
-:func:`add_serve_arguments` defines the command's options (``voke_align.cli`` adds the
-subcommand), :func:`build_app` turns parsed options into a :class:`VokeApp`, and
+:func:`add_serve` adds the subcommand with the options of :func:`add_serve_arguments`,
+:func:`build_app` turns parsed options into a :class:`~voke_align.app.app.VokeApp`, and
 :func:`cmd_serve` is the handler. ``--demo`` fills in the simulated rig, a reference saved on
 first start and a model prepared in the background on first start while the page is already
-up (:mod:`voke_align.app.demo`).
+up (:mod:`voke_align.app.demo`). The app itself is :mod:`voke_align.app`, which knows nothing of
+this command.
 """
 
 from __future__ import annotations
@@ -16,7 +17,13 @@ import sys
 from pathlib import Path
 
 from voke.builtin import config_path
-from voke.command import CommandError, port_number
+from voke.command import (
+    CommandError,
+    add_board_argument,
+    add_rig_argument,
+    add_robot_argument,
+    port_number,
+)
 from voke.live.backends import BACKENDS
 from voke_align.app.demo import DEMO_FRAMES, DEMO_TRAIN_MINUTES
 
@@ -27,12 +34,8 @@ DEFAULT_BOARD = "base"
 
 def add_serve_arguments(p: argparse.ArgumentParser) -> None:
     """The options of ``voke-align serve``."""
-    p.add_argument(
-        "--rig", help=f"rig config, a YAML file or a built-in name (--demo: {DEFAULT_RIG})"
-    )
-    p.add_argument(
-        "--board", help=f"board config, a file or a built-in name (--demo: {DEFAULT_BOARD})"
-    )
+    add_rig_argument(p, note=f"--demo: {DEFAULT_RIG}")
+    add_board_argument(p, note=f"--demo: {DEFAULT_BOARD}")
     p.add_argument(
         "--reference",
         help="reference file: read when it exists, written by 'Save reference' (default: "
@@ -40,9 +43,8 @@ def add_serve_arguments(p: argparse.ArgumentParser) -> None:
         "--demo: CACHE/reference.yaml)",
     )
     p.add_argument("--run", help="trained run (runs/NAME) for the live view")
-    p.add_argument(
-        "--robot",
-        help="robot config for the rest shape and a simulated rig (default: the run's robot)",
+    add_robot_argument(
+        p, use="for the rest shape and a simulated rig", note="default: the run's robot"
     )
     p.add_argument(
         "--source",
@@ -283,3 +285,22 @@ def cmd_serve(args: argparse.Namespace) -> int:
     app.serve_forever()
     print("stopped", file=sys.stderr)
     return 0
+
+
+def add_serve(sub: argparse._SubParsersAction) -> None:
+    """Add ``voke-align serve``."""
+    p = sub.add_parser(
+        "serve",
+        help="the web app: guided realignment in the browser, then the live 3D view",
+        description=(
+            "Serve the VOKE web app (viser) on http://127.0.0.1:8080: the realign view shows "
+            "each camera's saved and current pose in 3D, its image with the saved and detected "
+            "tag corners, guidance sentences and an aligned status, with buttons to save or "
+            "reload the reference; 'Start live estimation' (once every camera is aligned) "
+            "switches to the live view with the estimated key points, the camera images and "
+            "masks, the rates and a tip plot. --demo serves the simulated rig with a reference "
+            "and a model prepared (and cached) on first start."
+        ),
+    )
+    add_serve_arguments(p)
+    p.set_defaults(handler=cmd_serve)
