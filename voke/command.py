@@ -12,8 +12,10 @@ holds what every command shares:
   subcommand, and :func:`run_command`, which parses, runs the handler and maps bad input to one
   ``PROG: error: ...`` line and exit status 2;
 - the argparse argument types: :func:`positive_int`, :func:`positive_float`,
-  :func:`non_negative_int`, :func:`non_negative_float`, :func:`comma_separated_floats`,
-  :func:`rgb_color`, :func:`port_number`;
+  :func:`non_negative_int`, :func:`non_negative_float`, :func:`finite_float`,
+  :func:`number_in` (a range), :data:`seed_int`, :func:`comma_separated_floats`,
+  :func:`rgb_color`, :func:`port_number`: every number a flag takes is finite, checked once by
+  its type before any library code runs;
 - the arguments both commands share, defined once: :func:`add_robot_argument`,
   :func:`add_rig_argument`, :func:`add_board_argument` (:func:`add_config_argument`), and
   :func:`print_warning`.
@@ -32,6 +34,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import math
 import signal
 import sys
 import threading
@@ -175,13 +178,13 @@ def positive_int(text: str) -> int:
 
 
 def positive_float(text: str) -> float:
-    """An argparse type: a number > 0."""
+    """An argparse type: a finite number > 0."""
     try:
         value = float(text)
     except ValueError:
         raise argparse.ArgumentTypeError(f"expected a positive number, got {text!r}") from None
-    if not value > 0:
-        raise argparse.ArgumentTypeError(f"expected a positive number, got {text}")
+    if not 0 < value < math.inf:
+        raise argparse.ArgumentTypeError(f"expected a finite positive number, got {text}")
     return value
 
 
@@ -210,11 +213,12 @@ def non_negative_float(text: str) -> float:
 def comma_separated_floats(text: str) -> list[float]:
     """An argparse type: comma-separated numbers (``0,1.5,3``) -> a list; empty items skipped."""
     try:
-        return [float(v) for v in text.split(",") if v.strip()]
+        values = [float(v) for v in text.split(",") if v.strip()]
     except ValueError:
-        raise argparse.ArgumentTypeError(
-            f"expected comma-separated numbers, got {text!r}"
-        ) from None
+        values = [math.nan]
+    if not all(math.isfinite(v) for v in values):
+        raise argparse.ArgumentTypeError(f"expected comma-separated finite numbers, got {text!r}")
+    return values
 
 
 def rgb_color(text: str) -> tuple[float, float, float]:
@@ -226,6 +230,50 @@ def rgb_color(text: str) -> tuple[float, float, float]:
     if len(rgb) != 3 or not all(0 <= c <= 1 for c in rgb):
         raise argparse.ArgumentTypeError(f"expected R,G,B with each channel in 0..1, got {text!r}")
     return rgb
+
+
+def finite_float(text: str) -> float:
+    """An argparse type: a finite number (``nan`` and ``inf`` are refused)."""
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not math.isfinite(value):
+        raise argparse.ArgumentTypeError(f"expected a finite number, got {text!r}")
+    return value
+
+
+def number_in(low: float, high: float, *, integer: bool = False) -> Callable[[str], float]:
+    """An argparse type for a finite number (or, with ``integer``, an integer) in low..high.
+
+    ``type=number_in(1, 64)`` refuses ``--decimate 300`` in argparse, before any library (or
+    native code) sees it.
+
+    Args:
+        low: The smallest value allowed.
+        high: The largest value allowed.
+        integer: Only integers (``int`` values).
+
+    Returns:
+        The type function.
+    """
+    kind = "an integer" if integer else "a number"
+
+    def parse(text: str) -> float:
+        try:
+            value = int(text) if integer else float(text)
+        except ValueError:
+            value = math.nan
+        if not low <= value <= high:  # NaN fails too
+            raise argparse.ArgumentTypeError(f"expected {kind} in {low:g}..{high:g}, got {text!r}")
+        return value
+
+    parse.__name__ = f"{'integer' if integer else 'number'} in {low:g}..{high:g}"
+    return parse
+
+
+#: An argparse type: a random seed, an integer 0 .. 2**32 - 1 (what every library takes).
+seed_int = number_in(0, 2**32 - 1, integer=True)
 
 
 def port_number(text: str) -> int:

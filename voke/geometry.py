@@ -14,6 +14,7 @@ from pathlib import Path
 
 import cv2
 import numpy as np
+import yaml
 from scipy.spatial.transform import Rotation
 
 from voke.config import CameraConfig, ConfigError, IntrinsicsConfig, RigConfig
@@ -172,31 +173,38 @@ def rig_intrinsics(rig: RigConfig) -> dict[str, Intrinsics]:
 def read_opencv_calibration(
     path: str | os.PathLike, expected_size: tuple[int, int] | None = None
 ) -> Intrinsics:
-    """Read OpenCV's calibration YAML, as written by OpenCV's calibration sample.
+    """Read OpenCV's calibration YAML, as written by OpenCV's calibration sample, or ROS's.
 
-    Fields: ``camera_matrix``, ``distortion_coefficients``, ``image_width``, ``image_height``.
+    Fields: ``camera_matrix``, ``distortion_coefficients``, ``image_width``, ``image_height``
+    (a ROS ``camera_info`` file holds each matrix as ``{rows, cols, data}``). The numbers must
+    be finite, the focal lengths positive.
 
     Raises:
-        ConfigError: the file is missing, lacks a key, or its image size differs from
-            ``expected_size`` (width, height).
+        ConfigError: the file is missing, unreadable, lacks a key, holds a number out of
+            range, or its image size differs from ``expected_size`` (width, height).
     """
     path = Path(path)
     if not path.is_file():
         raise ConfigError(f"{path}: calibration file not found")
-    fs = cv2.FileStorage(str(path), cv2.FILE_STORAGE_READ)
-    try:
-        K = fs.getNode("camera_matrix").mat()
-        dist = fs.getNode("distortion_coefficients").mat()
-        width = fs.getNode("image_width").real()
-        height = fs.getNode("image_height").real()
-    finally:
-        fs.release()
+    K, dist, width, height = _read_ros_camera_info(path) or _read_opencv_storage(path)
     if K is None or K.shape != (3, 3):
         raise ConfigError(f"{path}: camera_matrix: missing or not 3x3")
     if dist is None:
         raise ConfigError(f"{path}: distortion_coefficients: missing")
     if not width or not height:
         raise ConfigError(f"{path}: image_width/image_height: missing")
+    values = {"camera_matrix": K, "distortion_coefficients": dist}
+    for key, value in values.items():
+        if not np.isfinite(value).all():
+            raise ConfigError(f"{path}: {key}: expected finite numbers, got {np.ravel(value)}")
+    if not (0 < K[0, 0] <= 1e6 and 0 < K[1, 1] <= 1e6):
+        raise ConfigError(
+            f"{path}: camera_matrix: expected fx, fy in (0, 1e6], got {K[0, 0]}, {K[1, 1]}"
+        )
+    if not (8 <= width <= 16384 and 8 <= height <= 16384):
+        raise ConfigError(
+            f"{path}: image_width/image_height: expected 8..16384, got {width}x{height}"
+        )
     size = (int(width), int(height))
     if expected_size is not None and tuple(expected_size) != size:
         raise ConfigError(
@@ -205,6 +213,71 @@ def read_opencv_calibration(
         )
     return Intrinsics(
         size[0], size[1], K[0, 0], K[1, 1], K[0, 2], K[1, 2], tuple(np.ravel(dist).tolist())
+    )
+
+
+def _read_opencv_storage(path: Path) -> tuple:
+    """``(K, dist, width, height)`` of an OpenCV FileStorage calibration (None where missing).
+
+    Raises:
+        ConfigError: OpenCV cannot parse the file.
+    """
+    try:
+        fs = cv2.FileStorage(str(path), cv2.FILE_STORAGE_READ)
+        try:
+            K = fs.getNode("camera_matrix").mat()
+            dist = fs.getNode("distortion_coefficients").mat()
+            width = fs.getNode("image_width").real()
+            height = fs.getNode("image_height").real()
+        finally:
+            fs.release()
+    except (cv2.error, SystemError):  # a file OpenCV cannot parse raises either
+        raise ConfigError(
+            f"{path}: neither an OpenCV calibration file (camera_matrix, "
+            "distortion_coefficients, image_width, image_height) nor a ROS camera_info file"
+        ) from None
+    return K, dist, width, height
+
+
+def _read_ros_camera_info(path: Path) -> tuple | None:
+    """``(K, dist, width, height)`` of a ROS ``camera_info`` YAML file, or None for another file.
+
+    Such a file holds ``image_width``, ``image_height`` and the matrices as ``{rows, cols,
+    data}`` mappings (``camera_matrix``, ``distortion_coefficients``).
+
+    Raises:
+        ConfigError: a matrix's data does not fit its rows and cols.
+    """
+    try:
+        data = yaml.safe_load(path.read_text(encoding="utf-8"))
+    except (yaml.YAMLError, UnicodeDecodeError, OSError):
+        return None  # OpenCV's own files start with "%YAML:1.0", which is no YAML 1.1
+    if not isinstance(data, dict) or not isinstance(data.get("camera_matrix"), dict):
+        return None
+
+    def matrix(key: str) -> np.ndarray | None:
+        node = data.get(key)
+        if not isinstance(node, dict):
+            return None
+        try:
+            values = np.asarray(node["data"], dtype=float)
+            return values.reshape(int(node["rows"]), int(node["cols"]))
+        except (KeyError, TypeError, ValueError):
+            raise ConfigError(
+                f"{path}: {key}: expected rows, cols and data (rows x cols numbers)"
+            ) from None
+
+    def number(key: str) -> float:
+        value = data.get(key)
+        return (
+            float(value) if isinstance(value, int | float) and not isinstance(value, bool) else 0.0
+        )
+
+    return (
+        matrix("camera_matrix"),
+        matrix("distortion_coefficients"),
+        number("image_width"),
+        number("image_height"),
     )
 
 

@@ -145,6 +145,7 @@ def camera_offset_sweep(
 
     run = load_run(run_dir)
     dataset = read_dataset(dataset_root or run.meta["dataset"])
+    run.check_dataset(dataset)
     rig = dataset.meta.rig
     if rig is None or any(c.sim_pose is None for c in rig.cameras):
         raise ValueError(

@@ -215,6 +215,7 @@ def run_robustness(
     """
     run = load_run(run_dir)
     dataset = read_dataset(dataset_root or run.meta["dataset"])
+    run.check_dataset(dataset)
     if keypoint is not None and keypoint not in run.robot.keypoint_names:
         raise ValueError(
             f"unknown key point {keypoint!r}; the robot has {list(run.robot.keypoint_names)}"

@@ -307,6 +307,10 @@ def draw_sheet(board: BoardConfig, layout: SheetLayout, dpi: int | None = None):
     return fig
 
 
+#: The resolutions a sheet may be drawn at, dots per inch.
+SHEET_DPI = (72, 1200)
+
+
 def write_board_sheet(
     board: BoardConfig,
     out: str | os.PathLike,
@@ -326,13 +330,19 @@ def write_board_sheet(
         overwrite: replace an existing file.
 
     Raises:
-        ValueError: unknown format or paper, or a board that does not fit.
+        ValueError: unknown format or paper, a resolution outside :data:`SHEET_DPI`, or a
+            board that does not fit.
         FileExistsError: ``out`` exists and ``overwrite`` is False.
     """
     out = Path(out)
     suffix = out.suffix.lower()
     if suffix not in FORMATS:
         raise ValueError(f"{out}: unknown sheet format {suffix!r}; expected one of {FORMATS}")
+    if not SHEET_DPI[0] <= dpi <= SHEET_DPI[1]:
+        raise ValueError(
+            f"dpi: expected {SHEET_DPI[0]}..{SHEET_DPI[1]} dots per inch, got {dpi} (an A4 "
+            f"page at 1200 already takes half a gigabyte)"
+        )
     if out.exists() and not overwrite:
         raise FileExistsError(f"{out} exists; choose another --out or pass --force")
     layout = plan_sheet(board, paper, orientation)

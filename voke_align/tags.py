@@ -27,12 +27,13 @@ from __future__ import annotations
 
 import os
 import threading
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 
 import cv2
 import numpy as np
 
 from voke.board import tag_black_cells, tag_image
+from voke.config import check_config, within
 from voke.geometry import Intrinsics
 
 #: Families the pupil-apriltags library can decode.
@@ -72,11 +73,14 @@ class DetectorSettings:
         nthreads: threads the C detector uses.
     """
 
-    quad_decimate: float = 1.0
-    quad_sigma: float = 0.0
+    quad_decimate: float = field(default=1.0, metadata=within(1, 64))
+    quad_sigma: float = field(default=0.0, metadata=within(0, 100))
     refine_edges: bool = False
-    decode_sharpening: float = 0.25
-    nthreads: int = 1
+    decode_sharpening: float = field(default=0.25, metadata=within(0, 100))
+    nthreads: int = field(default=1, metadata=within(1, 256))
+
+    def __post_init__(self) -> None:
+        check_config(self, "detector")
 
 
 @dataclass(frozen=True)
@@ -185,16 +189,23 @@ def to_gray(image: np.ndarray, order: str = "rgb") -> np.ndarray:
     raise ValueError(f"expected an (H, W) or (H, W, 3) image, got shape {image.shape}")
 
 
-def check_detectable(gray: np.ndarray, what: str = "image") -> None:
+def check_detectable(gray: np.ndarray, what: str = "image", decimate: float = 1.0) -> None:
     """Raise ValueError (naming ``what``) when a grey image (H, W) is too small to hold a tag.
 
-    Such an image never reaches the AprilTag library (see :data:`MIN_IMAGE_SIDE_PX`).
+    Such an image never reaches the AprilTag library (see :data:`MIN_IMAGE_SIDE_PX`), and
+    neither does one that ``decimate`` (the detector's ``quad_decimate``) shrinks below that
+    (the library crashed the process on ``--decimate 300``).
     """
     height, width = gray.shape
     if min(height, width) < MIN_IMAGE_SIDE_PX:
         raise ValueError(
             f"{what}: the image is {width}x{height} pixels, too small to hold an AprilTag "
             f"(at least {MIN_IMAGE_SIDE_PX}x{MIN_IMAGE_SIDE_PX})"
+        )
+    if min(height, width) / decimate < MIN_IMAGE_SIDE_PX:
+        raise ValueError(
+            f"{what}: decimating the {width}x{height} image by {decimate:g} leaves fewer than "
+            f"{MIN_IMAGE_SIDE_PX} pixels a side; use a smaller --decimate"
         )
 
 
@@ -223,8 +234,9 @@ def detect_tags(
         ValueError: the image is too small to hold a tag (:func:`check_detectable`).
     """
     gray = to_gray(image, order)
-    check_detectable(gray, what)
-    detector = _detector(family, settings or DetectorSettings())
+    settings = settings or DetectorSettings()
+    check_detectable(gray, what, settings.quad_decimate)
+    detector = _detector(family, settings)
     found = [
         TagDetection(
             family=family,

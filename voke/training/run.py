@@ -26,6 +26,7 @@ import dataclasses
 import json
 import os
 import pickle
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -42,6 +43,7 @@ from voke.config import (
     load_config,
     load_rig,
 )
+from voke.data.dataset import Dataset
 from voke.io import atomic_write_bytes, atomic_write_text
 from voke.nets import build_net
 from voke.preprocess import preprocess_pair, rig_backgrounds, rig_crops
@@ -99,6 +101,132 @@ def load_checkpoint(path: str | os.PathLike, device: str | torch.device = "cpu")
     return checkpoint
 
 
+def load_weights(module: torch.nn.Module, weights: dict, path: Path, network: str) -> None:
+    """Load a state dict into ``module``, as a one-line error when it does not fit.
+
+    Args:
+        module: the network built from the run's files.
+        weights: a state dict from :func:`load_checkpoint`.
+        path: the checkpoint file, for the message.
+        network: the network's name, for the message.
+
+    Raises:
+        CheckpointError: other layers or shapes than ``network`` has (another network's file).
+    """
+    try:
+        module.load_state_dict(weights)
+    except RuntimeError:  # load_state_dict: missing or unexpected keys, size mismatches
+        raise CheckpointError(
+            f"{path}: the weights do not fit network {network!r} of this run (another "
+            f"network's checkpoint?)"
+        ) from None
+
+
+def _robot_geometry(robot: RobotConfig) -> tuple:
+    """What a trained network's outputs depend on (not the colour, stripes or motion).
+
+    Sections, length, key points' names and arc lengths, rounded to a nanometre.
+    """
+    return (
+        tuple(round(v, 9) for v in robot.sections_m),
+        round(robot.length_m, 9),
+        robot.keypoint_names,
+        tuple(round(v, 9) for v in robot.keypoint_s_m),
+    )
+
+
+def check_run_fits(
+    run_dir: str | os.PathLike,
+    run_robot: RobotConfig,
+    run_cameras: Sequence[str],
+    *,
+    where: str,
+    robot: RobotConfig | None = None,
+    cameras: Sequence[str] | None = None,
+    keypoints: Sequence[str] | None = None,
+    rig: RigConfig | None = None,
+    run_rig: RigConfig | None = None,
+) -> None:
+    """Check that what a run is used with is what it was trained for, before any work starts.
+
+    Called by evaluation, the live engine, ``ShapeSensor``, ``voke train --resume`` and export.
+
+    Args:
+        run_dir: the run folder, for the message.
+        run_robot: the run's robot (robot.yaml).
+        run_cameras: the run's cameras in input order (run.yaml).
+        where: what the other side is (a dataset folder, a robot file, a source), for the
+            message.
+        robot: a robot to use the run with (a dataset's, a simulated source's): its sections,
+            length and key points must be the run's.
+        cameras: camera names (a dataset's): the run's, in the run's order.
+        keypoints: key point names (a dataset's): the run's.
+        rig: cameras to read frames from: each of the run's cameras, at the run rig's image
+            size when ``run_rig`` is given.
+        run_rig: the run's rig (rig.yaml), or None.
+
+    Raises:
+        ValueError: the first mismatch, naming both sides.
+    """
+    run_cameras = tuple(run_cameras)
+    if robot is not None and _robot_geometry(robot) != _robot_geometry(run_robot):
+        raise ValueError(
+            f"{where}: robot {robot.name!r} (sections {list(robot.sections_m)} m, key points "
+            f"{dict(zip(robot.keypoint_names, robot.keypoint_s_m))}) is not the robot run "
+            f"{run_dir} was trained for, {run_robot.name!r} (sections "
+            f"{list(run_robot.sections_m)} m, key points "
+            f"{dict(zip(run_robot.keypoint_names, run_robot.keypoint_s_m))})"
+        )
+    if keypoints is not None and tuple(keypoints) != run_robot.keypoint_names:
+        raise ValueError(
+            f"{where}: key points {list(keypoints)} differ from run {run_dir}'s "
+            f"{list(run_robot.keypoint_names)}"
+        )
+    if cameras is not None and tuple(cameras) != run_cameras:
+        raise ValueError(
+            f"{where}: cameras {list(cameras)} differ from run {run_dir}'s {list(run_cameras)}"
+        )
+    if rig is not None:
+        for name in run_cameras:
+            if name not in rig.camera_names:
+                raise ValueError(
+                    f"{where}: rig {rig.name!r} has no camera {name!r} (run {run_dir} needs "
+                    f"{list(run_cameras)})"
+                )
+            if run_rig is not None and name in run_rig.camera_names:
+                size, trained = rig.camera(name).image_size, run_rig.camera(name).image_size
+                if tuple(size) != tuple(trained):
+                    raise ValueError(
+                        f"{where}: camera {name!r} gives {size[0]}x{size[1]} images, run "
+                        f"{run_dir} was trained on {trained[0]}x{trained[1]}"
+                    )
+
+
+def _check_dataset(
+    run_dir: Path, run_robot: RobotConfig, run_cameras: Sequence[str], dataset: Dataset
+) -> None:
+    meta = dataset.meta
+    check_run_fits(
+        run_dir,
+        run_robot,
+        run_cameras,
+        where=str(dataset.root),
+        robot=meta.robot,
+        cameras=meta.cameras,
+        keypoints=meta.keypoints,
+    )
+
+
+def check_dataset_fits_run(run_dir: str | os.PathLike, dataset: Dataset) -> None:
+    """Check that ``dataset`` has the robot, cameras and key points of the run in ``run_dir``.
+
+    For ``train --resume``, before the run is loaded; ValueError naming both otherwise.
+    """
+    run_dir = Path(run_dir)
+    robot = load_config(run_dir / "robot.yaml", RobotConfig)
+    _check_dataset(run_dir, robot, read_run_meta(run_dir)["cameras"], dataset)
+
+
 def read_run_meta(run_dir: str | os.PathLike) -> dict:
     """run.yaml as a dict; FileNotFoundError / ValueError when ``run_dir`` is no run."""
     path = Path(run_dir) / "run.yaml"
@@ -145,6 +273,16 @@ class LoadedRun:
     def kind(self) -> str:
         return self.codec.kind
 
+    def check_fits(self, where: str, **used_with) -> None:
+        """:func:`check_run_fits` for this run: ``robot``, ``cameras``, ``keypoints``, ``rig``."""
+        check_run_fits(
+            self.path, self.robot, self.cameras, where=where, run_rig=self.rig, **used_with
+        )
+
+    def check_dataset(self, dataset: Dataset) -> None:
+        """Check that ``dataset`` has this run's robot, cameras and key points."""
+        _check_dataset(self.path, self.robot, self.cameras, dataset)
+
     def masks(self, images: list[np.ndarray]) -> np.ndarray:
         """The network input (C, S, S) bool from one raw RGB image per camera (run's order)."""
         return preprocess_pair(images, self.crops, self.preprocess, self.backgrounds)
@@ -189,12 +327,7 @@ def load_run(run_dir: str | os.PathLike, weights: str = "best", device: str = "c
     if weights not in ("best", "last"):
         raise ValueError(f"weights must be 'best' or 'last', got {weights!r}")
     path = run_dir / f"{weights}.pt"
-    try:
-        net.load_state_dict(load_checkpoint(path, device)["model"])
-    except RuntimeError as err:  # load_state_dict: other layers or shapes than run.yaml's net
-        raise CheckpointError(
-            f"{path}: the weights do not fit network {meta['net']!r} of {run_dir / 'run.yaml'}"
-        ) from err
+    load_weights(net, load_checkpoint(path, device)["model"], path, meta["net"])
     net.to(device).eval()
     cameras = tuple(meta["cameras"])
     return LoadedRun(
