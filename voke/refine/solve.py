@@ -1,0 +1,391 @@
+"""The solvers: one damped trial-step loop and the fits built on it (compiled with numba).
+
+Every fit here is Levenberg-Marquardt over a flat parameter vector: :func:`damped_step` solves
+the damped normal equations, evaluates the trial's cost through the fit's own ``trial_cost``
+function and, when the cost does not rise, accepts it (and lowers the damping), else raises the
+damping and tries again. The fits differ only in their cost:
+
+- :func:`fit_silhouette`, the edge fit: the bending components ``(kappa cos phi, kappa sin
+  phi)`` of every section, plus per camera an edge offset (the mask pipeline's outline lies a
+  few pixels outside the robot's: the adaptive threshold's dark rim), minimising a Cauchy loss
+  of the signed distances from the outline points to their edges. The edges are searched again
+  at every iteration (iterated closest points along the normals), and the loss's scale shrinks
+  from ``search_px / 2`` to ``loss_scale_px``, so that a start several pixels off is pulled in
+  before far points (blobs, clutter, another part of the tube) lose their weight. Each
+  iteration searches the edges once: the accepted step's edges serve the next. It ends with
+  :func:`fit_labels` on the binary masks' pixel labels (:mod:`voke.refine.labels`) where the
+  mask is a sampled tube.
+- :func:`fit_keypoints`: the backbone through given key points (least squares), a start.
+
+Parameter vectors: ``kxy`` (n, 2) row by row, then the C edge offsets when they are fitted.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import namedtuple
+
+import numba
+import numpy as np
+
+from voke.refine.edges import edge_reach, edge_residuals, find_edges, forget_beyond
+from voke.refine.labels import label_loss, label_pixels, share_on_wrong_side
+from voke.refine.tube import (
+    arc,
+    backbone,
+    first_moved,
+    normal_jacobian,
+    outline_normals,
+    project_outline,
+)
+
+#: What a :class:`Problem`'s trial cost measures.
+EDGES, LABELS, KEYPOINTS = 0, 1, 2
+
+#: One fit's data and buffers, what :func:`trial_cost` reads: ``kind`` (:data:`EDGES`,
+#: :data:`LABELS` or :data:`KEYPOINTS`); the shape (``lengths`` (n,), ``s`` (N,), ``radius``)
+#: and cameras (``cams`` (C, 30), ``fit_bias``); for the edge fit the blurred ``masks`` (C, S,
+#: S), the search's ``reach`` and the loss's ``scale``; for the label fit the ``pixels`` and
+#: ``orientation`` of :func:`voke.refine.labels.label_pixels` (``scale`` then the label loss's)
+#: and ``J``, ``H``, ``grad``; for the key point fit the ``points`` (K, 3). The trial's results
+#: land in ``moved``, ``moved_axis``, ``normals``, ``offsets``, ``r``, ``w`` (outline fits) or
+#: ``moved_points``, ``tangents`` (key point fit), so after an accepted step they hold its.
+Problem = namedtuple(
+    "Problem",
+    "kind lengths s radius cams fit_bias masks reach scale pixels orientation J H grad points "
+    "moved moved_axis normals offsets r w moved_points tangents",
+)
+
+
+@numba.njit(cache=True, nogil=True)
+def trial_cost(problem, trial):
+    """The cost of the parameters ``trial`` (P,) in ``problem`` (a :class:`Problem`).
+
+    Edges: the robust cost of the trial outline's edges (searched anew); labels: the pixel-label
+    loss of the trial outline; key points: the squared distances of the trial backbone to the
+    points, m^2.
+    """
+    n, C = problem.lengths.shape[0], problem.cams.shape[0]
+    if problem.kind == KEYPOINTS:
+        kxy = trial.reshape(n, 2)
+        backbone(kxy, problem.lengths, problem.s, problem.moved_points, problem.tangents)
+        return np.sum((problem.moved_points - problem.points) ** 2)
+    kxy, bias = split_params(trial, n, C, problem.fit_bias)
+    moved, moved_axis = problem.moved, problem.moved_axis
+    project_outline(
+        kxy, problem.lengths, problem.s, problem.radius, problem.cams, moved, moved_axis
+    )
+    if problem.kind == EDGES:
+        find_edges(problem.masks, moved, moved_axis, bias, problem.reach, problem.normals,
+                   problem.offsets)  # fmt: skip
+        return edge_residuals(problem.offsets, bias, problem.scale, problem.r, problem.w)
+    return label_loss(
+        problem.pixels, problem.orientation, moved, bias, problem.scale, problem.J, problem.H,
+        problem.grad, False,
+    )  # fmt: skip
+
+
+@numba.njit(cache=True, nogil=True)
+def damped_step(A, g, params, cost, damping, problem, tries, floor, min_damping):
+    """One Levenberg-Marquardt step: damped trial steps until one does not raise the cost.
+
+    Args:
+        A: (P, P) Gauss-Newton matrix at ``params``.
+        g: (P,) gradient at ``params``.
+        params: (P,) the parameters now.
+        cost: their cost.
+        damping: the damping now: ``A + damping diag(A + floor)`` is solved.
+        problem: the fit (:class:`Problem`) whose :func:`trial_cost` judges a trial; its
+            buffers hold the accepted trial's results.
+        tries: trial steps at most.
+        floor: added to the diagonal before damping (keeps a zero column solvable).
+        min_damping: the damping never drops below this.
+
+    Returns:
+        (params, cost, damping, accepted, delta): the accepted trial and its cost (the start's
+        when none was accepted), the next damping, whether a trial was accepted, and the last
+        step tried (P,).
+    """
+    P = g.shape[0]
+    delta = np.zeros(P)
+    for _ in range(tries):
+        M = A.copy()
+        for k in range(P):
+            M[k, k] += damping * (A[k, k] + floor)
+        delta = -np.linalg.solve(M, g)
+        trial = params + delta
+        trial_value = trial_cost(problem, trial)
+        if trial_value <= cost:
+            return trial, trial_value, max(damping / 3.0, min_damping), True, delta
+        damping *= 4.0
+    return params, cost, damping, False, delta
+
+
+@numba.njit(cache=True, nogil=True)
+def split_params(params, n, C, fit_bias):
+    """The bending components (n, 2) and edge offsets (C,) in a parameter vector (P,)."""
+    kxy = np.empty((n, 2))
+    for k in range(n):
+        kxy[k, 0] = params[2 * k]
+        kxy[k, 1] = params[2 * k + 1]
+    bias = params[2 * n :].copy() if fit_bias else np.zeros(C)
+    return kxy, bias
+
+
+@numba.njit(cache=True, nogil=True)
+def join_params(kxy, bias, fit_bias):
+    """The parameter vector (P,) of bending components (n, 2) and edge offsets (C,)."""
+    if fit_bias:
+        return np.concatenate((kxy.ravel(), bias))
+    return kxy.ravel().copy()
+
+
+@numba.njit(cache=True, nogil=True)
+def normal_equations(J, r, w):
+    """Gauss-Newton's ``A = J^T W J`` (P, P) and ``g = J^T W r`` (P,).
+
+    For the Jacobian ``J`` (C, N, 2, P), residuals ``r`` and weights ``w`` (C, N, 2).
+    """
+    P = J.shape[3]
+    A = np.zeros((P, P))
+    g = np.zeros(P)
+    for c in range(J.shape[0]):
+        for j in range(J.shape[1]):
+            for side in range(2):
+                wi = w[c, j, side]
+                if wi == 0.0:
+                    continue
+                for a in range(P):
+                    wJa = wi * J[c, j, side, a]
+                    g[a] += wJa * r[c, j, side]
+                    for b in range(a, P):
+                        A[a, b] += wJa * J[c, j, side, b]
+    for a in range(P):
+        for b in range(a):
+            A[a, b] = A[b, a]
+    return A, g
+
+
+@numba.njit(cache=True, nogil=True)
+def fit_silhouette(
+    masks,
+    labels,
+    kxy0,
+    lengths,
+    s,
+    radius,
+    cams,
+    search_px,
+    loss_scale_px,
+    max_iterations,
+    fit_bias,
+    step_tol,
+    label_iterations,
+    label_scale_px,
+    label_max_wrong,
+):
+    """Levenberg-Marquardt with iteratively re-searched edges and a shrinking Cauchy scale.
+
+    Then ``label_iterations`` on the pixel labels of the binary masks ``labels`` (C, S, S).
+
+    Returns (kxy (n, 2), bias (C,), residual r (C, N, 2), weights (C, N, 2), offsets (C, N,
+    2), iterations, converged).
+    """
+    n = kxy0.shape[0]
+    C = cams.shape[0]
+    N = s.shape[0]
+    P = 2 * n + (C if fit_bias else 0)
+    kxy = kxy0.copy()
+    bias = np.zeros(C)
+    outline = np.empty((C, N, 2, 2))
+    axis = np.empty((C, N, 2))
+    moved = np.empty((C, N, 2, 2))
+    moved_axis = np.empty((C, N, 2))
+    normals = np.empty((C, N, 2, 2))
+    offsets = np.empty((C, N, 2))
+    r = np.empty((C, N, 2))
+    w = np.empty((C, N, 2))
+    J = np.zeros((C, N, 2, P))
+    trial_normals = np.empty((C, N, 2, 2))
+    trial_offsets = np.empty((C, N, 2))
+    trial_r = np.empty((C, N, 2))
+    trial_w = np.empty((C, N, 2))
+    damping = 1e-3
+    converged = False
+    iterations = 0
+    scale = max(0.5 * search_px, loss_scale_px)
+    first = first_moved(lengths, s)
+    project_outline(kxy, lengths, s, radius, cams, outline, axis)
+    # edges farther than a few loss scales have no weight: no need to look beyond
+    reach = edge_reach(search_px, scale)
+    find_edges(masks, outline, axis, bias, reach, normals, offsets)
+    params = join_params(kxy, bias, fit_bias)
+    no_pixels, no_orientation = np.empty((0, 6), dtype=np.int64), np.empty((0, 0, 0))
+    no_H, no_grad, no_points = np.empty((0, 0)), np.empty(0), np.empty((0, 3))
+    for it in range(max_iterations):
+        iterations = it + 1
+        cost = edge_residuals(offsets, bias, scale, r, w)
+        normal_jacobian(kxy, lengths, s, radius, cams, outline, normals, first, fit_bias, J)
+        A, g = normal_equations(J, r, w)
+        problem = Problem(
+            EDGES, lengths, s, radius, cams, fit_bias, masks, reach, scale, no_pixels,
+            no_orientation, J, no_H, no_grad, no_points, moved, moved_axis, trial_normals,
+            trial_offsets, trial_r, trial_w, no_points, no_points,
+        )  # fmt: skip
+        params, _, damping, accepted, delta = damped_step(
+            A, g, params, cost, damping, problem, 4, 1e-9, 1e-7
+        )
+        if accepted:
+            kxy, bias = split_params(params, n, C, fit_bias)
+            outline[:] = moved
+            axis[:] = moved_axis
+            normals[:] = trial_normals  # the accepted step's edges are the next ones
+            offsets[:] = trial_offsets
+        step = np.max(np.abs(delta[: 2 * n])) if accepted else 0.0
+        at_final_scale = scale <= loss_scale_px
+        scale = max(0.5 * scale, loss_scale_px)
+        reach = edge_reach(search_px, scale)
+        forget_beyond(offsets, bias, reach)
+        if at_final_scale and (not accepted or step < step_tol):
+            converged = True  # no step lowers the cost, or the last one was negligible
+            break
+    if label_iterations > 0:
+        edge_residuals(offsets, bias, scale, r, w)
+        matched = np.isfinite(offsets) & (np.abs(r) < 3.0 * loss_scale_px)
+        kxy, bias, moved_on = fit_labels(
+            labels, kxy, bias, lengths, s, radius, cams, matched, J, label_iterations,
+            label_scale_px, label_max_wrong, fit_bias,
+        )  # fmt: skip
+        if moved_on:
+            project_outline(kxy, lengths, s, radius, cams, outline, axis)
+            find_edges(masks, outline, axis, bias, reach, normals, offsets)
+    edge_residuals(offsets, bias, scale, r, w)
+    return kxy, bias, r, w, offsets, iterations, converged
+
+
+@numba.njit(cache=True, nogil=True)
+def fit_labels(
+    labels, kxy, bias, lengths, s, radius, cams, matched, J, iterations, scale_px, max_wrong,
+    fit_bias,
+):  # fmt: skip
+    """Levenberg-Marquardt on the pixel-label loss (:func:`voke.refine.labels.label_loss`).
+
+    On the binary masks ``labels`` (C, S, S), from ``kxy`` (n, 2) and ``bias`` (C,), for at
+    most ``iterations`` iterations, with the pixels beside the outline points ``matched``
+    (C, N, 2). ``J`` (C, N, 2, P) is the outline's Jacobian along its normals at the start or
+    one small step before it (the edge fit's last); the later iterations compute their own
+    into it. When more than ``max_wrong`` of the pixels lie on the wrong side of the start's
+    edge, the mask is no sampled tube (a rough rim) and the start is returned. Returns the
+    new kxy and bias, and whether they moved.
+    """
+    n = kxy.shape[0]
+    C, N = cams.shape[0], s.shape[0]
+    P = 2 * n + (C if fit_bias else 0)
+    first = first_moved(lengths, s)
+    outline = np.empty((C, N, 2, 2))
+    axis = np.empty((C, N, 2))
+    normals = np.empty((C, N, 2, 2))
+    moved = np.empty((C, N, 2, 2))
+    moved_axis = np.empty((C, N, 2))
+    H = np.zeros((P, P))
+    grad = np.zeros(P)
+    kxy, bias = kxy.copy(), bias.copy()
+    params = join_params(kxy, bias, fit_bias)
+    moved_on = False
+    damping = 1e-3
+    no_masks, no_normals = np.empty((0, 0, 0), dtype=np.float32), np.empty((0, 0, 0, 0))
+    no_offsets, no_points = np.empty((0, 0, 0)), np.empty((0, 3))
+    project_outline(kxy, lengths, s, radius, cams, outline, axis)
+    outline_normals(outline, axis, normals)
+    for it in range(iterations):
+        if it > 0:
+            normal_jacobian(kxy, lengths, s, radius, cams, outline, normals, first, fit_bias, J)
+        pixels, orientation = label_pixels(labels, outline, normals, bias, matched)
+        if it == 0 and share_on_wrong_side(pixels, orientation, outline, bias) > max_wrong:
+            break
+        cost = label_loss(pixels, orientation, outline, bias, scale_px, J, H, grad, True)
+        problem = Problem(
+            LABELS, lengths, s, radius, cams, fit_bias, no_masks, 0.0, scale_px, pixels,
+            orientation, J, H, grad, no_points, moved, moved_axis, no_normals, no_offsets,
+            no_offsets, no_offsets, no_points, no_points,
+        )  # fmt: skip
+        params, _, damping, accepted, _ = damped_step(
+            H, grad, params, cost, damping, problem, 4, 1e-9, 1e-7
+        )
+        if not accepted:
+            break
+        moved_on = True
+        kxy, bias = split_params(params, n, C, fit_bias)
+        outline[:] = moved
+        outline_normals(outline, moved_axis, normals)
+    return kxy, bias, moved_on
+
+
+@numba.njit(cache=True, nogil=True)
+def circle_start(ends, lengths):
+    """Bending components (n, 2) from the section ends (n, 3).
+
+    Section by section the arc tangent to its start frame through its measured end (as
+    :func:`voke.shapes.pcc.fit_pcc_points` starts).
+    """
+    n = lengths.shape[0]
+    kxy = np.zeros((n, 2))
+    R = np.eye(3)
+    p = np.zeros(3)
+    R_arc = np.empty((3, 3))
+    p_arc = np.empty(3)
+    for k in range(n):
+        local = R.T @ (ends[k] - p)
+        radial, z = math.hypot(local[0], local[1]), local[2]
+        if radial > 1e-12:
+            kappa = 2.0 * radial / (radial * radial + z * z)
+            kxy[k, 0] = kappa * local[0] / radial
+            kxy[k, 1] = kappa * local[1] / radial
+        arc(kxy[k, 0], kxy[k, 1], lengths[k], R_arc, p_arc)
+        p = p + R @ p_arc
+        R = R @ R_arc
+    return kxy
+
+
+@numba.njit(cache=True, nogil=True)
+def fit_keypoints(points, lengths, s, kxy0, max_iterations):
+    """Bending components (n, 2) whose backbone passes closest to ``points`` (K, 3).
+
+    At arc lengths ``s`` (K,): Levenberg-Marquardt from ``kxy0`` (least squares, as
+    :func:`voke.shapes.pcc.fit_pcc_points`).
+    """
+    n = lengths.shape[0]
+    K = s.shape[0]
+    P = 2 * n
+    params = kxy0.copy().ravel()
+    centres = np.empty((K, 3))
+    tangents = np.empty((K, 3))
+    moved = np.empty((K, 3))
+    J = np.empty((3 * K, P))
+    h = 1e-7
+    damping = 1e-3
+    # the outline fits' fields stay empty
+    no_masks, no_cams = np.empty((0, 0, 0), dtype=np.float32), np.empty((0, 30))
+    no_pixels, no_4d = np.empty((0, 6), dtype=np.int64), np.empty((0, 0, 0, 0))
+    no_3d, no_H, no_grad = np.empty((0, 0, 0)), np.empty((0, 0)), np.empty(0)
+    problem = Problem(
+        KEYPOINTS, lengths, s, 0.0, no_cams, False, no_masks, 0.0, 0.0, no_pixels, no_3d, no_4d,
+        no_H, no_grad, points, no_4d, no_3d, no_4d, no_3d, no_3d, no_3d, moved, tangents,
+    )  # fmt: skip
+    backbone(params.reshape(n, 2), lengths, s, centres, tangents)
+    cost = np.sum((centres - points) ** 2)
+    for _ in range(max_iterations):
+        for k in range(P):
+            params_h = params.copy()
+            params_h[k] += h
+            backbone(params_h.reshape(n, 2), lengths, s, moved, tangents)
+            J[:, k] = ((moved - centres) / h).ravel()
+        r = (centres - points).ravel()
+        params, cost, damping, improved, delta = damped_step(
+            J.T @ J, J.T @ r, params, cost, damping, problem, 10, 1e-12, 1e-9
+        )
+        if improved:
+            centres[:] = moved
+        if not improved or np.max(np.abs(delta)) < 1e-10:
+            break
+    return params.reshape(n, 2)
