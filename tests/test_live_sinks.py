@@ -137,3 +137,145 @@ def test_bad_sink_specs():
         open_sink("tcp://x:1")
     with pytest.raises(ValueError, match="expected HOST:PORT"):
         open_sink("udp://localhost")
+
+
+# -- the table of kinds, the partial writer, the checks before a session starts ---------------
+
+
+def test_help_and_errors_come_from_the_table():
+    from voke.live.sinks import SINKS, sink_help
+
+    assert set(SINKS) >= {"udp", "zmq", "csv", "mcap", "mcap+images"}
+    text = sink_help()
+    for kind in SINKS.values():
+        assert f"{kind.usage} ({kind.help})" in text
+    with pytest.raises(ValueError) as err:
+        open_sink("rosbag:x")
+    assert all(kind.usage in str(err.value) for kind in SINKS.values())
+
+
+def test_a_new_sink_is_one_line_in_the_table(monkeypatch, tmp_path):
+    from voke.live.sinks import SINKS, SinkKind, check_sink_targets, sink_help
+
+    made = []
+
+    def open_list(spec, target, options):
+        made.append((spec, target, options.keypoint_names))
+        return CsvSink(target, options.keypoint_names, overwrite=options.overwrite)
+
+    monkeypatch.setitem(SINKS, "list", SinkKind("list:PATH", "a test recorder", open_list, True))
+    assert "list:PATH (a test recorder)" in sink_help()
+    path = tmp_path / "l.csv"
+    check_sink_targets([f"list:{path}"], overwrite=False)
+    sink = open_sink(f"list:{path}", ["a", "b"])
+    assert made == [(f"list:{path}", str(path), ["a", "b"])]
+    sink.send(_estimate())
+    sink.close()
+    assert path.read_text().startswith("seq,")
+    with pytest.raises(ValueError, match="the same target"):  # the table's file flag is used
+        check_sink_targets([f"list:{path}", f"csv:{path}"], overwrite=True)
+
+
+def test_the_tables_import_nothing_heavy():
+    """``sink_help()`` and ``source_help()`` build the command line's help texts: importing them
+    loads neither OpenCV, torch, MuJoCo, numba nor scipy."""
+    import subprocess
+    import sys
+
+    code = (
+        "import sys\n"
+        "from voke.live.sinks import sink_help\n"
+        "from voke.sources import source_help\n"
+        "assert 'csv:PATH' in sink_help() and 'uvc:0,1' in source_help()\n"
+        "heavy = ('torch', 'cv2', 'mujoco', 'numba', 'scipy', 'zmq', 'mcap')\n"
+        "print(sorted(m for m in heavy if m in sys.modules))\n"
+    )
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert result.returncode == 0, result.stderr
+    assert result.stdout.strip() == "[]"
+
+
+def test_partial_file_commit_discard_and_a_failed_finish(tmp_path):
+    from voke.live.sinks import PartialFile
+
+    kept = PartialFile(tmp_path / "a.bin", binary=True)
+    kept.file.write(b"data")
+    assert not (tmp_path / "a.bin").exists() and kept.partial.name == ".a.bin.partial"
+    kept.commit()
+    kept.commit()  # again: nothing
+    assert (tmp_path / "a.bin").read_bytes() == b"data" and not kept.partial.exists()
+
+    dropped = PartialFile(tmp_path / "b.txt")
+    dropped.file.write("x")
+    dropped.discard()
+    assert not dropped.partial.exists() and not (tmp_path / "b.txt").exists()
+
+    failed = PartialFile(tmp_path / "c.txt")
+    failed.file.write("recorded rows")
+
+    def finish():
+        raise RuntimeError("no space left")
+
+    with pytest.raises(OSError, match=r"no space left.*kept in .*\.c\.txt\.partial"):
+        failed.commit(finish)
+    assert failed.partial.read_text() == "recorded rows"  # nothing recorded is lost
+    assert not (tmp_path / "c.txt").exists()
+
+
+def test_bad_targets_are_refused_before_anything_is_written(tmp_path):
+    from voke.live.sinks import check_sink_targets
+
+    folder = tmp_path / "out"
+    folder.mkdir()
+    csv_file = tmp_path / "r.csv"
+    cases = {
+        f"csv:{folder}": (IsADirectoryError, "is a folder"),
+        f"mcap:{tmp_path / 'missing' / 'r.mcap'}": (FileNotFoundError, "does not exist"),
+    }
+    for spec, (error, text) in cases.items():
+        for overwrite in (False, True):
+            with pytest.raises(error, match=text) as err:
+                check_sink_targets([spec], overwrite)
+            assert str(err.value).startswith(f"--sink {spec}: ")
+            with pytest.raises(error, match=text):
+                open_sink(spec, overwrite=overwrite)
+    same = [
+        [f"csv:{csv_file}", f"csv:{csv_file}"],
+        [f"csv:{csv_file}", f"mcap:{tmp_path / '.' / 'r.csv'}"],  # one file, two spellings
+        ["udp://127.0.0.1:9", "udp://127.0.0.1:9"],
+    ]
+    for specs in same:
+        with pytest.raises(ValueError, match=r"--sink .*: the same target as --sink"):
+            check_sink_targets(specs, overwrite=True)
+    check_sink_targets([f"csv:{csv_file}", f"mcap:{tmp_path / 'r.mcap'}"], overwrite=False)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["out"]  # nothing written
+
+
+def test_overwrite_replaces_only_a_recording_of_its_kind(tmp_path):
+    from voke.live.sinks import check_sink_targets
+
+    other = tmp_path / "notes.csv"
+    other.write_text("my notes\n")
+    with pytest.raises(FileExistsError, match="exists"):
+        check_sink_targets([f"csv:{other}"], overwrite=False)
+    with pytest.raises(ValueError, match="not a recording of this kind"):
+        check_sink_targets([f"csv:{other}"], overwrite=True)
+    with pytest.raises(ValueError, match="not a recording of this kind"):
+        CsvSink(other, overwrite=True)
+    assert other.read_text() == "my notes\n"
+    old = tmp_path / "old.csv"
+    sink = CsvSink(old)
+    sink.send(_estimate())
+    sink.close()
+    replaced = CsvSink(old, overwrite=True)  # an earlier recording may be replaced
+    replaced.send(_estimate(seq=9))
+    replaced.close()
+    assert old.read_text().splitlines()[1].startswith("9,")
+
+
+def test_a_partial_left_by_a_killed_run_is_never_replaced_silently(tmp_path):
+    path = tmp_path / "r.csv"
+    (tmp_path / ".r.csv.partial").write_text("seq,t_capture\n1,2\n")
+    with pytest.raises(FileExistsError, match=r"\.r\.csv\.partial is the unfinished recording"):
+        open_sink(f"csv:{path}")
+    assert (tmp_path / ".r.csv.partial").read_text() == "seq,t_capture\n1,2\n"

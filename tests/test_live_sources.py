@@ -362,6 +362,31 @@ def test_open_source_rejects_bad_specs():
         open_source("sim")
 
 
+def test_the_source_table_opens_and_describes_every_kind(monkeypatch):
+    import importlib
+
+    from voke.sources import SOURCES, SourceKind, source_help
+
+    assert set(SOURCES) == {"sim", "dataset", "video", "images", "uvc", "realsense"}
+    text = source_help()
+    for kind in SOURCES.values():
+        assert f"{kind.usage} ({kind.help})" in text
+        module, _, function = kind.factory.partition(":")
+        assert callable(getattr(importlib.import_module(module), function))
+    with pytest.raises(ValueError, match="without a target"):
+        open_source("sim:extra")
+    with pytest.raises(ValueError, match="expected dataset:DIR"):
+        open_source("dataset:")
+    # a new kind is one line of the table; its factory gets the split targets and the options
+    monkeypatch.setitem(SOURCES, "pair", SourceKind("pair:A,B", "a test", f"{__name__}:_pair"))
+    assert "pair:A,B (a test)" in source_help()
+    assert open_source("pair:x,y", rate_hz=5.0) == ("pair:x,y", ["x", "y"], ("cam0", "cam1"), 5.0)
+
+
+def _pair(spec, targets, options):
+    return spec, targets, options.camera_names, options.rate_hz
+
+
 def test_realsense_without_pyrealsense_is_a_clear_error(monkeypatch):
     monkeypatch.setitem(sys.modules, "pyrealsense2", None)  # import fails as if not installed
     source = open_source("realsense:123,456")

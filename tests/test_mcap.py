@@ -1,4 +1,4 @@
-"""MCAP recordings (voke.live.mcap_sink): every message read back equals what was written, and
+"""MCAP recordings (voke.live.sinks.mcap): every message read back equals what was written, and
 a recording of ``voke live`` equals its CSV twin value for value."""
 
 from __future__ import annotations
@@ -18,9 +18,9 @@ import pytest
 from test_train import tiny_run
 
 from voke.cli import main
-from voke.live.mcap_sink import McapSink, read_mcap, record_message, scene_message
 from voke.live.pipeline import Estimate
 from voke.live.sinks import open_sink
+from voke.live.sinks.mcap import McapSink, read_mcap, record_message, scene_message
 from voke.sources import GroundTruth
 from voke.training import load_run
 

@@ -732,11 +732,11 @@ def record_mcap(
 
     Every camera's image as JPEG (``/<camera>/image``) and, when the source knows the ground truth
     (the simulator, a dataset replay), the true key points on ``/voke/estimate`` and
-    ``/voke/keypoints`` (see :mod:`voke.live.mcap_sink`); stamps are the capture times.
+    ``/voke/keypoints`` (see :mod:`voke.live.sinks.mcap`); stamps are the capture times.
 
     Stops like :func:`record`; the file is renamed into place when the recording ends.
     """
-    from voke.live.mcap_sink import McapSink
+    from voke.live.sinks.mcap import McapSink
     from voke.live.pipeline import Estimate
     from voke.progress import progress_bar
 

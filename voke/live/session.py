@@ -86,13 +86,18 @@ class LiveSession:
         on_status: Callable[[PipelineStats], None] | None = None,
         status_every_s: float = 0.5,
     ) -> dict:
-        """Run to the end (frames reached, source exhausted, Ctrl-C); returns :meth:`report`."""
+        """Run to the end (frames, source exhausted, Ctrl-C, SIGTERM); returns :meth:`report`.
+
+        Every sink is closed on the way out, whatever ended the run (a recorder's file is then
+        in place), even when closing another sink failed; the first such failure is raised.
+        """
         try:
             stats = self.pipeline.run(on_status, status_every_s)
         finally:
             close = getattr(self.estimator.mask_fn, "close", None)
             if close is not None:
                 close()
+            close_all(self.sinks)
         return self.report(stats)
 
     def report(self, stats: PipelineStats) -> dict:
@@ -180,16 +185,23 @@ def open_session(
         frames: stop after this many estimates.
         lossless: never drop frames (offline replay).
         keep_images: keep the latest images and masks (for views).
-        overwrite: let CSV sinks replace existing files.
+        overwrite: let recorders (CSV, MCAP) replace earlier recordings of their kind.
         extra_sinks: sink objects to add (e.g. the web app's ``ViserViewSink``).
         reference: the cameras' poses for ``live.refine = silhouette``, a file saved by
             ``voke-align save`` (default: the source rig's simulated poses).
+
+    Raises:
+        ValueError: a bad sink spec, two sinks on one target, a run or source that cannot be
+            used (checked before anything is loaded or written, sinks first).
+        OSError: a recording's file exists (FileExistsError), is a folder, or its folder does
+            not exist.
     """
-    from voke.live.sinks import open_sink
+    from voke.live.sinks import check_sink_targets, open_sink
     from voke.sources import open_source
     from voke.training import load_run
     from voke.training.targets import tip_index
 
+    check_sink_targets(sinks, overwrite)
     live = live or LiveConfig()
     backend = backend or live.backend
     run_dir = Path(run_dir)
@@ -220,8 +232,8 @@ def open_session(
             rate_hz=rate_hz,
         )
     except BaseException:
-        for sink in opened:
-            sink.close()
+        for sink in opened:  # nothing ran: recorders remove their unfinished files
+            getattr(sink, "discard", sink.close)()
         raise
     summary = SummarySink(tip_index(run.robot))
     pipeline = estimator.pipeline(
@@ -233,6 +245,25 @@ def open_session(
         max_estimates=frames,
     )
     return LiveSession(pipeline, estimator, backend, opened, summary)
+
+
+def close_all(sinks: Sequence) -> None:
+    """Close every sink (again: nothing for those closed already), raising the first failure.
+
+    Args:
+        sinks: the sinks.
+
+    Raises:
+        Exception: the first sink's ``close`` that failed, after all were tried.
+    """
+    failures = []
+    for sink in sinks:
+        try:
+            sink.close()
+        except Exception as err:  # the others are still closed, then the first is raised
+            failures.append(err)
+    if failures:
+        raise failures[0]
 
 
 def live_refiner(
@@ -294,4 +325,11 @@ def format_report(report: dict) -> str:
     return "\n".join(lines)
 
 
-__all__ = ["LiveSession", "SummarySink", "format_report", "live_refiner", "open_session"]
+__all__ = [
+    "LiveSession",
+    "SummarySink",
+    "close_all",
+    "format_report",
+    "live_refiner",
+    "open_session",
+]

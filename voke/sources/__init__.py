@@ -28,53 +28,52 @@ The modules:
   recording.
 * :mod:`~voke.sources.spec`: :func:`open_source` builds any of them from a spec string: ``sim``,
   ``dataset:DIR``, ``video:A,B``, ``images:DIR_A,DIR_B``, ``uvc:0,1`` (indices or device paths),
-  ``realsense:SERIAL,SERIAL``; :func:`source_spec` is the spec of a rig's own camera sources.
+  ``realsense:SERIAL,SERIAL``, through :data:`SOURCES`, the table from a spec's kind to its
+  factory and help text (:func:`source_help`); :func:`source_spec` is the spec of a rig's own
+  camera sources. A new source is its module here with a factory and one line in that table.
 
 Clocks: ``t_capture_s`` and the host times are ``time.time()`` seconds, so that other processes
 (UDP receivers) can compare them with their own clock. ``stamps_s`` are on the source's clock:
 the host clock for live cameras and the simulator, the recorded time for files and datasets.
 
 Images are always RGB, uint8, (H, W, 3).
+
+Each name is imported on first use (:mod:`voke.lazy`), so ``import voke.sources`` and
+:func:`source_help` load neither OpenCV nor MuJoCo.
 """
 
-from voke.sources.cameras import OpenCVCameraReader, RealSenseReader, intrinsics_from_realsense
-from voke.sources.frames import (
-    CameraFrame,
-    CameraReader,
-    CameraTimeoutError,
-    FrameSource,
-    GroundTruth,
-    PairingError,
-    SourceBase,
-    SourceError,
-    StereoFrame,
-)
-from voke.sources.pairing import MatchStats, PairMatcher, SyncedSource
-from voke.sources.replay import DatasetSource, ImageFolderReader, VideoFileReader
-from voke.sources.sim import SimSource
-from voke.sources.spec import SOURCE_KINDS, open_source, source_spec
+from voke.lazy import lazy_exports
 
-__all__ = [
-    "SOURCE_KINDS",
-    "CameraFrame",
-    "CameraReader",
-    "CameraTimeoutError",
-    "DatasetSource",
-    "FrameSource",
-    "GroundTruth",
-    "ImageFolderReader",
-    "MatchStats",
-    "OpenCVCameraReader",
-    "PairMatcher",
-    "PairingError",
-    "RealSenseReader",
-    "SimSource",
-    "SourceBase",
-    "SourceError",
-    "StereoFrame",
-    "SyncedSource",
-    "VideoFileReader",
-    "intrinsics_from_realsense",
-    "open_source",
-    "source_spec",
-]
+#: The names this package exports, and the module each comes from.
+_EXPORTS = {
+    "CameraFrame": "voke.sources.frames",
+    "CameraReader": "voke.sources.frames",
+    "CameraTimeoutError": "voke.sources.frames",
+    "FrameSource": "voke.sources.frames",
+    "GroundTruth": "voke.sources.frames",
+    "PairingError": "voke.sources.frames",
+    "SourceBase": "voke.sources.frames",
+    "SourceError": "voke.sources.frames",
+    "StereoFrame": "voke.sources.frames",
+    "OpenCVCameraReader": "voke.sources.cameras",
+    "RealSenseReader": "voke.sources.cameras",
+    "intrinsics_from_realsense": "voke.sources.cameras",
+    "MatchStats": "voke.sources.pairing",
+    "PairMatcher": "voke.sources.pairing",
+    "SyncedSource": "voke.sources.pairing",
+    "DatasetSource": "voke.sources.replay",
+    "ImageFolderReader": "voke.sources.replay",
+    "VideoFileReader": "voke.sources.replay",
+    "SimSource": "voke.sources.sim",
+    "SOURCES": "voke.sources.spec",
+    "SOURCE_KINDS": "voke.sources.spec",
+    "SourceKind": "voke.sources.spec",
+    "SourceOptions": "voke.sources.spec",
+    "open_source": "voke.sources.spec",
+    "source_help": "voke.sources.spec",
+    "source_spec": "voke.sources.spec",
+}
+
+__getattr__, __dir__ = lazy_exports(__name__, _EXPORTS, globals())
+
+__all__ = list(_EXPORTS)

@@ -3,12 +3,17 @@
 from __future__ import annotations
 
 import time
+from typing import TYPE_CHECKING
 
 import cv2
 import numpy as np
 
 from voke.geometry import Intrinsics
 from voke.sources.frames import CameraFrame, SourceError, to_rgb
+from voke.sources.pairing import SyncedSource
+
+if TYPE_CHECKING:
+    from voke.sources.spec import SourceOptions
 
 
 class OpenCVCameraReader:
@@ -182,3 +187,56 @@ class RealSenseReader:
                 self._pipeline.stop()
             finally:
                 self._pipeline = None
+
+
+def _live_pair(readers: list, options: SourceOptions) -> SyncedSource:
+    live = options.live
+    return SyncedSource(
+        readers, live.max_pair_skew_s, live.camera_timeout_s, live.reconnect, live=True
+    )
+
+
+def open_uvc(spec: str, targets: list[str], options: SourceOptions) -> SyncedSource:
+    """The source table's factory of ``uvc:0,1``: USB cameras by index or device path.
+
+    Args:
+        spec: the spec.
+        targets: one camera index or device path per camera, in camera order.
+        options: the camera names, the rig's image sizes and intrinsics, the rate to request,
+            pairing skew, camera timeout and reconnect.
+
+    Returns:
+        The cameras, paired by capture time.
+    """
+    readers = [
+        OpenCVCameraReader(
+            camera,
+            int(target) if target.isdigit() else target,
+            options.image_size(camera),
+            options.rate_hz,
+            options.intrinsics(camera),
+        )
+        for camera, target in zip(options.camera_names, targets)
+    ]
+    return _live_pair(readers, options)
+
+
+def open_realsense(spec: str, targets: list[str], options: SourceOptions) -> SyncedSource:
+    """The source table's factory of ``realsense:SERIAL,SERIAL``.
+
+    Args:
+        spec: the spec.
+        targets: one serial number per camera, in camera order.
+        options: the camera names, the rig's image sizes (default 640 x 480), the rate
+            (default 30 Hz), pairing skew, camera timeout and reconnect.
+
+    Returns:
+        The cameras, paired by capture time.
+    """
+    readers = [
+        RealSenseReader(
+            camera, target, options.image_size(camera) or (640, 480), int(options.rate_hz or 30)
+        )
+        for camera, target in zip(options.camera_names, targets)
+    ]
+    return _live_pair(readers, options)

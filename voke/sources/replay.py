@@ -5,6 +5,7 @@ from __future__ import annotations
 import os
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import cv2
 import numpy as np
@@ -19,6 +20,10 @@ from voke.sources.frames import (
     StereoFrame,
     to_rgb,
 )
+from voke.sources.pairing import SyncedSource
+
+if TYPE_CHECKING:
+    from voke.sources.spec import SourceOptions
 
 #: The image files an image folder is read from.
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff")
@@ -220,3 +225,53 @@ class ImageFolderReader:
 
     def close(self) -> None:
         self._files = []
+
+
+def open_dataset(spec: str, targets: list[str], options: SourceOptions) -> DatasetSource:
+    """The source table's factory of ``dataset:DIR`` (:data:`voke.sources.spec.SOURCES`).
+
+    Args:
+        spec: the spec.
+        targets: the dataset folder.
+        options: the replay rate (None: as fast as read) and the frame count.
+
+    Returns:
+        The replay, with the dataset's ground truth.
+    """
+    return DatasetSource(targets[0], rate_hz=options.rate_hz, frames=options.frames)
+
+
+def open_video(spec: str, targets: list[str], options: SourceOptions) -> SyncedSource:
+    """The source table's factory of ``video:A,B``: one video file per camera, paired.
+
+    Args:
+        spec: the spec.
+        targets: one video file per camera, in camera order.
+        options: the camera names, the rig's intrinsics, the pairing skew, the replay rate.
+
+    Returns:
+        The files' frames paired by time stamp.
+    """
+    readers = [
+        VideoFileReader(camera, target, options.intrinsics(camera))
+        for camera, target in zip(options.camera_names, targets)
+    ]
+    return SyncedSource(readers, options.live.max_pair_skew_s, live=False, rate_hz=options.rate_hz)
+
+
+def open_images(spec: str, targets: list[str], options: SourceOptions) -> SyncedSource:
+    """The source table's factory of ``images:DIR_A,DIR_B``: one image folder per camera.
+
+    Args:
+        spec: the spec.
+        targets: one image folder per camera, in camera order.
+        options: the camera names, the rig's intrinsics, the pairing skew, the replay rate.
+
+    Returns:
+        The folders' images paired by time stamp.
+    """
+    readers = [
+        ImageFolderReader(camera, target, intrinsics=options.intrinsics(camera))
+        for camera, target in zip(options.camera_names, targets)
+    ]
+    return SyncedSource(readers, options.live.max_pair_skew_s, live=False, rate_hz=options.rate_hz)

@@ -3,12 +3,16 @@
 from __future__ import annotations
 
 import time
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from voke.config import BoardConfig, RigConfig, RobotConfig
 from voke.geometry import Intrinsics
 from voke.sources.frames import GroundTruth, Pacer, SourceBase, StereoFrame
+
+if TYPE_CHECKING:
+    from voke.sources.spec import SourceOptions
 
 
 class SimSource(SourceBase):
@@ -115,3 +119,31 @@ class SimSource(SourceBase):
         if self._owns_sim and self.sim is not None:
             self.sim.close()
         self._owns_sim = False
+
+
+def open_sim(spec: str, targets: list[str], options: SourceOptions) -> SimSource:
+    """The source table's factory of ``sim`` (:data:`voke.sources.spec.SOURCES`).
+
+    Args:
+        spec: the spec, ``sim``.
+        targets: none.
+        options: the rig, robot and board to simulate (all required), the rate (default
+            30 Hz), the frame count, the rendering options, real-time pacing.
+
+    Returns:
+        The simulated rig's source.
+
+    Raises:
+        ValueError: the rig, the robot or the board is missing.
+    """
+    if options.rig is None or options.robot is None or options.board is None:
+        raise ValueError("source 'sim' needs a rig, a robot and a board")
+    return SimSource(
+        options.robot,
+        options.rig,
+        options.board,
+        options.sim_options,
+        rate_hz=options.rate_hz or 30.0,
+        realtime=options.realtime,
+        frames=options.frames,
+    )

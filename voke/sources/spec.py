@@ -1,22 +1,112 @@
-"""Source specs: the strings that name a source, and building a source from one.
+"""Source specs: the strings that name a source, and a table from their kinds to factories.
 
-Specs are strings such as ``sim``, ``uvc:0,1``, ...
+A spec is ``KIND`` or ``KIND:TARGETS`` (``sim``, ``dataset:DIR``, ``uvc:0,1``). :data:`SOURCES`
+holds one :class:`SourceKind` per kind: its usage and help text, how many targets it takes, and
+its factory, named by module and function so that this module (and ``source_help()``, which
+the command line's help texts call) imports none of the sources, OpenCV or MuJoCo. Each factory
+lives beside its source and is called as ``factory(spec, targets, options)`` with a
+:class:`SourceOptions`.
+
+Adding a source: its module in ``voke/sources/`` with the source class and a factory, and one
+line in :data:`SOURCES`.
 """
 
 from __future__ import annotations
 
+import importlib
 from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any, Literal
 
 from voke.config import BoardConfig, LiveConfig, RigConfig, RobotConfig
-from voke.geometry import Intrinsics
-from voke.sources.cameras import OpenCVCameraReader, RealSenseReader
-from voke.sources.frames import CameraReader, FrameSource
-from voke.sources.pairing import SyncedSource
-from voke.sources.replay import DatasetSource, ImageFolderReader, VideoFileReader
-from voke.sources.sim import SimSource
 
-#: The spec prefixes :func:`open_source` understands.
-SOURCE_KINDS = ("sim", "dataset", "video", "images", "uvc", "realsense")
+if TYPE_CHECKING:
+    from voke.geometry import Intrinsics
+    from voke.sources.frames import FrameSource
+
+
+@dataclass(frozen=True)
+class SourceOptions:
+    """What :func:`open_source` tells every source factory (see its arguments).
+
+    A new source that needs more adds a field here with a default.
+
+    Attributes:
+        camera_names: the cameras, in the order of the spec's targets (the rig's when given).
+        rig: the rig, as :func:`voke.config.load_rig` loads it, or None.
+        robot: the simulated robot, or None.
+        board: the simulated scene's tag board, or None.
+        live: pairing skew, camera timeout and reconnect.
+        rate_hz: the frame rate to produce, replay at or request (None: the source's default).
+        frames: stop after this many frames (None: never).
+        sim_options: ``voke.sim.rig.SimOptions`` for the simulated rig, or None.
+        realtime: sim: pace frames on the host clock.
+    """
+
+    camera_names: tuple[str, ...] = ("cam0", "cam1")
+    rig: RigConfig | None = None
+    robot: RobotConfig | None = None
+    board: BoardConfig | None = None
+    live: LiveConfig = LiveConfig()
+    rate_hz: float | None = None
+    frames: int | None = None
+    sim_options: Any = None
+    realtime: bool = True
+
+    def intrinsics(self, camera: str) -> Intrinsics | None:
+        """The rig's intrinsics of ``camera`` (None without a rig)."""
+        from voke.geometry import Intrinsics
+
+        return None if self.rig is None else Intrinsics.from_config(self.rig.camera(camera))
+
+    def image_size(self, camera: str) -> tuple[int, int] | None:
+        """The rig's (width, height) of ``camera`` in pixels (None without a rig)."""
+        return None if self.rig is None else tuple(self.rig.camera(camera).image_size)
+
+
+@dataclass(frozen=True)
+class SourceKind:
+    """One line of the table.
+
+    Attributes:
+        usage: the spec's form, as help texts show it (``uvc:0,1``).
+        help: what the source is, a few words.
+        factory: ``"MODULE:FUNCTION"`` of ``(spec, targets, options) -> FrameSource``, imported
+            when a source of this kind is opened.
+        targets: ``none`` (``sim``), ``one`` (everything after the colon: a folder) or
+            ``per_camera`` (comma-separated, one per camera, in camera order).
+    """
+
+    usage: str
+    help: str
+    factory: str
+    targets: Literal["none", "one", "per_camera"] = "per_camera"
+
+
+#: Every source kind by the kind of its spec, in the order help texts list them. A new source is
+#: one module with a factory and one line here.
+SOURCES: dict[str, SourceKind] = {
+    "sim": SourceKind("sim", "the simulated rig in real time, with ground truth",
+                      "voke.sources.sim:open_sim", "none"),
+    "dataset": SourceKind("dataset:DIR", "replay of a VOKE dataset, with ground truth",
+                          "voke.sources.replay:open_dataset", "one"),
+    "video": SourceKind("video:A,B", "one video file per camera",
+                        "voke.sources.replay:open_video"),
+    "images": SourceKind("images:DIR_A,DIR_B", "one image folder per camera",
+                         "voke.sources.replay:open_images"),
+    "uvc": SourceKind("uvc:0,1", "USB cameras by index or device path",
+                      "voke.sources.cameras:open_uvc"),
+    "realsense": SourceKind("realsense:SERIAL,SERIAL", "Intel RealSense cameras by serial",
+                            "voke.sources.cameras:open_realsense"),
+}  # fmt: skip
+
+#: The kinds of spec :func:`open_source` understands.
+SOURCE_KINDS = tuple(SOURCES)
+
+
+def source_help() -> str:
+    """The kinds of source in one sentence, for ``--source``'s help text (from :data:`SOURCES`)."""
+    return "; ".join(f"{kind.usage} ({kind.help})" for kind in SOURCES.values())
 
 
 def source_spec(rig: RigConfig) -> str:
@@ -48,14 +138,38 @@ def source_spec(rig: RigConfig) -> str:
     return f"{kind}:{','.join(targets)}"
 
 
-def _split_targets(spec: str, kind: str, n_cameras: int) -> list[str]:
-    targets = [t for t in spec.split(":", 1)[1].split(",") if t] if ":" in spec else []
+def spec_targets(spec: str, n_cameras: int) -> tuple[SourceKind, list[str]]:
+    """A spec's table line and its targets, checked against the kind's count.
+
+    Args:
+        spec: the source spec.
+        n_cameras: the number of cameras (for ``per_camera`` kinds).
+
+    Returns:
+        (the kind's :class:`SourceKind`, the targets: none, one, or one per camera).
+
+    Raises:
+        ValueError: an unknown kind or the wrong number of targets.
+    """
+    kind_name, _, text = spec.partition(":")
+    kind = SOURCES.get(kind_name)
+    if kind is None:
+        raise ValueError(f"unknown source {spec!r}: expected one of {', '.join(SOURCE_KINDS)}")
+    if kind.targets == "none":
+        if text:
+            raise ValueError(f"source {spec!r}: expected {kind.usage}, without a target")
+        return kind, []
+    if kind.targets == "one":
+        if not text:
+            raise ValueError(f"source {spec!r}: expected {kind.usage}")
+        return kind, [text]
+    targets = [t for t in text.split(",") if t]
     if len(targets) != n_cameras:
         raise ValueError(
-            f"source {spec!r}: expected {n_cameras} comma-separated {kind} targets (one per "
+            f"source {spec!r}: expected {n_cameras} comma-separated {kind_name} targets (one per "
             f"camera), got {len(targets)}"
         )
-    return targets
+    return kind, targets
 
 
 def open_source(
@@ -71,7 +185,7 @@ def open_source(
     sim_options=None,
     realtime: bool = True,
 ) -> FrameSource:
-    """Build a source from a spec string.
+    """Build a source from a spec string, through :data:`SOURCES`.
 
     Specs: ``sim``; ``dataset:DIR``; ``video:A,B``; ``images:DIR_A,DIR_B``; ``uvc:0,1`` (indices
     or device paths); ``realsense:SERIAL,SERIAL``. Targets are given in camera order.
@@ -90,60 +204,20 @@ def open_source(
         sim_options: ``voke.sim.rig.SimOptions`` for the simulated rig.
         realtime: sim: pace frames on the host clock.
 
+    Returns:
+        The source (not yet read).
+
     Raises:
-        ValueError: an unknown kind or the wrong number of targets.
+        ValueError: an unknown kind, the wrong number of targets, or what the kind needs is
+            missing (sim: a rig, a robot and a board).
     """
-    live = live or LiveConfig()
-    kind = spec.split(":", 1)[0]
-    if kind not in SOURCE_KINDS:
-        raise ValueError(f"unknown source {spec!r}: expected one of {', '.join(SOURCE_KINDS)}")
     if rig is not None:
         camera_names = rig.camera_names
-    n = len(camera_names)
-    if kind == "sim":
-        if rig is None or robot is None or board is None:
-            raise ValueError("source 'sim' needs a rig, a robot and a board")
-        return SimSource(
-            robot,
-            rig,
-            board,
-            sim_options,
-            rate_hz=rate_hz or 30.0,
-            realtime=realtime,
-            frames=frames,
-        )
-    if kind == "dataset":
-        root = spec.split(":", 1)[1] if ":" in spec else ""
-        if not root:
-            raise ValueError(f"source {spec!r}: expected dataset:DIR")
-        return DatasetSource(root, rate_hz=rate_hz, frames=frames)
-
-    def intr(name: str) -> Intrinsics | None:
-        return None if rig is None else Intrinsics.from_config(rig.camera(name))
-
-    def size(name: str) -> tuple[int, int] | None:
-        return None if rig is None else tuple(rig.camera(name).image_size)
-
-    targets = _split_targets(spec, kind, n)
-    readers: list[CameraReader]
-    if kind == "video":
-        readers = [VideoFileReader(c, t, intr(c)) for c, t in zip(camera_names, targets)]
-        return SyncedSource(readers, live.max_pair_skew_s, live=False, rate_hz=rate_hz)
-    if kind == "images":
-        readers = [
-            ImageFolderReader(c, t, intrinsics=intr(c)) for c, t in zip(camera_names, targets)
-        ]
-        return SyncedSource(readers, live.max_pair_skew_s, live=False, rate_hz=rate_hz)
-    if kind == "uvc":
-        readers = [
-            OpenCVCameraReader(c, int(t) if t.isdigit() else t, size(c), rate_hz, intr(c))
-            for c, t in zip(camera_names, targets)
-        ]
-    else:  # realsense
-        readers = [
-            RealSenseReader(c, t, size(c) or (640, 480), int(rate_hz or 30))
-            for c, t in zip(camera_names, targets)
-        ]
-    return SyncedSource(
-        readers, live.max_pair_skew_s, live.camera_timeout_s, live.reconnect, live=True
-    )
+    kind, targets = spec_targets(spec, len(camera_names))
+    options = SourceOptions(
+        tuple(camera_names), rig, robot, board, live or LiveConfig(), rate_hz, frames,
+        sim_options, realtime,
+    )  # fmt: skip
+    module, _, function = kind.factory.partition(":")
+    factory = getattr(importlib.import_module(module), function)
+    return factory(spec, targets, options)

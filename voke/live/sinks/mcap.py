@@ -3,7 +3,7 @@
 ``--sink mcap:out.mcap`` (estimates) or ``--sink mcap+images:out.mcap`` (also every camera's
 image as JPEG and its mask as PNG). JSON messages, each channel with a JSON schema:
 
-* ``/voke/estimate`` (``voke.Estimate``): :func:`voke.live.sinks.estimate_message` (seq, the
+* ``/voke/estimate`` (``voke.Estimate``): :func:`voke.live.sinks.base.estimate_message` (seq, the
   capture and estimate times, key points in metres in the base frame, PCC, and for refined
   estimates the raw key points, per-camera residuals and ``doubtful``) plus ``latency_ms``,
   ``stage_ms``, ``index``, ``time_s`` and ``truth_keypoints`` when the source knows them: every
@@ -13,8 +13,9 @@ image as JPEG and its mask as PNG). JSON messages, each channel with a JSON sche
 * ``/<camera>/image`` and ``/<camera>/mask`` (``foxglove.CompressedImage``), with images.
 
 Log time is the estimate time, publish time the capture time (nanoseconds of Unix time). The
-file is written as ``.NAME.partial`` and renamed into place on close, like the CSV recorder.
-Built on the ``mcap`` package (pure Python, with zstd chunk compression).
+file is written as ``.NAME.partial`` and renamed into place on close, like the CSV recorder
+(:class:`voke.live.sinks.base.PartialFile`). Built on the ``mcap`` package (pure Python, with
+zstd chunk compression).
 """
 
 from __future__ import annotations
@@ -23,15 +24,20 @@ import base64
 import json
 import os
 from collections.abc import Sequence
+from typing import TYPE_CHECKING
 
 import numpy as np
 
-from voke.live.pipeline import Estimate
-from voke.live.sinks import estimate_message, recording_paths
+from voke.live.sinks.base import PartialFile, SinkOptions, estimate_message
+
+if TYPE_CHECKING:
+    from voke.live.pipeline import Estimate
 
 ESTIMATE_TOPIC = "/voke/estimate"
 SCENE_TOPIC = "/voke/keypoints"
 JPEG_QUALITY = 90
+#: How every MCAP file begins, checked before one is replaced.
+MCAP_MAGIC = b"\x89MCAP0\r\n"
 KEYPOINT_DIAMETER_M = 0.008
 BACKBONE_WIDTH_M = 0.003
 
@@ -215,11 +221,13 @@ class McapSink:
         keypoint_names: key point names (default ``p1``, ``p2``, ...).
         images: also record each camera's image (JPEG) and mask (PNG); the pipeline must keep
             images (``wants_images`` tells :func:`voke.live.session.open_session`).
-        overwrite: replace an existing file instead of refusing.
+        overwrite: replace an earlier MCAP file instead of refusing.
 
     Raises:
         FileExistsError: ``path`` exists and ``overwrite`` is off.
         FileNotFoundError: the folder of ``path`` does not exist (it is never created).
+        IsADirectoryError: ``path`` is a folder.
+        ValueError: with ``overwrite``, ``path`` is not an MCAP file.
     """
 
     def __init__(
@@ -231,13 +239,13 @@ class McapSink:
     ) -> None:
         from mcap.writer import Writer
 
-        self.path, self.partial = recording_paths(path, overwrite)
+        self._file = PartialFile(path, overwrite, binary=True, magic=MCAP_MAGIC)
+        self.path, self.partial = self._file.path, self._file.partial
         self.name = f"mcap:{self.path}"
         self.queue_size = 10_000  # a recorder keeps every estimate while the disk catches up
         self.wants_images = images
         self.keypoint_names = None if keypoint_names is None else list(keypoint_names)
-        self._fh = self.partial.open("wb")
-        self._writer = Writer(self._fh)
+        self._writer = Writer(self._file.file)
         self._writer.start(profile="", library="voke")
         self._estimate_channel = self._channel(ESTIMATE_TOPIC, ESTIMATE_SCHEMA)
         self._scene_channel = self._channel(SCENE_TOPIC, SCENE_UPDATE_SCHEMA)
@@ -301,13 +309,46 @@ class McapSink:
                 self._write(self._image_channel(f"/{camera}/mask"), message, estimate)
 
     def close(self) -> None:
-        if self._fh.closed:
-            return
-        self._writer.finish()
-        self._fh.flush()
-        os.fsync(self._fh.fileno())
-        self._fh.close()
-        os.replace(self.partial, self.path)
+        """Finish the file (summary and footer) and rename it into place."""
+        self._file.commit(self._writer.finish)
+
+    def discard(self) -> None:
+        """Remove the unfinished recording; ``path`` stays as it was."""
+        self._file.discard()
+
+
+def open_mcap(spec: str, target: str, options: SinkOptions) -> McapSink:
+    """The registry's factory: ``mcap:PATH``, the estimates.
+
+    Args:
+        spec: the whole spec, for messages.
+        target: the path.
+        options: key point names, overwrite.
+
+    Raises:
+        ValueError: no path.
+        OSError: see :class:`McapSink`.
+    """
+    if not target:
+        raise ValueError(f"sink {spec!r}: expected mcap:PATH")
+    return McapSink(target, options.keypoint_names, overwrite=options.overwrite)
+
+
+def open_mcap_images(spec: str, target: str, options: SinkOptions) -> McapSink:
+    """The registry's factory: ``mcap+images:PATH``, the estimates, images and masks.
+
+    Args:
+        spec: the whole spec, for messages.
+        target: the path.
+        options: key point names, overwrite.
+
+    Raises:
+        ValueError: no path.
+        OSError: see :class:`McapSink`.
+    """
+    if not target:
+        raise ValueError(f"sink {spec!r}: expected mcap+images:PATH")
+    return McapSink(target, options.keypoint_names, images=True, overwrite=options.overwrite)
 
 
 def read_mcap(path: str | os.PathLike) -> list[tuple[str, str, int, int, dict]]:
@@ -324,4 +365,13 @@ def read_mcap(path: str | os.PathLike) -> list[tuple[str, str, int, int, dict]]:
         ]
 
 
-__all__ = ["McapSink", "read_mcap", "record_message", "scene_message"]
+__all__ = [
+    "MCAP_MAGIC",
+    "McapSink",
+    "image_message",
+    "open_mcap",
+    "open_mcap_images",
+    "read_mcap",
+    "record_message",
+    "scene_message",
+]
