@@ -116,7 +116,7 @@ def test_non_pcc_rig_reports_fitted_pcc(robot, rig, board):
     options = SimOptions(backbone=BackboneOptions(curvature_variation=0.4, gravity_sag=15.0))
     with SimRig(robot, rig, board, options) as sim:
         kxy = sim.state_at(5.0)
-        keypoints, kappa, phi = sim._pose_robot(kxy)
+        keypoints, kappa, phi, _ = sim._pose_robot(kxy)
     # PCC is no longer exact, but its fit stays close to the true key points
     error = np.linalg.norm(keypoints_from_pcc(robot, kappa, phi) - keypoints, axis=1)
     assert 1e-4 < error.max() < 0.02

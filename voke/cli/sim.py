@@ -81,16 +81,70 @@ def _add_scene_arguments(p: argparse.ArgumentParser) -> None:
     )
 
 
+def _section_values(text: str) -> float | tuple[float, ...]:
+    """``1.2`` (every section) or ``0.1,1.3,1.2`` (one value per section)."""
+    try:
+        values = tuple(float(part) for part in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"expected a number or one number per section (0.1,1.3,1.2), got {text!r}"
+        ) from None
+    return values[0] if len(values) == 1 else values
+
+
+def _backbone_options(args: argparse.Namespace):
+    """The BackboneOptions of the non-PCC flags."""
+    from voke.sim.motion import BackboneOptions
+
+    return BackboneOptions(
+        curvature_variation=args.curvature_variation,
+        gravity_sag=args.gravity_sag,
+        lengthening=args.lengthening,
+        curvature_profile=args.curvature_profile,
+    )
+
+
+def _add_backbone_arguments(p: argparse.ArgumentParser) -> None:
+    """The flags of an arm that is not PCC (README, "Arms that are not PCC"); all off by default."""
+    p.add_argument(
+        "--curvature-variation",
+        type=_section_values,
+        default=0.0,
+        metavar="V[,V,...]",
+        help="curvature change along each section, one value or one per section: between 1-V/2 "
+        "and 1+V/2 times the nominal (1.2: a factor of 4; at most 2; 0 = exact PCC)",
+    )
+    p.add_argument(
+        "--curvature-profile",
+        choices=("linear", "arch"),
+        default="linear",
+        help="linear: rising from each section's start to its end; arch: lowest at both ends, "
+        "highest in the middle (default: %(default)s)",
+    )
+    p.add_argument(
+        "--gravity-sag",
+        type=non_negative_float,
+        default=0.0,
+        help="sag under gravity, 1/m per m of overhang (5: about 12 mm at the tip)",
+    )
+    p.add_argument(
+        "--lengthening",
+        type=non_negative_float,
+        default=0.0,
+        help="how much longer a section is at the motion's max_curvature, in proportion to its "
+        "bending (0.1: 10 %% longer)",
+    )
+
+
 def _cmd_sim_dataset(args: argparse.Namespace) -> int:
     import time
 
     from voke.config import load_board, load_rig, load_robot
     from voke.sim.dataset import write_sim_dataset
-    from voke.sim.motion import BackboneOptions
 
     options = _scene_options(
         args,
-        backbone=BackboneOptions(args.curvature_variation, args.gravity_sag),
+        backbone=_backbone_options(args),
         light_jitter=args.light_jitter,
         noise_sigma=args.noise,
     )
@@ -119,7 +173,8 @@ def _cmd_sim_frame(args: argparse.Namespace) -> int:
     if not args.out.lower().endswith((".png", ".jpg", ".jpeg")):
         raise CommandError(f"--out must end in .png or .jpg, got {args.out!r}")
     robot, rig, board = load_robot(args.robot), load_rig(args.rig), load_board(args.board)
-    with SimRig(robot, rig, board, _scene_options(args)) as sim:
+    options = _scene_options(args, backbone=_backbone_options(args))
+    with SimRig(robot, rig, board, options) as sim:
         picture = annotate_frame(sim, sim.render(args.time))
     ok, encoded = cv2.imencode(
         args.out[args.out.rfind(".") :], cv2.cvtColor(picture, cv2.COLOR_RGB2BGR)
@@ -160,15 +215,7 @@ def add_sim(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--light-jitter", type=float, default=0.0, help="relative per-frame light change (0..1)"
     )
-    p.add_argument(
-        "--curvature-variation",
-        type=float,
-        default=0.0,
-        help="relative curvature change along each section (0 = exact PCC)",
-    )
-    p.add_argument(
-        "--gravity-sag", type=float, default=0.0, help="gravity sag, 1/m per m of overhang"
-    )
+    _add_backbone_arguments(p)
     _add_scene_arguments(p)
     p.add_argument("--out", required=True, help="new dataset folder (must not exist or be empty)")
     p.set_defaults(handler=_cmd_sim_dataset)
@@ -187,6 +234,7 @@ def add_sim(sub: argparse._SubParsersAction) -> None:
         "--time", type=float, default=0.0, help="simulated time in seconds (default: %(default)s)"
     )
     p.add_argument("--seed", type=int, default=0, help="motion seed (default: %(default)s)")
+    _add_backbone_arguments(p)
     _add_scene_arguments(p)
     p.add_argument("--out", required=True, help="picture to write (.png or .jpg)")
     p.set_defaults(handler=_cmd_sim_frame)

@@ -30,7 +30,9 @@ def write_sim_dataset(
     """Render ``n_frames`` frame pairs of the robot's simulated motion into a new dataset.
 
     Frames are taken at ``rate_hz`` from t = 0; key points and per-section PCC parameters
-    (kappa, phi) are the simulator's exact ground truth.
+    (kappa, phi) are the simulator's exact ground truth (a PCC fit to the section ends when the
+    backbone is not PCC). Sections that lengthen (``options.backbone.lengthening``) add each
+    section's length of the frame (``s<i>_length``).
 
     Args:
         out: the new dataset's folder (its name is the dataset's name).
@@ -57,6 +59,7 @@ def write_sim_dataset(
     if len(sizes) != 1:
         raise ValueError(f"rig {rig.name!r}: all cameras must share one image size, got {sizes}")
     options = options or SimOptions()
+    with_length = options.backbone.lengthening > 0
     meta = DatasetMeta(
         name=Path(out).name,
         robot=robot,
@@ -69,7 +72,9 @@ def write_sim_dataset(
     )
     with (
         SimRig(robot, rig, board, options) as sim,
-        DatasetWriter(out, meta, pcc_sections=robot.n_sections, resume=resume) as writer,
+        DatasetWriter(
+            out, meta, pcc_sections=robot.n_sections, pcc_length=with_length, resume=resume
+        ) as writer,
     ):
         if writer.count > n_frames:
             raise DatasetError(f"{out}: already holds {writer.count} frames, more than {n_frames}")
@@ -77,7 +82,8 @@ def write_sim_dataset(
         for i in progress_bar(todo, desc="render", unit="frame", disable=not progress):
             t = i / rate_hz
             frame = sim.render(t)
-            writer.add(frame.images, t, frame.keypoints, np.column_stack([frame.kappa, frame.phi]))
+            pcc = [frame.kappa, frame.phi, frame.section_lengths_m][: 3 if with_length else 2]
+            writer.add(frame.images, t, frame.keypoints, np.column_stack(pcc))
             if on_frame is not None:
                 on_frame(i + 1, n_frames)
     return Path(out)

@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import contextlib
 import os
+import warnings
 from dataclasses import dataclass, field, fields
 from typing import Literal
 
@@ -42,7 +43,18 @@ from voke.geometry import (
     rig_intrinsics,
 )
 from voke.shapes.pcc import fit_pcc_frames, pcc_from_kxy
-from voke.sim.motion import BackboneOptions, backbone_frames, motion_kxy
+from voke.sim.motion import (
+    BackboneOptions,
+    backbone_frames,
+    motion_kxy,
+    stretch_arc_lengths,
+    stretched_lengths,
+)
+
+
+def _mujoco_warning(message: str) -> None:
+    """MuJoCo's warnings as Python warnings, instead of a MUJOCO_LOG.TXT in the working folder."""
+    warnings.warn(f"MuJoCo: {message}", RuntimeWarning, stacklevel=2)
 
 
 def preload_triton() -> None:
@@ -282,6 +294,8 @@ class SimFrame:
         tag_corners_px: ``{camera: {tag id: (4, 2)}}`` projected corners of the tags in front of
             the camera and inside the image, detector corner order.
         silhouettes: ``{camera: (H, W) bool}`` robot pixels, when asked for.
+        section_lengths_m: (n,) the sections' lengths in this frame, metres: the robot
+            config's, or longer with ``BackboneOptions.lengthening``.
     """
 
     time_s: float
@@ -292,6 +306,7 @@ class SimFrame:
     T_base_cam: dict[str, np.ndarray]
     tag_corners_px: dict[str, dict[int, np.ndarray]]
     silhouettes: dict[str, np.ndarray] | None = None
+    section_lengths_m: np.ndarray | None = None
 
 
 def _tube_breaks(robot: RobotConfig) -> np.ndarray:
@@ -416,12 +431,14 @@ class SimRig:
         os.environ.setdefault("MUJOCO_GL", "egl")
         import mujoco  # heavy: imported only when a rig is built
 
+        mujoco.set_mju_user_warning(_mujoco_warning)  # not MuJoCo's MUJOCO_LOG.TXT in the cwd
         self._mujoco = mujoco
         self.robot, self.rig, self.board = robot, rig, board
         self.options = options or SimOptions()
         for cam in rig.cameras:
             if cam.sim_pose is None:
                 raise ValueError(f"rig {rig.name!r}: camera {cam.name!r} has no sim_pose")
+        self.options.backbone.section_variations(robot.n_sections)  # one per section, or one
         self.intrinsics = rig_intrinsics(rig)
         for name, intr in self.intrinsics.items():
             if (
@@ -518,13 +535,24 @@ class SimRig:
         """The robot's bending components (n, 2) at time ``t_s`` of its simulated motion."""
         return motion_kxy(self.robot, t_s, self.options.seed)
 
-    def _pose_robot(self, kxy: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Place the tube; returns key points (K, 3), kappa (n,), phi (n,)."""
+    def _pose_robot(self, kxy: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Place the tube; returns key points (K, 3), kappa (n,), phi (n,), lengths (n,).
+
+        Tube pieces, stripes, section ends and key points are placed at the robot config's arc
+        lengths, stretched with the sections when they lengthen, so the ground truth follows
+        the rendered backbone.
+        """
         robot = self.robot
-        lengths = np.asarray(robot.sections_m)
-        ends = np.cumsum(lengths)
+        backbone = self.options.backbone
+        rest_lengths = np.asarray(robot.sections_m)
+        ends = np.cumsum(rest_lengths)
         s_all = np.concatenate([self._breaks, ends, np.asarray(robot.keypoint_s_m)])
-        frames = backbone_frames(kxy, lengths, s_all, self.options.backbone)
+        lengths = stretched_lengths(
+            kxy, rest_lengths, robot.motion.max_curvature, backbone.lengthening
+        )
+        if backbone.lengthening:
+            s_all = stretch_arc_lengths(s_all, rest_lengths, lengths)
+        frames = backbone_frames(kxy, lengths, s_all, backbone)
         nb = len(self._breaks)
         tube = frames[:nb]
         end_frames = frames[nb : nb + len(ends)]
@@ -553,11 +581,11 @@ class SimRig:
             self.data.mocap_quat[-1] = Rotation.from_matrix(tip[:3, :3]).as_quat()[[3, 0, 1, 2]]
         mujoco.mj_kinematics(self.model, self.data)
         mujoco.mj_camlight(self.model, self.data)
-        if self.options.backbone.is_pcc:
+        if backbone.is_pcc:
             kappa, phi = pcc_from_kxy(kxy)
         else:
             kappa, phi = fit_pcc_frames(end_frames, lengths)
-        return keypoints, kappa, phi
+        return keypoints, kappa, phi, lengths
 
     # -- rendering --------------------------------------------------------------------------
 
@@ -588,7 +616,7 @@ class SimRig:
                 options.light_intensity * scale * np.asarray(options.light_color_rgb)
             )
         shutter = self._shutter_renders(t_s) if moving and options.motion_blur_s else None
-        keypoints, kappa, phi = self._pose_robot(kxy)
+        keypoints, kappa, phi, lengths = self._pose_robot(kxy)
         images, masks, corners = {}, {}, {}
         for index, name in enumerate(self.camera_names):
             renderer = self._renderer(name)
@@ -617,6 +645,7 @@ class SimRig:
             T_base_cam={k: v.copy() for k, v in self.T_base_cam.items()},
             tag_corners_px=corners,
             silhouettes=masks if silhouettes else None,
+            section_lengths_m=lengths,
         )
 
     def _shutter_renders(self, t_s: float) -> dict[str, np.ndarray]:
