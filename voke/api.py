@@ -120,6 +120,7 @@ class ShapeSensor:
         from voke.sources import open_source
 
         rig = rig or self.run.rig
+        self.run.check_fits(f"source {source!r}", rig=rig)
         with open_source(
             source,
             camera_names=self.cameras,

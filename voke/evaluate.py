@@ -260,19 +260,6 @@ def refine_predictions(
     return refined, residual
 
 
-def _check_dataset_matches(run: LoadedRun, dataset: Dataset) -> None:
-    if tuple(dataset.meta.cameras) != run.cameras:
-        raise ValueError(
-            f"{dataset.root}: cameras {list(dataset.meta.cameras)} differ from the run's "
-            f"{list(run.cameras)}"
-        )
-    if tuple(dataset.meta.keypoints) != run.robot.keypoint_names:
-        raise ValueError(
-            f"{dataset.root}: key points {list(dataset.meta.keypoints)} differ from the run's "
-            f"{list(run.robot.keypoint_names)}"
-        )
-
-
 def evaluate_run(
     run_dir: str | os.PathLike,
     dataset_root: str | os.PathLike | None = None,
@@ -306,7 +293,7 @@ def evaluate_run(
         raise ValueError(f"refine must be one of {REFINE_METHODS}, got {refine!r}")
     run = load_run(run_dir)
     dataset = read_dataset(dataset_root or run.meta["dataset"])
-    _check_dataset_matches(run, dataset)
+    run.check_dataset(dataset)
     packed = load_or_compute_masks(
         dataset, run.preprocess, run.crops, cache_dir, progress, backgrounds=run.backgrounds
     )

@@ -206,6 +206,7 @@ def open_session(
     backend = backend or live.backend
     run_dir = Path(run_dir)
     run = load_run(run_dir)
+    run.check_fits(f"source {source!r}", robot=robot, rig=rig)
     is_sim = source.split(":", 1)[0] == "sim"
     source_rig = rig or (_simulated(run.rig) if is_sim else run.rig)
     if is_sim and source_rig is None:

@@ -50,7 +50,9 @@ from voke.training import recipe
 from voke.training.masks import load_or_compute_masks, unpack_masks
 from voke.training.run import (
     RUN_FORMAT,
+    check_dataset_fits_run,
     load_checkpoint,
+    load_weights,
     read_run_meta,
     rig_with_run_files,
     write_json,
@@ -348,6 +350,7 @@ def train(
     dataset = read_dataset(dataset_root)
     if resume:
         check_resume_config(load_config(out / "train.yaml", TrainConfig), cfg)
+        check_dataset_fits_run(out, dataset)
         rig = load_rig(out / "rig.yaml") if (out / "rig.yaml").is_file() else None
     elif rig is None:
         rig = dataset.meta.rig
@@ -407,7 +410,7 @@ def train(
     elapsed_before = 0.0
     if resume:
         ckpt = load_checkpoint(out / "last.pt", d.device)
-        net.load_state_dict(ckpt["model"])
+        load_weights(net, ckpt["model"], out / "last.pt", cfg.net)
         optimizer.load_state_dict(ckpt["optimizer"])
         scheduler.load_state_dict(ckpt["scheduler"])
         if ckpt.get("scaler"):
