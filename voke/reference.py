@@ -296,13 +296,43 @@ def backup_path(path: str | os.PathLike, time: str | None = None) -> Path:
     return _unique_path(path.with_name(f"{path.stem}.{stamp}.bak{path.suffix}"))
 
 
+def check_reference_target(path: str | os.PathLike) -> None:
+    """Check that a reference may be written to ``path``: new, or a reference already.
+
+    Any other file (a rig, a board, a picture) is never replaced, not even with a backup; a
+    reference whose checksum no longer matches may be (saving again is how one is repaired).
+
+    Raises:
+        ValueError: ``path`` is a folder, or a file that is not a reference.
+    """
+    path = Path(path)
+    if path.is_dir():
+        raise ValueError(f"{path}: is a folder; give the reference file's name")
+    if not path.exists():
+        return
+    try:
+        data = yaml.safe_load(path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, yaml.YAMLError):
+        data = None
+    if not isinstance(data, dict) or data.get("format") != FORMAT:
+        raise ValueError(
+            f"{path}: exists and is not a reference (no 'format: {FORMAT}'), so it is not "
+            "replaced; choose another --out"
+        )
+
+
 def save_reference(path: str | os.PathLike, reference: Reference) -> Path | None:
     """Write a reference; an existing file is first copied to a timestamped backup.
 
     Returns:
         The backup's path, or None when there was no previous file.
+
+    Raises:
+        ValueError: ``path`` is a folder or a file that is not a reference
+            (:func:`check_reference_target`).
     """
     path = Path(path)
+    check_reference_target(path)
     backup = None
     if path.exists():
         backup = backup_path(path)

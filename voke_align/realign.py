@@ -43,6 +43,7 @@ from voke.reference import (
     ReferenceBoard,
     ReferenceCamera,
     check_reference_matches,
+    check_reference_target,
     load_reference,
     make_camera_reference,
     now_iso,
@@ -324,6 +325,7 @@ def save_rig_reference(
         time: when they were measured (default: now), ISO 8601.
     """
     path = Path(path)
+    check_reference_target(path)  # before any snapshot is written
     when = time or now_iso()
     path.parent.mkdir(parents=True, exist_ok=True)
     cameras = []

@@ -10,6 +10,7 @@ from voke.command import (
     add_board_argument,
     add_rig_argument,
     add_robot_argument,
+    positive_float,
     positive_int,
 )
 
@@ -72,7 +73,7 @@ def add_bench_accuracy(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument(
         "--budget-min",
-        type=float,
+        type=positive_float,
         help="also stop training before an epoch that would end after this many minutes "
         "(default: none; the recipe's epochs decide)",
     )

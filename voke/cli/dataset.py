@@ -9,6 +9,9 @@ from voke.command import (
     EXIT_PROBLEMS,
     add_rig_argument,
     add_robot_argument,
+    number_in,
+    positive_float,
+    seed_int,
 )
 
 
@@ -179,7 +182,9 @@ def _add_dataset_collection(dssub: argparse._SubParsersAction) -> None:
     add_robot_argument(p, note="default: the session's")
     p.add_argument("--markers", help="marker rings YAML (default: the session's markers.yaml)")
     add_rig_argument(p, use="to store in dataset.yaml", note="default: the session's")
-    p.add_argument("--fps", type=float, help="frame rate of image folders (overrides videos')")
+    p.add_argument(
+        "--fps", type=positive_float, help="frame rate of image folders (overrides videos')"
+    )
     p.add_argument(
         "--sync",
         default="auto",
@@ -189,7 +194,7 @@ def _add_dataset_collection(dssub: argparse._SubParsersAction) -> None:
     )
     p.add_argument(
         "--max-offset",
-        type=float,
+        type=positive_float,
         default=10.0,
         help="motion sync: largest clock offset searched, seconds (default: %(default)s)",
     )
@@ -224,16 +229,19 @@ def _add_dataset_collection(dssub: argparse._SubParsersAction) -> None:
     p.add_argument("dataset", help="dataset folder")
     p.add_argument(
         "--fractions",
-        type=float,
+        type=number_in(0, 1),
         nargs=3,
         default=(0.8, 0.1, 0.1),
         metavar=("TRAIN", "VAL", "TEST"),
         help="fractions of the frames (default: 0.8 0.1 0.1)",
     )
     p.add_argument(
-        "--block", type=float, default=2.0, help="block length, seconds (default: %(default)s)"
+        "--block",
+        type=positive_float,
+        default=2.0,
+        help="block length, seconds (default: %(default)s)",
     )
-    p.add_argument("--seed", type=int, default=0, help="seed of the block order")
+    p.add_argument("--seed", type=seed_int, default=0, help="seed of the block order")
     p.add_argument("--force", action="store_true", help="replace an existing split column")
     p.set_defaults(handler=_cmd_dataset_split)
 

@@ -11,6 +11,7 @@ from voke.command import (
     add_board_argument,
     add_rig_argument,
     add_robot_argument,
+    positive_float,
     positive_int,
 )
 from voke.live.backends import BACKENDS
@@ -108,7 +109,9 @@ def add_live(sub: argparse._SubParsersAction) -> None:
     add_board_argument(p, default="base", note="sim")
     add_robot_argument(p, use="to simulate", note="sim; default: the run's robot")
     p.add_argument(
-        "--rate", type=float, help="source rate in Hz (sim: 30; replays: as fast as processed)"
+        "--rate",
+        type=positive_float,
+        help="source rate in Hz (sim: 30; replays: as fast as processed)",
     )
     p.add_argument(
         "--lossless", action="store_true", help="block instead of dropping frames (replays)"

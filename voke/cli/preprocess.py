@@ -10,7 +10,10 @@ from voke.command import (
     add_board_argument,
     add_rig_argument,
     add_robot_argument,
+    non_negative_int,
+    number_in,
     positive_int,
+    seed_int,
 )
 
 
@@ -148,7 +151,7 @@ def add_preprocess(sub: argparse._SubParsersAction) -> None:
     p.add_argument("dataset", help="dataset folder")
     p.add_argument(
         "--margin",
-        type=float,
+        type=number_in(0, 10),
         default=0.1,
         help="margin on each side, fraction of the silhouette's size (default: %(default)s)",
     )
@@ -174,7 +177,9 @@ def add_preprocess(sub: argparse._SubParsersAction) -> None:
         ),
     )
     p.add_argument("dataset", help="dataset folder")
-    p.add_argument("--frame", type=int, default=0, help="frame index (default: %(default)s)")
+    p.add_argument(
+        "--frame", type=non_negative_int, default=0, help="frame index (default: %(default)s)"
+    )
     p.add_argument(
         "--config", help="training config whose preprocess section to use (default: paper's)"
     )
@@ -225,6 +230,6 @@ def add_preprocess(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--frames", type=positive_int, default=4, help="frames per scene, at most 8 (default: 4)"
     )
-    p.add_argument("--seed", type=int, default=0, help="scene seed (default: %(default)s)")
+    p.add_argument("--seed", type=seed_int, default=0, help="scene seed (default: %(default)s)")
     p.add_argument("--scene", action="append", help="scene type to include (repeat; default: all)")
     p.set_defaults(handler=_cmd_preprocess_compare_methods)

@@ -10,6 +10,9 @@ from voke.command import (
     add_board_argument,
     add_rig_argument,
     add_robot_argument,
+    finite_float,
+    non_negative_float,
+    positive_float,
     positive_int,
 )
 
@@ -102,8 +105,8 @@ def add_record(sub: argparse._SubParsersAction) -> None:
     add_rig_argument(p, note="the cameras and their image size")
     add_board_argument(p, default="base", note="sim")
     p.add_argument("--frames", type=positive_int, help="stop after N frame pairs")
-    p.add_argument("--duration", type=float, help="stop after this many seconds")
-    p.add_argument("--rate", type=float, default=30.0, help="frame rate, Hz (default: 30)")
+    p.add_argument("--duration", type=positive_float, help="stop after this many seconds")
+    p.add_argument("--rate", type=positive_float, default=30.0, help="frame rate, Hz (default: 30)")
     p.add_argument(
         "--realtime",
         action=argparse.BooleanOptionalAction,
@@ -116,13 +119,13 @@ def add_record(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument(
         "--sim-mocap-rate",
-        type=float,
+        type=non_negative_float,
         default=100.0,
         help="sim: rate of the simulated mocap stream, Hz (0: none; default: %(default)s)",
     )
     p.add_argument(
         "--sim-mocap-offset",
-        type=float,
+        type=finite_float,
         default=0.0,
         help="sim: mocap clock minus the recorder's clock, seconds (default: %(default)s)",
     )

@@ -10,10 +10,14 @@ from voke.command import (
     add_board_argument,
     add_rig_argument,
     add_robot_argument,
+    finite_float,
     non_negative_float,
     non_negative_int,
+    number_in,
+    positive_float,
     positive_int,
     rgb_color,
+    seed_int,
 )
 
 
@@ -84,10 +88,10 @@ def _add_scene_arguments(p: argparse.ArgumentParser) -> None:
 def _section_values(text: str) -> float | tuple[float, ...]:
     """``1.2`` (every section) or ``0.1,1.3,1.2`` (one value per section)."""
     try:
-        values = tuple(float(part) for part in text.split(","))
-    except ValueError:
+        values = tuple(finite_float(part) for part in text.split(","))
+    except argparse.ArgumentTypeError:
         raise argparse.ArgumentTypeError(
-            f"expected a number or one number per section (0.1,1.3,1.2), got {text!r}"
+            f"expected a finite number or one per section (0.1,1.3,1.2), got {text!r}"
         ) from None
     return values[0] if len(values) == 1 else values
 
@@ -163,6 +167,8 @@ def _cmd_sim_dataset(args: argparse.Namespace) -> int:
 
 
 def _cmd_sim_frame(args: argparse.Namespace) -> int:
+    import os
+
     import cv2
 
     from voke.config import load_board, load_rig, load_robot
@@ -174,7 +180,9 @@ def _cmd_sim_frame(args: argparse.Namespace) -> int:
         raise CommandError(f"--out must end in .png or .jpg, got {args.out!r}")
     robot, rig, board = load_robot(args.robot), load_rig(args.rig), load_board(args.board)
     options = _scene_options(args, backbone=_backbone_options(args))
-    with SimRig(robot, rig, board, options) as sim:
+    with SimRig(robot, rig, board, options) as sim:  # checks the options against the robot
+        if os.path.lexists(args.out) and not args.force:
+            raise CommandError(f"{args.out}: exists; choose another --out or pass --force")
         picture = annotate_frame(sim, sim.render(args.time))
     ok, encoded = cv2.imencode(
         args.out[args.out.rfind(".") :], cv2.cvtColor(picture, cv2.COLOR_RGB2BGR)
@@ -204,16 +212,22 @@ def add_sim(sub: argparse._SubParsersAction) -> None:
     add_board_argument(p, default="base")
     p.add_argument("--frames", type=positive_int, required=True, help="number of frame pairs")
     p.add_argument(
-        "--seed", type=int, default=0, help="motion and noise seed (default: %(default)s)"
+        "--seed", type=seed_int, default=0, help="motion and noise seed (default: %(default)s)"
     )
     p.add_argument(
-        "--rate", type=float, default=30.0, help="frame rate in Hz (default: %(default)s)"
+        "--rate", type=positive_float, default=30.0, help="frame rate in Hz (default: %(default)s)"
     )
     p.add_argument(
-        "--noise", type=float, default=0.0, help="Gaussian image noise sigma, grey levels"
+        "--noise",
+        type=number_in(0, 255),
+        default=0.0,
+        help="Gaussian image noise sigma, grey levels",
     )
     p.add_argument(
-        "--light-jitter", type=float, default=0.0, help="relative per-frame light change (0..1)"
+        "--light-jitter",
+        type=number_in(0, 1),
+        default=0.0,
+        help="relative per-frame light change (0..1)",
     )
     _add_backbone_arguments(p)
     _add_scene_arguments(p)
@@ -231,10 +245,14 @@ def add_sim(sub: argparse._SubParsersAction) -> None:
     add_rig_argument(p, default="sim")
     add_board_argument(p, default="base")
     p.add_argument(
-        "--time", type=float, default=0.0, help="simulated time in seconds (default: %(default)s)"
+        "--time",
+        type=finite_float,
+        default=0.0,
+        help="simulated time in seconds (default: %(default)s)",
     )
-    p.add_argument("--seed", type=int, default=0, help="motion seed (default: %(default)s)")
+    p.add_argument("--seed", type=seed_int, default=0, help="motion seed (default: %(default)s)")
     _add_backbone_arguments(p)
     _add_scene_arguments(p)
     p.add_argument("--out", required=True, help="picture to write (.png or .jpg)")
+    p.add_argument("--force", action="store_true", help="replace an existing picture")
     p.set_defaults(handler=_cmd_sim_frame)

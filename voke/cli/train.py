@@ -7,6 +7,7 @@ import argparse
 from voke.command import (
     EXIT_OK,
     add_rig_argument,
+    positive_float,
     positive_int,
 )
 
@@ -108,7 +109,9 @@ def add_train(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--resume", action="store_true", help="continue the run in --out exactly")
     p.add_argument("--epochs", type=positive_int, help="override max_epochs")
     p.add_argument("--batch-size", type=positive_int, help="override batch_size")
-    p.add_argument("--time-budget-min", type=float, help="override time_budget_min (minutes)")
+    p.add_argument(
+        "--time-budget-min", type=positive_float, help="override time_budget_min (minutes)"
+    )
     p.add_argument("--cache-dir", help="mask cache folder (default: DATASET/.cache)")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
     p.set_defaults(handler=_cmd_train)

@@ -163,7 +163,7 @@ def split_labels(
         (N,) labels ``train``, ``val`` or ``test``.
     """
     fractions = np.asarray(fractions, dtype=float)
-    if fractions.shape != (3,) or np.any(fractions < 0) or abs(fractions.sum() - 1) > 1e-6:
+    if fractions.shape != (3,) or not (np.all(fractions >= 0) and abs(fractions.sum() - 1) <= 1e-6):
         raise ValueError(f"fractions must be 3 values >= 0 summing to 1, got {list(fractions)}")
     t = np.asarray(time_s, dtype=float)
     block = np.arange(len(t)) if block_s <= 0 else np.floor((t - t[0]) / block_s).astype(int)

@@ -35,6 +35,27 @@ def default_export_path(run_dir: str | os.PathLike, fmt: str) -> Path:
     return Path(run_dir) / EXPORT_DIRNAME / FORMATS[fmt]
 
 
+def check_export_target(path: str | os.PathLike, run_dir: str | os.PathLike) -> None:
+    """Check that an export may be written to ``path``: never over the run's own files.
+
+    Inside the run folder only ``RUN/export/`` holds exports; an existing file elsewhere in it
+    (``best.pt``, ``run.yaml``, ...) is refused, even with ``--force``.
+
+    Raises:
+        ValueError: ``path`` is a folder, or an existing file of the run.
+    """
+    path, run = Path(path), Path(run_dir).resolve()
+    if path.is_dir():
+        raise ValueError(f"{path}: is a folder; give the export file's name")
+    resolved = path.resolve()
+    in_run = resolved.is_relative_to(run) and not resolved.is_relative_to(run / EXPORT_DIRNAME)
+    if in_run and resolved.exists():
+        raise ValueError(
+            f"{path}: is a file of run {run_dir}, never replaced by an export; write to "
+            f"{Path(run_dir) / EXPORT_DIRNAME}/ or outside the run"
+        )
+
+
 @dataclass(frozen=True)
 class ExportResult:
     """What :func:`export_run` wrote and how close the file's outputs are to the eager model.
@@ -92,6 +113,7 @@ def export_run(
         raise ValueError(f"unknown format {fmt!r}; expected one of {', '.join(FORMATS)}")
     if int8 and fmt != "onnx":
         raise ValueError("--int8 is only available for --format onnx")
+    check_export_target(path, run_dir)
     if path.exists() and not overwrite:
         raise FileExistsError(f"{path}: exists; pass --force to replace it")
     run = load_run(run_dir)

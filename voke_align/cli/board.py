@@ -12,8 +12,8 @@ from voke.command import (
     EXIT_PROBLEMS,
     CommandError,
     add_board_argument,
+    number_in,
     positive_float,
-    positive_int,
     print_warning,
 )
 
@@ -67,14 +67,14 @@ def add_detect(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument(
         "--decimate",
-        type=positive_float,
+        type=number_in(1, 64),
         default=1.0,
         help="detect quads at 1/N resolution (2 is about 5x faster; default: %(default)s)",
     )
     p.add_argument("--refine-edges", action="store_true", help="snap edges to image gradients")
     p.add_argument(
         "--sharpening",
-        type=float,
+        type=number_in(0, 100),
         default=0.25,
         help="decode sharpening (the C library's default: %(default)s)",
     )
@@ -120,7 +120,12 @@ def add_board(sub: argparse._SubParsersAction) -> None:
         default="auto",
         help="page orientation (default: whichever fits)",
     )
-    p.add_argument("--dpi", type=positive_int, default=600, help="PNG resolution (default: 600)")
+    p.add_argument(
+        "--dpi",
+        type=number_in(72, 1200, integer=True),
+        default=600,
+        help="PNG resolution (default: 600)",
+    )
     p.add_argument("--force", action="store_true", help="replace an existing output file")
     p.set_defaults(handler=_cmd_board)
 

@@ -20,6 +20,8 @@ from voke.command import (
     add_board_argument,
     add_rig_argument,
     add_robot_argument,
+    non_negative_float,
+    non_negative_int,
     positive_float,
     positive_int,
     print_warning,
@@ -304,7 +306,7 @@ def add_check(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--watch", action="store_true", help="keep measuring from the live sources")
     p.add_argument(
         "--updates",
-        type=int,
+        type=non_negative_int,
         default=0,
         help="with --watch: stop after this many updates (default: 0, until Ctrl-C)",
     )
@@ -327,7 +329,7 @@ def add_check(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument(
         "--hysteresis",
-        type=float,
+        type=non_negative_float,
         default=0.25,
         help="with --watch: an aligned camera stays aligned until off by (1 + this) times a "
         "tolerance (default: %(default)s)",

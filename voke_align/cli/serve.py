@@ -23,6 +23,8 @@ from voke.command import (
     add_rig_argument,
     add_robot_argument,
     port_number,
+    positive_float,
+    positive_int,
 )
 from voke.live.backends import BACKENDS
 from voke_align.app.demo import DEMO_FRAMES, DEMO_TRAIN_MINUTES
@@ -53,7 +55,7 @@ def add_serve_arguments(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument(
         "--rate",
-        type=float,
+        type=positive_float,
         default=30.0,
         help="camera rate of the simulated rig / replays, Hz (default: %(default)s)",
     )
@@ -76,14 +78,14 @@ def add_serve_arguments(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument(
         "--tolerance-mm",
-        type=float,
+        type=positive_float,
         help="a camera is aligned within this distance of its saved position, mm (default: "
         "what the --run's camera-offset sweep found, 'voke robustness --camera-offset', else "
         "0.5)",
     )
     p.add_argument(
         "--tolerance-deg",
-        type=float,
+        type=positive_float,
         help="and within this angle of its saved orientation, degrees (default: from the "
         "--run's camera-offset sweep, else 0.05)",
     )
@@ -114,20 +116,20 @@ def add_serve_arguments(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument(
         "--demo-frames",
-        type=int,
+        type=positive_int,
         default=DEMO_FRAMES,
         help="--demo, first start: frame pairs of the simulated dataset (default: %(default)s)",
     )
     p.add_argument(
         "--demo-minutes",
-        type=float,
+        type=positive_float,
         default=DEMO_TRAIN_MINUTES,
         help="--demo, first start: training time of the demo model at most, minutes (default: "
         "%(default)s; more gives a better model)",
     )
     p.add_argument(
         "--image-rate",
-        type=float,
+        type=positive_float,
         default=10.0,
         help="camera images sent to the browser per second at most (default: %(default)s)",
     )
