@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import argparse
+import json
 
+from voke.builtin import config_path
 from voke.command import (
     EXIT_OK,
     EXIT_PROBLEMS,
@@ -13,11 +15,11 @@ from voke.command import (
     positive_float,
     positive_int,
 )
+from voke.config import TrainConfig, load_board, load_config, load_rig, load_robot
 
 
 def _cmd_bench_accuracy(args: argparse.Namespace) -> int:
     from voke.benchmarks.accuracy import bench_accuracy, bench_search, run_suffix
-    from voke.builtin import config_path
 
     if args.search:
         if args.epochs is None:
@@ -108,10 +110,7 @@ def add_bench_accuracy(sub: argparse._SubParsersAction) -> None:
 
 
 def _cmd_bench(args: argparse.Namespace) -> int:
-    import json
-
     from voke.bench import format_bench, make_setup, run_bench
-    from voke.config import load_board, load_rig, load_robot
     from voke.nets import list_nets
 
     if args.train:
@@ -143,12 +142,9 @@ def _cmd_bench(args: argparse.Namespace) -> int:
 
 
 def _bench_training(args: argparse.Namespace) -> int:
-    import json
-
     import torch
 
     from voke.benchmarks.training_speed import bench_training, format_training_bench
-    from voke.config import TrainConfig, load_config
 
     if args.threads:
         torch.set_num_threads(args.threads)

@@ -4,14 +4,13 @@ from __future__ import annotations
 
 import argparse
 
+from voke.builtin import all_builtin, configs_dir, copy_builtin
 from voke.command import (
     EXIT_OK,
 )
 
 
 def _cmd_configs_list(args: argparse.Namespace) -> int:
-    from voke.builtin import all_builtin, configs_dir
-
     print(f"built-in configs (in {configs_dir()}); give a name wherever a config file goes:")
     for kind, name, _path in all_builtin():
         print(f"  {kind:8s} {name}")
@@ -19,8 +18,6 @@ def _cmd_configs_list(args: argparse.Namespace) -> int:
 
 
 def _cmd_configs_copy(args: argparse.Namespace) -> int:
-    from voke.builtin import copy_builtin
-
     print(copy_builtin(args.name, args.dir))
     return EXIT_OK
 

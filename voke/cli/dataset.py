@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import json
 
 from voke.command import (
     EXIT_OK,
@@ -121,8 +122,6 @@ def _cmd_dataset_import(args: argparse.Namespace) -> int:
 
 
 def _cmd_dataset_info(args: argparse.Namespace) -> int:
-    import json
-
     from voke.data.tools import dataset_info, format_info
 
     info = dataset_info(args.dataset)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import json
 
 from voke.command import (
     EXIT_OK,
@@ -10,11 +11,11 @@ from voke.command import (
     comma_separated_floats,
     positive_int,
 )
+from voke.config import load_board
+from voke.io import atomic_write_text
 
 
 def _cmd_evaluate(args: argparse.Namespace) -> int:
-    import json
-
     from voke.evaluate import evaluate_run
 
     report = evaluate_run(
@@ -75,7 +76,6 @@ def add_evaluate(sub: argparse._SubParsersAction) -> None:
 
 
 def _cmd_camera_offset(args: argparse.Namespace) -> int:
-    from voke.config import load_board
     from voke.offset_sensitivity import (
         DEFAULT_ROTATIONS_DEG,
         DEFAULT_TRANSLATIONS_MM,
@@ -195,7 +195,6 @@ def add_robustness(sub: argparse._SubParsersAction) -> None:
 
 def _cmd_compare(args: argparse.Namespace) -> int:
     from voke.compare_runs import compare_runs, rows_json, rows_markdown
-    from voke.io import atomic_write_text
 
     rows = compare_runs(args.runs, repeats=args.repeats, progress=not args.json)
     text = rows_json(rows) if args.json else rows_markdown(rows)

@@ -3,6 +3,9 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
+import json
+import sys
 
 from voke.command import (
     EXIT_OK,
@@ -14,15 +17,11 @@ from voke.command import (
     positive_float,
     positive_int,
 )
+from voke.config import LiveConfig, load_board, load_config, load_rig, load_robot
 from voke.live.backends import BACKENDS
 
 
 def _cmd_live(args: argparse.Namespace) -> int:
-    import dataclasses
-    import json
-    import sys
-
-    from voke.config import LiveConfig, load_board, load_config, load_rig, load_robot
     from voke.live.session import format_report, open_session
 
     live = load_config(args.config, LiveConfig) if args.config else LiveConfig()

@@ -3,6 +3,9 @@
 from __future__ import annotations
 
 import argparse
+import json
+import time
+from pathlib import Path
 
 from voke.command import (
     EXIT_OK,
@@ -15,26 +18,28 @@ from voke.command import (
     positive_int,
     seed_int,
 )
+from voke.config import (
+    TrainConfig,
+    config_to_dict,
+    dump_config,
+    load_board,
+    load_config,
+    load_rig,
+    load_robot,
+)
+from voke.io import atomic_write_bytes
 
 
 def _load_train_config(path: str | None):
-    from voke.config import TrainConfig, load_config
-
     return TrainConfig() if path is None else load_config(path, TrainConfig)
 
 
 def _dataset_rig(dataset, rig_path: str | None):
     """The rig given on the command line, else the dataset's (None when neither has one)."""
-    from voke.config import load_rig
-
     return load_rig(rig_path) if rig_path else dataset.meta.rig
 
 
 def _cmd_preprocess_auto_crop(args: argparse.Namespace) -> int:
-    import json
-    from pathlib import Path
-
-    from voke.config import config_to_dict, dump_config
     from voke.data.dataset import read_dataset
     from voke.training.autocrop import (
         plot_crops,
@@ -66,12 +71,9 @@ def _cmd_preprocess_auto_crop(args: argparse.Namespace) -> int:
 
 
 def _cmd_preprocess_preview(args: argparse.Namespace) -> int:
-    from pathlib import Path
-
     import cv2
 
     from voke.data.dataset import read_dataset
-    from voke.io import atomic_write_bytes
     from voke.preprocess import preview_image, rig_backgrounds, rig_crops
 
     dataset = read_dataset(args.dataset)
@@ -108,9 +110,6 @@ def _cmd_preprocess_background(args: argparse.Namespace) -> int:
 
 
 def _cmd_preprocess_compare_methods(args: argparse.Namespace) -> int:
-    import time
-
-    from voke.config import load_board, load_rig, load_robot
     from voke.sim.scenes import SCENES, compare_mask_methods, format_iou_table
 
     scenes = args.scene or list(SCENES)

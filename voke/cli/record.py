@@ -15,10 +15,10 @@ from voke.command import (
     positive_float,
     positive_int,
 )
+from voke.config import load_board, load_rig, load_robot
 
 
 def _cmd_record(args: argparse.Namespace) -> int:
-    from voke.config import load_board, load_rig, load_robot
     from voke.record import (
         QtmStream,
         SimMocapStream,

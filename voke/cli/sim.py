@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import argparse
+import os
+import time
 
 from voke.command import (
     EXIT_OK,
@@ -19,6 +21,8 @@ from voke.command import (
     rgb_color,
     seed_int,
 )
+from voke.config import load_board, load_rig, load_robot
+from voke.io import atomic_write_bytes
 
 
 def _scene_options(args: argparse.Namespace, **changes):
@@ -141,9 +145,6 @@ def _add_backbone_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def _cmd_sim_dataset(args: argparse.Namespace) -> int:
-    import time
-
-    from voke.config import load_board, load_rig, load_robot
     from voke.sim.dataset import write_sim_dataset
 
     options = _scene_options(
@@ -167,12 +168,8 @@ def _cmd_sim_dataset(args: argparse.Namespace) -> int:
 
 
 def _cmd_sim_frame(args: argparse.Namespace) -> int:
-    import os
-
     import cv2
 
-    from voke.config import load_board, load_rig, load_robot
-    from voke.io import atomic_write_bytes
     from voke.sim.preview import annotate_frame
     from voke.sim.rig import SimRig
 

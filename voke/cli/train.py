@@ -3,6 +3,9 @@
 from __future__ import annotations
 
 import argparse
+import json
+import os
+from pathlib import Path
 
 from voke.command import (
     EXIT_OK,
@@ -13,8 +16,6 @@ from voke.command import (
 
 
 def _cmd_nets(args: argparse.Namespace) -> int:
-    import json
-
     from voke.nets import parameter_table
 
     rows = parameter_table(args.output_size)
@@ -52,9 +53,6 @@ def add_nets(sub: argparse._SubParsersAction) -> None:
 
 
 def _cmd_train(args: argparse.Namespace) -> int:
-    import os
-    from pathlib import Path
-
     from voke.training import apply_overrides, train, train_inputs
 
     out = Path(args.out)

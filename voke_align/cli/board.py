@@ -16,6 +16,7 @@ from voke.command import (
     positive_float,
     print_warning,
 )
+from voke.config import load_board
 
 
 def _cmd_detect(args: argparse.Namespace) -> int:
@@ -82,7 +83,6 @@ def add_detect(sub: argparse._SubParsersAction) -> None:
 
 
 def _cmd_board(args: argparse.Namespace) -> int:
-    from voke.config import load_board
     from voke_align.board_sheet import write_board_sheet
 
     board = load_board(args.board)

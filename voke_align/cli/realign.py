@@ -8,7 +8,6 @@ from __future__ import annotations
 import argparse
 import contextlib
 import json
-import math
 import sys
 import time
 from collections.abc import Sequence
@@ -26,13 +25,13 @@ from voke.command import (
     positive_int,
     print_warning,
 )
+from voke.config import load_board, load_rig
 
 #: Live frames per measurement when --frames is left out.
 DEFAULT_FRAMES = 10
 
 
 def _load_rig_and_board(args: argparse.Namespace):
-    from voke.config import load_board, load_rig
     from voke.geometry import rig_intrinsics
 
     rig = load_rig(args.rig)
@@ -188,13 +187,9 @@ def _tolerances(args: argparse.Namespace):
 
 def _format_check(check, aligned: bool) -> list[str]:
     d = check.delta
-    right, down, forward = (v * 1000 for v in d.translation_cam_m)
-    pan, tilt, roll = (math.degrees(v) for v in d.pan_tilt_roll_rad)
     lines = [
         f"{check.camera}: {'ALIGNED' if aligned else 'NOT ALIGNED'}  "
-        f"{d.translation_m * 1000:.2f} mm (right {right:+.2f}, down {down:+.2f}, forward "
-        f"{forward:+.2f}), {math.degrees(d.rotation_rad):.3f} degrees (pan {pan:+.3f}, tilt "
-        f"{tilt:+.3f}, roll {roll:+.3f}), image shift {d.pixel_shift_px:.2f} px",
+        f"{d.offset_text(axes=True, degrees=' degrees')}, image shift {d.pixel_shift_px:.2f} px",
         f"  measured from tags {list(check.tags_compared)}, {check.measurement.n_frames} "
         f"frame(s), RMS {check.measurement.rms_px:.3f} px",
     ]

@@ -26,6 +26,7 @@ from voke.command import (
     positive_float,
     positive_int,
 )
+from voke.config import LiveConfig, RobotConfig, load_board, load_config, load_rig, load_robot
 from voke.live.backends import BACKENDS
 from voke_align.app.demo import DEMO_FRAMES, DEMO_TRAIN_MINUTES
 
@@ -210,14 +211,6 @@ def _apply_demo(args: argparse.Namespace):
 
 def build_app(args: argparse.Namespace):
     """A :class:`~voke_align.app.app.VokeApp` from parsed ``serve`` options (not started)."""
-    from voke.config import (
-        LiveConfig,
-        RobotConfig,
-        load_board,
-        load_config,
-        load_rig,
-        load_robot,
-    )
     from voke.reference import default_reference_path
     from voke_align.app.app import AppOptions, VokeApp
     from voke_align.compare import alignment_tolerances
