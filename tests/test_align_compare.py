@@ -49,6 +49,16 @@ def test_delta_reports_the_move_in_the_reference_camera_axes(points):
     assert d.pixel_shift_px > 1
 
 
+def test_a_pose_delta_describes_itself_in_one_wording(points):
+    d = pose_delta(T_REF, _moved((0.003, -0.001, 0.002), (0.2, -0.1, 0.05)), INTR, points)
+    angle_deg = math.degrees(d.rotation_rad)
+    assert d.offset_text() == f"3.74 mm, {angle_deg:.3f}°"
+    assert d.offset_text(axes=True, degrees=" degrees") == (
+        f"3.74 mm (right +3.00, down -1.00, forward +2.00), {angle_deg:.3f} degrees "
+        "(pan +0.200, tilt -0.100, roll +0.050)"
+    )
+
+
 def test_sign_conventions(points):
     """Pan right turns the optical axis to +x, tilt up to -y, roll clockwise turns x to +y."""
     R = rotation_from_pan_tilt_roll(np.radians([1, 0, 0]))

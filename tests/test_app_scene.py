@@ -498,3 +498,71 @@ def test_serve_help_describes_the_app(capsys):
     assert exit_info.value.code == 0
     out = capsys.readouterr().out
     assert "realign view" in out and "--demo" in out and "127.0.0.1" in out
+
+
+# -- the monitor runs watch_rig's per-camera step ----------------------------------------------
+
+
+class _FrameList:
+    """A source that delivers the given stereo frames, then ends."""
+
+    def __init__(self, frames) -> None:
+        self.camera_names = tuple(frames[0].images)
+        self._frames = iter(frames)
+
+    def read(self):
+        return next(self._frames, None)
+
+
+def test_the_monitor_decides_alignment_like_watch_rig(sim_rig, rig, board, tmp_path):
+    from voke.sources import StereoFrame
+    from voke_align.realign import detect_frames, measure_rig, save_rig_reference, watch_rig
+
+    names, intrinsics = sim_rig.camera_names, sim_rig.intrinsics
+    still = sim_rig.render(0.0).images
+    frames = detect_frames({c: [still[c]] for c in names}, board, intrinsics, labels={})
+    measured = measure_rig(frames, board, intrinsics)
+    reference = save_rig_reference(tmp_path / "ref.yaml", rig, board, measured, frames).reference
+    # cam1 moved along its x axis, mm (None: its view of the board covered)
+    moves_mm = (0.0, 1.5, 3.0, 1.5, 0.0, None, 1.5)
+    stereo = []
+    try:
+        for seq, move_mm in enumerate(moves_mm):
+            sim_rig.reset_cameras()
+            sim_rig.nudge_camera("cam1", ((move_mm or 0.0) / 1000, 0.0, 0.0))
+            images = dict(sim_rig.render(0.0).images)
+            if move_mm is None:
+                images["cam1"] = np.zeros_like(images["cam1"])
+            stereo.append(StereoFrame(seq, images, dict.fromkeys(names, 0.0), 0.0))
+    finally:
+        sim_rig.reset_cameras()
+    # aligned within 1 mm, staying aligned up to 2 mm (hysteresis 1)
+    tolerances = Tolerances(translation_m=0.001, rotation_rad=math.radians(0.5), hysteresis=1.0)
+    monitor = AlignmentMonitor(
+        _FrameList(stereo), board, intrinsics, reference=reference, tolerances=tolerances
+    )
+    try:
+        by_monitor = [monitor.process(frame) for frame in stereo]
+    finally:
+        monitor.close()
+    by_watch = list(
+        watch_rig(
+            _FrameList(stereo),
+            reference,
+            board,
+            intrinsics,
+            n_frames=1,
+            tolerances=tolerances,
+            updates=len(stereo),
+        )
+    )
+    assert [u.aligned["cam1"] for u in by_watch] == [True, True, False, False, True, False, False]
+    assert all(u.aligned["cam0"] for u in by_watch)
+    for statuses, update in zip(by_monitor, by_watch):
+        assert {c: s.aligned for c, s in statuses.items()} == update.aligned
+        for cam, status in statuses.items():
+            check = update.checks[cam]
+            if status.delta is None:  # the covered view: no tags, like watch_rig's PoseError
+                assert status.state == "no tags" and not hasattr(check, "delta")
+            else:
+                assert status.delta.offset_text() == check.delta.offset_text()

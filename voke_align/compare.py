@@ -162,6 +162,26 @@ class PoseDelta:
     pan_tilt_roll_rad: np.ndarray
     pixel_shift_px: float
 
+    def offset_text(self, *, axes: bool = False, degrees: str = "°") -> str:
+        """The offset in words, the one way every face writes it: ``2.20 mm, 0.150°``.
+
+        Args:
+            axes: break each part down along the reference camera's axes: ``2.20 mm (right
+                +1.00, down -0.50, forward +1.90), 0.150° (pan +0.100, tilt -0.050, roll
+                +0.020)``.
+            degrees: the unit written after an angle (``" degrees"`` on a terminal).
+        """
+        translation = f"{self.translation_m * 1000:.2f} mm"
+        rotation = f"{math.degrees(self.rotation_rad):.3f}{degrees}"
+        if not axes:
+            return f"{translation}, {rotation}"
+        right, down, forward = (v * 1000 for v in self.translation_cam_m)
+        pan, tilt, roll = (math.degrees(v) for v in self.pan_tilt_roll_rad)
+        return (
+            f"{translation} (right {right:+.2f}, down {down:+.2f}, forward {forward:+.2f}), "
+            f"{rotation} (pan {pan:+.3f}, tilt {tilt:+.3f}, roll {roll:+.3f})"
+        )
+
 
 def mean_pixel_shift_px(
     T_base_cam_a: np.ndarray, T_base_cam_b: np.ndarray, points_base: np.ndarray, intr: Intrinsics

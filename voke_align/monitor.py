@@ -2,10 +2,11 @@
 
 :class:`AlignmentMonitor` reads frame pairs from a :class:`~voke.sources.FrameSource` in a
 background thread, detects each camera's tags (one worker thread per camera: pupil-apriltags
-releases the GIL while it detects), measures the camera's pose on the board
-(:func:`voke_align.pose.measure_camera_pose`) and compares it with the reference
-(:func:`voke_align.realign.check_saved_camera`, which compares both poses on the tags they
-share, and :class:`voke_align.compare.AlignmentState` for hysteresis per camera). The web app
+releases the GIL while it detects) and runs :func:`voke_align.realign.watch_rig`'s per-camera
+step on every frame: a :class:`voke_align.realign.CameraWatch` per saved camera compares the
+camera's pose with the reference on the tags both share and keeps its aligned state with
+hysteresis, so the app and ``voke-align check --watch`` decide alike. A camera the reference
+does not hold is only measured (:func:`voke_align.pose.measure_camera_pose`). The web app
 (:mod:`voke_align.app`) reads :meth:`statuses`, which returns the latest :class:`CameraStatus`
 of every camera, and :attr:`version`, which grows with each processed frame; the monitor has no
 user interface of its own.
@@ -30,7 +31,7 @@ from voke.config import BoardConfig
 from voke.geometry import Intrinsics, project_world_points
 from voke.reference import Reference
 from voke.sources import FrameSource, SourceError, StereoFrame
-from voke_align.compare import AlignmentState, PoseDelta, Tolerances
+from voke_align.compare import PoseDelta, Tolerances
 from voke_align.pose import (
     CameraPoseMeasurement,
     PoseError,
@@ -38,7 +39,7 @@ from voke_align.pose import (
     detect_board_tags,
     measure_camera_pose,
 )
-from voke_align.realign import RigFrames, check_saved_camera
+from voke_align.realign import CameraWatch, RigFrames
 from voke_align.tags import DetectorSettings, TagDetection
 
 #: What a camera's status panel shows.
@@ -161,7 +162,16 @@ class AlignmentMonitor:
                 c: saved_corners_px(self.board, ref.pose, self.intrinsics[c])
                 for c, ref in self._reference.items()
             }
-            self._trackers = {c: AlignmentState(self.tolerances) for c in self.camera_names}
+            self._watches = {
+                c: CameraWatch(
+                    ref,
+                    self.board,
+                    self.intrinsics[c],
+                    tolerances=self.tolerances,
+                    options=self.pose_options,
+                )
+                for c, ref in self._reference.items()
+            }
 
     @property
     def reference_poses(self) -> dict[str, np.ndarray]:
@@ -333,23 +343,19 @@ class AlignmentMonitor:
                 d.tag_id: d.corners_opencv_px for d in detections if d.tag_id in board_ids
             },
         )
-        intr = self.intrinsics[name]
-        ref = self._reference.get(name)
-        try:
-            if ref is None:
-                m = measure_camera_pose([detections], self.board, intr, options=self.pose_options)
-                return replace(base, state="measured", measurement=m, notes=m.warnings)
-            check = check_saved_camera(
-                ref,
-                [detections],
-                self.board,
-                intr,
-                tolerances=self.tolerances,
-                options=self.pose_options,
-            )
-        except PoseError as err:
-            return replace(base, message=str(err))
-        aligned = self._trackers[name].update(check.delta)
+        watch = self._watches.get(name)
+        if watch is None:
+            try:
+                m = measure_camera_pose(
+                    [detections], self.board, self.intrinsics[name], options=self.pose_options
+                )
+            except PoseError as err:
+                return replace(base, message=str(err))
+            return replace(base, state="measured", measurement=m, notes=m.warnings)
+        check = watch.update([detections])
+        if isinstance(check, PoseError):
+            return replace(base, message=str(check))
+        aligned = watch.aligned
         return replace(
             base,
             state="aligned" if aligned else "not aligned",

@@ -3,8 +3,9 @@
 Measure a rig, save a reference, check a rig against it, watch it.
 
 ``voke-align save | check`` (:mod:`voke_align.cli`), the web app (:mod:`voke_align.app`, through
-:class:`voke_align.monitor.AlignmentMonitor`) and :func:`voke_align.check_alignment` are faces
-on these functions::
+:class:`voke_align.monitor.AlignmentMonitor`, which runs :class:`CameraWatch`, the per-camera step
+of :func:`watch_rig`, on every frame) and :func:`voke_align.check_alignment` are faces on these
+functions::
 
     intrinsics = rig_intrinsics(rig)                               # voke.geometry
     frames = read_image_files({"cam0": ["a.png"], "cam1": ["b.png"]}, board, intrinsics)
@@ -467,6 +468,62 @@ def check_cameras(
     return checks
 
 
+class CameraWatch:
+    """One camera's step of :func:`watch_rig`: its check against the saved pose, with hysteresis.
+
+    :func:`watch_rig` keeps one per camera and so does the web app's
+    :class:`voke_align.monitor.AlignmentMonitor`, so both decide "aligned" the same way.
+
+    Args:
+        saved: the camera's saved pose.
+        board: the tag board.
+        intr: the camera's intrinsics.
+        tolerances: when the camera counts as aligned, and the hysteresis.
+        options: pose thresholds.
+    """
+
+    def __init__(
+        self,
+        saved: ReferenceCamera,
+        board: BoardConfig,
+        intr: Intrinsics,
+        *,
+        tolerances: Tolerances | None = None,
+        options: PoseOptions | None = None,
+    ) -> None:
+        self.saved, self.board, self.intr = saved, board, intr
+        self.tolerances = tolerances or Tolerances()
+        self.options = options
+        self._state = AlignmentState(self.tolerances)
+
+    @property
+    def aligned(self) -> bool:
+        """The aligned state after the last update (False before the first)."""
+        return self._state.aligned
+
+    def update(self, frames: Sequence[Sequence[TagDetection]]) -> CameraCheck | PoseError:
+        """Check the camera on its frames' detections and update its aligned state.
+
+        Returns:
+            The check (:func:`check_saved_camera`), or the PoseError of frames without a usable
+            measurement (a hand in front of the board): the camera is then not aligned.
+        """
+        try:
+            check = check_saved_camera(
+                self.saved,
+                frames,
+                self.board,
+                self.intr,
+                tolerances=self.tolerances,
+                options=self.options,
+            )
+        except PoseError as err:
+            self._state.aligned = False
+            return err
+        self._state.update(check.delta)
+        return check
+
+
 @dataclass(frozen=True)
 class WatchUpdate:
     """One measurement of :func:`watch_rig`.
@@ -518,24 +575,22 @@ def watch_rig(
         RealignError: the source delivered no frame.
         SourceError: the source failed.
     """
-    tolerances = tolerances or Tolerances()
-    states = {cam: AlignmentState(tolerances) for cam in reference.camera_names}
+    watches = {
+        cam: CameraWatch(
+            reference.camera(cam), board, intrinsics[cam], tolerances=tolerances, options=options
+        )
+        for cam in reference.camera_names
+    }
     done = 0
     while updates == 0 or done < updates:
         frames = read_live_frames(source, n_frames, board, intrinsics)
-        checks = check_cameras(
-            reference, frames, board, intrinsics, tolerances=tolerances, options=options
-        )
-        for cam, check in checks.items():
-            if isinstance(check, PoseError):
-                states[cam].aligned = False
-            else:
-                states[cam].update(check.delta)
+        checks = {cam: watch.update(frames.detections[cam]) for cam, watch in watches.items()}
         done += 1
-        yield WatchUpdate(checks, {cam: state.aligned for cam, state in states.items()})
+        yield WatchUpdate(checks, {cam: watch.aligned for cam, watch in watches.items()})
 
 
 __all__ = [
+    "CameraWatch",
     "RealignError",
     "RigFrames",
     "SavedReference",

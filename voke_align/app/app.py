@@ -47,7 +47,7 @@ from voke.sources import FrameSource, SourceBase, StereoFrame
 from voke_align import assets
 from voke_align.app.live_view import LivePanel, ViserViewSink
 from voke_align.app.realign_view import RealignPanel
-from voke_align.app.scene import RigScene, offset_label
+from voke_align.app.scene import RigScene
 from voke_align.compare import Tolerances
 from voke_align.monitor import AlignmentMonitor, CameraStatus
 from voke_align.pose import PoseOptions
@@ -664,11 +664,7 @@ class VokeApp:
         with self.server.atomic():
             self.realign.show(statuses, images=images)
             for name, status in statuses.items():
-                label = None
-                if status.delta is not None:
-                    label = offset_label(
-                        status.delta.translation_m * 1000, math.degrees(status.delta.rotation_rad)
-                    )
+                label = None if status.delta is None else status.delta.offset_text()
                 ref = self.monitor.reference_poses.get(name)
                 self.scene.set_current(
                     name, status.T_base_cam, status.aligned, T_base_camref=ref, label=label

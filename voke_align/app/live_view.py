@@ -91,8 +91,7 @@ def drift_markdown(statuses: Mapping[str, CameraStatus]) -> str:
     for s in drifted:
         if s.delta is not None:
             lines.append(
-                f"⚠ **{s.name} has drifted**: {s.delta.translation_m * 1000:.2f} mm, "
-                f"{math.degrees(s.delta.rotation_rad):.3f}° from its saved pose."
+                f"⚠ **{s.name} has drifted**: {s.delta.offset_text()} from its saved pose."
             )
         else:
             lines.append(f"⚠ **{s.name}**: {s.state} ({s.message})")

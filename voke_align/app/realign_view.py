@@ -101,12 +101,8 @@ def details_markdown(status: CameraStatus) -> str:
     lines = []
     if status.delta is not None:
         d = status.delta
-        right, down, forward = d.translation_cam_m * 1000
-        pan, tilt, roll = np.degrees(d.pan_tilt_roll_rad)
         lines += [
-            f"- offset **{d.translation_m * 1000:.2f} mm**, **{math.degrees(d.rotation_rad):.3f}°**",
-            f"- right / down / forward {right:+.2f} / {down:+.2f} / {forward:+.2f} mm",
-            f"- pan / tilt / roll {pan:+.3f} / {tilt:+.3f} / {roll:+.3f}°",
+            f"- offset {d.offset_text(axes=True)}",
             f"- pixel shift {d.pixel_shift_px:.2f} px",
         ]
     if status.measurement is not None:

@@ -141,11 +141,6 @@ def fit_view(
     return eye, look
 
 
-def offset_label(translation_mm: float, rotation_deg: float) -> str:
-    """The label beside a camera: remaining translation and rotation to its saved pose."""
-    return f"{translation_mm:.2f} mm, {rotation_deg:.3f}°"
-
-
 class RigScene:
     """The scene nodes of both views, created once and updated in place.
 
