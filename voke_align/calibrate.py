@@ -155,8 +155,8 @@ class Calibration:
 def parse_grid(text: str) -> tuple[int, int]:
     """``"9x6"`` -> (9, 6); ValueError naming the text otherwise."""
     parts = text.lower().split("x")
-    if len(parts) != 2 or not all(p.isdigit() and int(p) >= 2 for p in parts):
-        raise ValueError(f"expected COLUMNSxROWS such as 9x6 (each at least 2), got {text!r}")
+    if len(parts) != 2 or not all(p.isdigit() and 2 <= int(p) <= 100 for p in parts):
+        raise ValueError(f"expected COLUMNSxROWS such as 9x6 (each 2..100), got {text!r}")
     return int(parts[0]), int(parts[1])
 
 

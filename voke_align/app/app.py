@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import errno
 import math
+import socket
 import sys
 import threading
 import time
@@ -158,6 +159,34 @@ def exported_model(run_dir: Path, backend: str) -> Path | None:
     return path if path.is_file() else None
 
 
+def _port_taken(host: str, port: int) -> OSError:
+    return OSError(
+        errno.EADDRINUSE,
+        f"port {port} on {host} is taken (another 'voke-align serve'?); choose another --port, "
+        "or --port 0 for any free one",
+    )
+
+
+def check_port_free(host: str, port: int) -> None:
+    """Refuse a taken port before the web server starts (viser would move to the next one).
+
+    Args:
+        host: The address to listen on.
+        port: The port; 0 (any free port) is always fine.
+
+    Raises:
+        OSError: the port is taken (EADDRINUSE). Other problems with the address (an IPv6
+            host, a name that does not resolve) are left to the web server to report.
+    """
+    if port == 0:
+        return
+    try:
+        socket.create_server((host, port)).close()
+    except OSError as err:
+        if err.errno == errno.EADDRINUSE:
+            raise _port_taken(host, port) from None
+
+
 class VokeApp:
     """The web app on one rig.
 
@@ -221,16 +250,13 @@ class VokeApp:
             tolerances=self.options.tolerances,
             pose_options=self.options.pose_options,
         )
+        check_port_free(self.options.host, self.options.port)  # before viser serves anything
         self.server = viser.ViserServer(
             host=self.options.host, port=self.options.port, label="VOKE", verbose=False
         )
         if self.options.port and self.server.get_port() != self.options.port:
-            self.server.stop()  # viser moved to the next free port: refuse instead
-            raise OSError(
-                errno.EADDRINUSE,
-                f"port {self.options.port} on {self.options.host} is taken (another "
-                "'voke-align serve'?); choose another --port, or --port 0 for any free one",
-            )
+            self.server.stop()  # taken meanwhile, and viser moved to the next port: refuse
+            raise _port_taken(self.options.host, self.options.port)
         self.server.gui.configure_theme(control_width="large", show_share_button=False)
         self.server.gui.main_panel.dock_right()
         self.server.gui.main_panel.set_width(460)
