@@ -10,6 +10,7 @@ from voke.command import (
     EXIT_PROBLEMS,
     add_rig_argument,
     add_robot_argument,
+    non_negative_float,
     number_in,
     positive_float,
     seed_int,
@@ -236,7 +237,7 @@ def _add_dataset_collection(dssub: argparse._SubParsersAction) -> None:
     )
     p.add_argument(
         "--block",
-        type=positive_float,
+        type=non_negative_float,
         default=2.0,
         help="block length, seconds (default: %(default)s)",
     )

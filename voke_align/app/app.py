@@ -501,12 +501,7 @@ class VokeApp:
             from voke.training.run import load_run
 
             run = load_run(self.run_dir)
-            missing = [c for c in run.cameras if c not in self.camera_names]
-            if missing:
-                raise ValueError(
-                    f"run {self.run_dir} expects cameras {list(run.cameras)}, the rig has "
-                    f"{list(self.camera_names)}"
-                )
+            run.check_fits(f"rig {self.rig.name!r}", robot=self.robot, rig=self.rig)
             live = self.options.live
             refiner = None
             if live.refine != "none":  # the reference's poses, else the simulated rig's

@@ -22,12 +22,14 @@ from voke.command import (
     add_board_argument,
     add_rig_argument,
     add_robot_argument,
+    finite_float,
     port_number,
     positive_float,
     positive_int,
 )
 from voke.config import LiveConfig, RobotConfig, load_board, load_config, load_rig, load_robot
 from voke.live.backends import BACKENDS
+from voke.sources.spec import source_help
 from voke_align.app.demo import DEMO_FRAMES, DEMO_TRAIN_MINUTES
 
 #: Built-in names (see voke.builtin), so that the demo works from any folder.
@@ -51,8 +53,7 @@ def add_serve_arguments(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument(
         "--source",
-        help="frame source instead of the rig's cameras: sim, dataset:DIR, video:A,B, "
-        "images:DIR_A,DIR_B, uvc:0,1, realsense:SERIAL,SERIAL (voke.sources)",
+        help=f"frame source instead of the rig's cameras: {source_help()}".replace("%", "%%"),
     )
     p.add_argument(
         "--rate",
@@ -79,14 +80,14 @@ def add_serve_arguments(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument(
         "--tolerance-mm",
-        type=positive_float,
+        type=finite_float,
         help="a camera is aligned within this distance of its saved position, mm (default: "
         "what the --run's camera-offset sweep found, 'voke robustness --camera-offset', else "
         "0.5)",
     )
     p.add_argument(
         "--tolerance-deg",
-        type=positive_float,
+        type=finite_float,
         help="and within this angle of its saved orientation, degrees (default: from the "
         "--run's camera-offset sweep, else 0.05)",
     )
@@ -226,8 +227,6 @@ def build_app(args: argparse.Namespace):
         args.tolerance_mm, args.tolerance_deg, args.run
     )
     print(tolerance_source, flush=True)
-    if args.rate <= 0 or args.image_rate <= 0:
-        raise CommandError("--rate and --image-rate must be > 0")
     rig_path = config_path("rig", args.rig)
     rig, board = load_rig(rig_path), load_board(args.board)
     if args.robot is not None:
