@@ -22,6 +22,7 @@ import argparse
 import sys
 from collections.abc import Callable, Sequence
 
+from voke import __version__
 from voke.cli import bench, configs, dataset, evaluate, live, preprocess, record, sim, train
 from voke.command import command_parser, run_command
 
@@ -46,12 +47,14 @@ SUBCOMMANDS: list[Callable[[argparse._SubParsersAction], None]] = [
 
 def build_parser() -> argparse.ArgumentParser:
     """The ``voke`` command's argument parser, with the subcommands of :data:`SUBCOMMANDS`."""
-    return command_parser(
+    parser = command_parser(
         "voke",
         "VOKE: shape estimation of soft robots from two cameras. Simulate a rig, build and "
         "check datasets, train and evaluate networks, and run the live pipeline.",
         SUBCOMMANDS,
     )
+    parser.add_argument("--version", action="version", version=f"voke {__version__}")
+    return parser
 
 
 def main(argv: Sequence[str] | None = None) -> int:

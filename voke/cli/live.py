@@ -6,6 +6,7 @@ import argparse
 import dataclasses
 import json
 import sys
+import time
 
 from voke.command import (
     EXIT_OK,
@@ -19,10 +20,17 @@ from voke.command import (
 )
 from voke.config import LiveConfig, load_board, load_config, load_rig, load_robot
 from voke.live.backends import BACKENDS
+from voke.live.sinks import sink_help
+from voke.sources.spec import source_help
 
 
 def _cmd_live(args: argparse.Namespace) -> int:
-    from voke.live.session import format_report, open_session
+    from voke.live.session import (
+        PIPED_STATUS_EVERY_S,
+        format_report,
+        open_session,
+        status_changed,
+    )
 
     live = load_config(args.config, LiveConfig) if args.config else LiveConfig()
     if args.refine is not None:
@@ -50,11 +58,19 @@ def _cmd_live(args: argparse.Namespace) -> int:
         file=sys.stderr,
     )
     tty = sys.stderr.isatty()
+    printed: list = []  # piped: (time, stats) of the last line, see status_changed
 
     def status(stats) -> None:
-        if not args.quiet:
-            print(("\r" if tty else "") + stats.status_line(), end="" if tty else "\n",
-                  file=sys.stderr, flush=True)  # fmt: skip
+        if args.quiet:
+            return
+        if tty:
+            print("\r" + stats.status_line(), end="", file=sys.stderr, flush=True)
+            return
+        now = time.monotonic()
+        last_time, last = printed[-1] if printed else (now, None)
+        if now - last_time >= PIPED_STATUS_EVERY_S or status_changed(last, stats):
+            print(stats.status_line(), file=sys.stderr, flush=True)
+            printed[:] = [(now, stats)]
 
     try:
         report = session.run(status, 0.5 if tty else 2.0)
@@ -76,13 +92,11 @@ def add_live(sub: argparse._SubParsersAction) -> None:
             "Run a trained run on synchronised camera pairs: capture, mask preprocessing and "
             "inference in separate threads with bounded drop-oldest queues (latency never "
             "grows), estimates to the sinks. Prints a one-line status (estimates per second, "
-            "capture-to-estimate latency, queue depth, dropped frames) and a summary at the "
-            "end. Sources: sim (the simulated rig in real time, with ground truth), "
-            "realsense:SERIAL,SERIAL, uvc:0,1 (indices or device paths), video:A,B, "
-            "images:DIR_A,DIR_B, dataset:DIR (replay with ground truth). Sinks: "
-            "udp://HOST:PORT and zmq://HOST:PORT (one JSON object per estimate: seq, "
-            "t_capture, t_estimate, keypoints [[x, y, z], ...] in metres in the base frame, "
-            "pcc for PCC runs), csv:PATH (a recording)."
+            "capture-to-estimate latency, queue depth, dropped frames; updated in place on a "
+            "terminal, piped once a minute or when drops or the rate change) and a summary at "
+            f"the end. Sources: {source_help()}. Sinks: {sink_help()}. A JSON estimate holds seq, "
+            "t_capture, t_estimate, keypoints [[x, y, z], ...] in metres in the base frame, and "
+            "pcc for PCC runs."
         ),
     )
     p.add_argument("--run", required=True, help="run folder of 'voke train'")
@@ -91,8 +105,7 @@ def add_live(sub: argparse._SubParsersAction) -> None:
         "--sink",
         action="append",
         default=[],
-        help="sink spec: udp://HOST:PORT, zmq://HOST:PORT, csv:PATH, mcap:PATH or "
-        "mcap+images:PATH (also JPEG images and PNG masks); repeat for several sinks",
+        help="sink spec (see above); repeat for several sinks",
     )
     p.add_argument("--frames", type=positive_int, help="stop after this many estimates")
     p.add_argument(

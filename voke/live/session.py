@@ -326,11 +326,34 @@ def format_report(report: dict) -> str:
     return "\n".join(lines)
 
 
+#: A piped ``voke live`` prints a status line at least this often, seconds.
+PIPED_STATUS_EVERY_S = 60.0
+#: ... and sooner when the rate moved by more than this share since the last line.
+PIPED_STATUS_RATE_CHANGE = 0.25
+
+
+def status_changed(last: PipelineStats | None, now: PipelineStats) -> bool:
+    """Whether a piped ``voke live`` prints a status line now, before the minute is up.
+
+    It does for the first line, when frames were dropped (by a queue, the source or a sink)
+    since the ``last`` line printed, when the pipeline stopped running, and when the rate moved
+    by more than :data:`PIPED_STATUS_RATE_CHANGE` of the last line's.
+    """
+    if last is None or now.running != last.running:
+        return True
+    dropped = (now.dropped_total, sum(now.sink_dropped.values()))
+    if dropped != (last.dropped_total, sum(last.sink_dropped.values())):
+        return True
+    return abs(now.fps - last.fps) > PIPED_STATUS_RATE_CHANGE * max(last.fps, 1e-9)
+
+
 __all__ = [
+    "PIPED_STATUS_EVERY_S",
     "LiveSession",
     "SummarySink",
     "close_all",
     "format_report",
     "live_refiner",
     "open_session",
+    "status_changed",
 ]
