@@ -23,14 +23,14 @@ import math
 import os
 import struct
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Literal
 
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from voke.config import ConfigError, load_config
+from voke.config import ConfigError, load_config, within
 
 UNIT_SCALE_M = {"m": 1.0, "mm": 1e-3, "cm": 1e-2}
 
@@ -535,10 +535,10 @@ class CsvColumnMap:
     time_column: str = "time_s"
     time_units: Literal["s", "ms", "us"] = "s"
     frame_column: str = ""
-    rate_hz: float = 0.0
+    rate_hz: float = field(default=0.0, metadata=within(0, 1e6))
     host_time_column: str = ""
     delimiter: str = ","
-    header_line: int = 1
+    header_line: int = field(default=1, metadata=within(1, 10**6))
     markers: tuple[MarkerColumns, ...] = ()
     bodies: tuple[BodyColumns, ...] = ()
 

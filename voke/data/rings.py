@@ -34,13 +34,13 @@ A marker config (``--markers markers.yaml``)::
 from __future__ import annotations
 
 import os
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Literal
 
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from voke.config import ConfigError, RobotConfig, load_config
+from voke.config import NON_NEGATIVE, ConfigError, RobotConfig, load_config, within
 from voke.data.mocap import MocapError, MocapRecording
 from voke.geometry import invert_T, make_T
 from voke.shapes.pcc import fit_pcc_frames, pcc_forward
@@ -108,9 +108,9 @@ class MarkerConfig:
     base: RingConfig | None = None
     T_base_mocap: tuple[tuple[float, float, float, float], ...] | None = None
     base_origin: Literal["backbone", "centroid"] = "backbone"
-    reference_frame: int | None = None
-    reference_window_s: float = 0.1
-    min_markers: int = 3
+    reference_frame: int | None = field(default=None, metadata=NON_NEGATIVE)
+    reference_window_s: float = field(default=0.1, metadata=within(0, 60))
+    min_markers: int = field(default=3, metadata=within(3, 1000))
 
     def __post_init__(self) -> None:
         if not self.ends:
