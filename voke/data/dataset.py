@@ -191,6 +191,13 @@ def _parse_float(cell: str) -> float:
     return math.nan if cell.strip() == "" else float(cell)
 
 
+def _is_finite_number(cell: str) -> bool:
+    try:
+        return math.isfinite(float(cell))
+    except ValueError:
+        return False
+
+
 def _beyond_limit(cell: str) -> bool:
     """Whether a ground-truth cell is a finite number beyond :data:`GROUND_TRUTH_LIMIT`.
 
@@ -253,6 +260,8 @@ def read_dataset(root: str | os.PathLike) -> Dataset:
             for name, i in value_columns:
                 if _beyond_limit(row[i]):
                     raise DatasetError(f"{where}: {name}: {ground_truth_problem(row[i])}")
+            if not _is_finite_number(row[1]):
+                raise DatasetError(f"{where}: time_s: expected a finite number, got {row[1]!r}")
             rows.append(row)
     if rows and _cut_last_row(csv_path):
         raise DatasetError(f"{csv_path}: line {len(rows) + 1}: {CUT_ROW}")
