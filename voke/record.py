@@ -734,12 +734,19 @@ def record_mcap(
     (the simulator, a dataset replay), the true key points on ``/voke/estimate`` and
     ``/voke/keypoints`` (see :mod:`voke.live.sinks.mcap`); stamps are the capture times.
 
-    Stops like :func:`record`; the file is renamed into place when the recording ends.
+    Stops like :func:`record` (Ctrl-C, SIGTERM and SIGHUP included); the file is written as
+    a hidden ``.NAME.partial`` and renamed into place when the recording ends.
+
+    Raises:
+        OSError: ``out`` exists (FileExistsError), is a folder or its folder does not exist;
+            the message names ``--out``. Checked before the first frame is read.
     """
-    from voke.live.sinks.mcap import McapSink
     from voke.live.pipeline import Estimate
+    from voke.live.sinks.base import check_recording_path
+    from voke.live.sinks.mcap import MCAP_MAGIC, McapSink
     from voke.progress import progress_bar
 
+    check_recording_path(out, False, MCAP_MAGIC, label=f"--out {out}")
     sink = McapSink(out, keypoint_names, images=True)
     times: list[float] = []
     bar = progress_bar(total=frames, desc="record", unit="frame", disable=not progress)
