@@ -279,3 +279,41 @@ def test_a_partial_left_by_a_killed_run_is_never_replaced_silently(tmp_path):
     with pytest.raises(FileExistsError, match=r"\.r\.csv\.partial is the unfinished recording"):
         open_sink(f"csv:{path}")
     assert (tmp_path / ".r.csv.partial").read_text() == "seq,t_capture\n1,2\n"
+
+
+def test_a_sink_is_never_closed_in_the_middle_of_a_send():
+    """The worker's wait for its queue runs out while the sink is still sending: ``close``
+    waits for that send to finish (an MCAP footer is never written into a half message), and
+    what is still queued is dropped."""
+    import threading
+    import time
+
+    from voke.live.pipeline import SinkWorker
+
+    class Slow:
+        name = "slow"
+
+        def __init__(self):
+            self.sending = threading.Event()
+            self.log = []
+
+        def send(self, estimate):
+            self.sending.set()
+            self.log.append(("start", estimate.seq))
+            time.sleep(0.3)
+            self.log.append(("end", estimate.seq))
+
+        def close(self):
+            self.log.append(("close", None))
+
+    sink = Slow()
+    worker = SinkWorker(sink, queue_size=10)
+    for seq in range(5):
+        worker.put(_estimate(seq))
+    assert sink.sending.wait(5)
+    worker.close(timeout_s=0.05)  # far shorter than one send
+    events = [event for event, _ in sink.log]
+    assert events[-1] == "close" and events[-2] == "end"
+    assert events.count("start") == events.count("end") < 5  # the rest was dropped
+    time.sleep(0.4)
+    assert sink.log[-1] == ("close", None)  # nothing was sent after the close

@@ -246,6 +246,8 @@ class SinkWorker:
         self.queue = DropOldestQueue(getattr(sink, "queue_size", queue_size))
         self.error: BaseException | None = None
         self.sent = 0
+        self._sending = threading.Lock()  # held during send; close takes it, so never both
+        self._closed = False
         self._thread = threading.Thread(target=self._loop, name=f"voke-sink-{self.name}")
         self._thread.daemon = True
         self._thread.start()
@@ -258,20 +260,29 @@ class SinkWorker:
                 return
             if self.error is not None:
                 continue
-            try:
-                self.sink.send(estimate)
-                self.sent += 1
-            except Exception as err:  # reported by the pipeline; the sink is skipped from now on
-                self.error = err
+            with self._sending:
+                if self._closed:  # closed after the wait for the queue ran out: the rest is lost
+                    return
+                try:
+                    self.sink.send(estimate)
+                    self.sent += 1
+                except Exception as err:  # reported by the pipeline; the sink is skipped now
+                    self.error = err
 
     def put(self, estimate: Estimate) -> None:
         self.queue.put(estimate)
 
     def close(self, timeout_s: float = 10.0) -> None:
-        """Deliver what is queued (up to ``timeout_s``), then close the sink."""
+        """Deliver what is queued (up to ``timeout_s``), then close the sink.
+
+        A send still running then finishes first, so a recorder is never finished (an MCAP
+        footer written) in the middle of a message.
+        """
         self.queue.close()
         self._thread.join(timeout_s)
-        self.sink.close()
+        with self._sending:
+            self._closed = True
+            self.sink.close()
 
 
 # --------------------------------------------------------------------------------------------
