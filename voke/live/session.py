@@ -218,6 +218,7 @@ def open_session(
     estimator = Estimator.from_run(run, backend, live.threads, refiner=refiner)
     pcc_sections = run.robot.n_sections if run.kind == "pcc" else 0
     opened = []
+    frame_source = None
     try:
         for spec in sinks:
             opened.append(
@@ -232,7 +233,13 @@ def open_session(
             live=live,
             rate_hz=rate_hz,
         )
+        replayed = getattr(frame_source, "dataset", None)
+        if replayed is not None:  # a dataset replay must hold the run's robot
+            meta = replayed.meta
+            run.check_fits(str(replayed.root), robot=meta.robot, keypoints=meta.keypoints)
     except BaseException:
+        if frame_source is not None:
+            frame_source.close()
         for sink in opened:  # nothing ran: recorders remove their unfinished files
             getattr(sink, "discard", sink.close)()
         raise
