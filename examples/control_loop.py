@@ -17,17 +17,18 @@ import argparse
 import statistics
 
 import cv2
+import numpy as np
 
 from voke import ShapeSensor
 from voke_align import check_alignment
 
 
-def read_rgb(path: str):
+def read_rgb(path: str) -> np.ndarray:
     """An image file as (H, W, 3) uint8 RGB (what VOKE takes)."""
     bgr = cv2.imread(path, cv2.IMREAD_COLOR)
     if bgr is None:
         raise SystemExit(f"{path}: cannot read the image")
-    return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
+    return np.asarray(cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB))
 
 
 def parse_images(specs: list[str]) -> dict[str, str]:
@@ -55,21 +56,24 @@ def main() -> None:
     parser.add_argument("--check-reference", help="check the cameras on --image first")
     args = parser.parse_args()
 
-    sensor = ShapeSensor.load(args.run)
     images = parse_images(args.image)
     if args.check_reference and not check_cameras(args.check_rig, args.check_reference, images):
         print("warning: the cameras moved; the estimates below are not to be trusted")
-    if images:
-        reading = sensor.estimate({camera: read_rgb(path) for camera, path in images.items()})
-        tip_mm = ", ".join(f"{v * 1000:.1f}" for v in reading.tip)
-        print(f"tip ({tip_mm}) mm, estimated in {reading.latency_s * 1000:.1f} ms")
-        return
-    latencies_ms = []
-    for reading in sensor.readings(args.source, frames=args.frames):
-        # a controller acts here on reading.keypoints / reading.tip (metres, base frame)
-        latencies_ms.append(reading.latency_s * 1000)
-        tip_mm = ", ".join(f"{v * 1000:.1f}" for v in reading.tip)
-        print(f"{reading.seq}: tip ({tip_mm}) mm, latency {latencies_ms[-1]:.1f} ms")
+    with ShapeSensor.load(args.run) as sensor:
+        sensor.warm_up()  # the first estimate then costs what later ones do
+        if images:
+            reading = sensor.estimate({camera: read_rgb(path) for camera, path in images.items()})
+            tip_mm = ", ".join(f"{v * 1000:.1f}" for v in reading.tip)
+            print(f"tip ({tip_mm}) mm, estimated in {reading.latency_s * 1000:.1f} ms")
+            return
+        latencies_ms: list[float] = []
+        for reading in sensor.readings(args.source, frames=args.frames):
+            # a controller acts here on reading.keypoints / reading.tip (metres, base frame),
+            # stamped with reading.t_capture_s (host clock); a doubtful reading is skipped
+            latencies_ms.append(reading.latency_s * 1000)
+            tip_mm = ", ".join(f"{v * 1000:.1f}" for v in reading.tip)
+            flag = " (doubtful)" if reading.doubtful else ""
+            print(f"{reading.seq}: tip ({tip_mm}) mm, latency {latencies_ms[-1]:.1f} ms{flag}")
     print(f"{len(latencies_ms)} readings, median latency {statistics.median(latencies_ms):.1f} ms")
 
 

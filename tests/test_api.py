@@ -12,6 +12,7 @@ with contextlib.suppress(ImportError):
 import json
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import cv2
@@ -60,12 +61,86 @@ def test_estimate_gives_the_live_engines_key_points_in_metres_with_the_latency(
 
 
 def test_readings_of_a_source_match_estimates_of_its_frames(sensor, sim_dataset):
+    before = time.time()
     readings = list(sensor.readings(f"dataset:{sim_dataset}", frames=3))
     assert [r.seq for r in readings] == [0, 1, 2]
+    dataset = read_dataset(sim_dataset)
     for i, reading in enumerate(readings):
         expected = sensor.estimate(_dataset_images(sim_dataset, i)).keypoints
         np.testing.assert_array_equal(reading.keypoints, expected)
-        assert reading.latency_s > 0
+        # stamped: the pair's capture (host clock), then the estimate, both after the start
+        assert before <= reading.t_capture_s < reading.t_estimate_s <= time.time()
+        assert reading.latency_s == reading.t_estimate_s - reading.t_capture_s > 0
+        assert reading.time_s == pytest.approx(dataset.time_s[i])
+        assert set(reading.stamps_s) == {"cam0", "cam1"}
+        assert not reading.refined and reading.residual_px is None and not reading.doubtful
+    assert readings[0].t_capture_s < readings[1].t_capture_s < readings[2].t_capture_s
+
+
+def test_estimate_carries_the_callers_capture_stamp_and_sequence_number(sensor, sim_dataset):
+    images = _dataset_images(sim_dataset, 1)
+    t_capture = time.time() - 0.25  # the camera's stamp of a pair taken a quarter second ago
+    reading = sensor.estimate(images, t_capture_s=t_capture, seq=41)
+    assert reading.t_capture_s == t_capture and reading.seq == 41
+    assert 0.25 <= reading.latency_s < 5
+    unstamped = sensor.estimate(images)
+    assert unstamped.seq is None and 0 < unstamped.latency_s < 0.25 + reading.latency_s
+
+
+def test_images_that_are_not_rgb_uint8_of_the_rig_size_are_refused(sensor, sim_dataset):
+    images = _dataset_images(sim_dataset, 0)
+    gray = {**images, "cam1": cv2.cvtColor(images["cam1"], cv2.COLOR_RGB2GRAY)}
+    with pytest.raises(ValueError, match=r"camera 'cam1': a grayscale image .*COLOR_GRAY2RGB"):
+        sensor.estimate(gray)
+    with pytest.raises(ValueError, match=r"camera 'cam0': expected uint8 pixels .*float64"):
+        sensor.estimate({**images, "cam0": images["cam0"] / 255.0})
+    rgba = np.dstack([images["cam0"], np.full(images["cam0"].shape[:2], 255, np.uint8)])
+    with pytest.raises(ValueError, match=r"camera 'cam0': expected an \(H, W, 3\) RGB image"):
+        sensor.estimate({**images, "cam0": rgba})
+    height, width = images["cam0"].shape[:2]
+    small = {**images, "cam0": images["cam0"][: height // 2]}
+    with pytest.raises(ValueError, match=f"the rig's image size {width}x{height}, got"):
+        sensor.estimate(small)
+    with pytest.raises(ValueError, match="expected images of cameras"):
+        sensor.estimate({"cam0": images["cam0"], "camX": images["cam1"]})
+    with pytest.raises(ValueError, match="expected 2 images"):
+        sensor.estimate([images["cam0"]])
+    with pytest.raises(ValueError, match="expected a NumPy array, got list"):
+        sensor.estimate({**images, "cam0": images["cam0"].tolist()})
+
+
+def test_a_context_manager_closes_the_sensor_and_warm_up_runs_the_path(tiny, sim_dataset):
+    images = _dataset_images(sim_dataset, 0)
+    with voke.ShapeSensor.load(tiny, backend="torch") as sensor:
+        assert sensor.warm_up(repeats=2) is sensor
+        reading = sensor.estimate(images)
+        assert not sensor.closed
+    assert sensor.closed
+    assert sensor.estimator.mask_fn._pool is None, "the masking threads were stopped"
+    with pytest.raises(RuntimeError, match="the shape sensor was closed"):
+        sensor.estimate(images)
+    with pytest.raises(RuntimeError, match="closed"):
+        next(sensor.readings(f"dataset:{sim_dataset}", frames=1))
+    sensor.close()  # twice is fine
+    assert reading.keypoints.shape == (3, 3)
+
+
+def test_a_refining_sensor_gives_each_readings_fit_quality(tiny, sim_dataset):
+    images = _dataset_images(sim_dataset, 2)
+    with voke.ShapeSensor.load(tiny, backend="torch", refine=True) as sensor:
+        assert sensor.refines
+        reading = sensor.estimate(images)
+        masks = sensor.estimator.masks(images)
+        raw, pcc = sensor.estimator.predict(masks)
+        fit = sensor.estimator.refiner(masks, raw, pcc)
+    assert reading.refined
+    np.testing.assert_array_equal(reading.raw_keypoints, raw)
+    np.testing.assert_allclose(reading.keypoints, fit.keypoints)
+    np.testing.assert_allclose(reading.residual_px, fit.residual_px)
+    assert reading.residual_px.shape == (2,)
+    assert reading.doubtful == sensor.estimator.refiner.doubtful(fit)
+    with pytest.raises(ValueError, match="only used with refine=True"):
+        voke.ShapeSensor.load(tiny, backend="torch", reference="reference.yaml")
 
 
 def _write_pngs(frame_images: dict[str, np.ndarray], folder: Path, name: str) -> dict[str, str]:

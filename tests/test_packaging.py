@@ -151,6 +151,25 @@ def test_the_wheel_ships_the_repository_configs_and_web_assets_unchanged(install
 
 
 @pytest.mark.slow
+def test_mypy_finds_no_error_in_the_examples_against_the_installed_wheel(installed, tmp_path):
+    pytest.importorskip("mypy")
+    wheel, bin_dir, _ = installed
+    with zipfile.ZipFile(wheel) as archive:
+        assert {"voke/py.typed", "voke_align/py.typed"} <= set(archive.namelist())
+    examples = sorted((REPO / "examples").glob("*.py"))
+    assert len(examples) >= 2
+    for example in examples:  # away from the checkout, so only the installed voke is found
+        shutil.copy2(example, tmp_path / example.name)
+    checked = subprocess.run(
+        [sys.executable, "-m", "mypy", "--strict", "--python-executable", str(bin_dir / "python"),
+         "--cache-dir", str(tmp_path / ".mypy_cache"), *(e.name for e in examples)],
+        cwd=tmp_path, capture_output=True, text=True, timeout=900,
+    )  # fmt: skip
+    assert checked.returncode == 0, checked.stdout + checked.stderr
+    assert f"no issues found in {len(examples)} source files" in checked.stdout
+
+
+@pytest.mark.slow
 def test_the_installed_wheel_works_from_an_empty_folder(installed):
     _, bin_dir, empty = installed
     where = _run(bin_dir, empty, "python", "-c", "import voke, voke_align; print(voke.__file__)")

@@ -5,13 +5,20 @@ From your own code: :class:`ShapeSensor` (a trained run as a shape sensor) and
 :mod:`voke.api`. They are imported on first use, so that ``import voke`` stays light.
 """
 
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:  # the names type checkers see (explicit re-exports); at run time
+    # __getattr__ imports them
+    from voke.api import ShapeReading as ShapeReading
+    from voke.api import ShapeSensor as ShapeSensor
+
 __version__ = "0.1.0"
 
 #: Names this package exports from :mod:`voke.api`.
 _API = ("ShapeReading", "ShapeSensor")
 
 
-def __getattr__(name: str):
+def __getattr__(name: str) -> object:
     if name in _API:
         from voke import api
 

@@ -17,7 +17,35 @@ Each name is imported on first use, so ``import voke_align`` stays light (no Ope
 viser until a name is used).
 """
 
+from typing import TYPE_CHECKING
+
 from voke.lazy import lazy_exports
+
+if TYPE_CHECKING:  # the names type checkers see (explicit re-exports); at run time they are
+    # imported on first use
+    from voke.reference import Reference as Reference
+    from voke.reference import default_reference_path as default_reference_path
+    from voke.reference import load_reference as load_reference
+    from voke.reference import save_reference as save_reference
+    from voke_align.api import AlignmentResult as AlignmentResult
+    from voke_align.api import check_alignment as check_alignment
+    from voke_align.compare import CameraCheck as CameraCheck
+    from voke_align.compare import Tolerances as Tolerances
+    from voke_align.pose import PoseError as PoseError
+    from voke_align.pose import PoseOptions as PoseOptions
+    from voke_align.realign import RealignError as RealignError
+    from voke_align.realign import RigFrames as RigFrames
+    from voke_align.realign import SavedReference as SavedReference
+    from voke_align.realign import WatchUpdate as WatchUpdate
+    from voke_align.realign import check_rig as check_rig
+    from voke_align.realign import detect_frames as detect_frames
+    from voke_align.realign import load_rig_reference as load_rig_reference
+    from voke_align.realign import measure_rig as measure_rig
+    from voke_align.realign import open_rig_source as open_rig_source
+    from voke_align.realign import read_image_files as read_image_files
+    from voke_align.realign import read_live_frames as read_live_frames
+    from voke_align.realign import save_rig_reference as save_rig_reference
+    from voke_align.realign import watch_rig as watch_rig
 
 #: The names this package exports, and the module each comes from.
 _EXPORTS = {
