@@ -110,8 +110,9 @@ def add_live(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--frames", type=positive_int, help="stop after this many estimates")
     p.add_argument(
         "--backend",
-        choices=BACKENDS,
-        help="inference back-end (default: the live config's, compiled)",
+        choices=("auto", *BACKENDS),
+        help="inference back-end (default: the live config's, auto: the fastest of them on "
+        "the run's own network whose key points agree with fp32 within 0.1 mm)",
     )
     p.add_argument(
         "--config",

@@ -16,6 +16,7 @@ from voke.command import (
     positive_int,
 )
 from voke.config import load_board, load_rig, load_robot
+from voke.sources.spec import source_help
 
 
 def _cmd_record(args: argparse.Namespace) -> int:
@@ -91,7 +92,7 @@ def add_record(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--source",
         required=True,
-        help="frame source: sim, uvc:0,1, realsense:SERIAL,SERIAL, video:A,B, images:A,B",
+        help=f"frame source: {source_help()}".replace("%", "%%"),
     )
     p.add_argument("--out", required=True, help="new session folder (--format mcap: new file)")
     p.add_argument(

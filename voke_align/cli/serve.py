@@ -30,7 +30,7 @@ from voke.command import (
 from voke.config import LiveConfig, RobotConfig, load_board, load_config, load_rig, load_robot
 from voke.live.backends import BACKENDS
 from voke.sources.spec import source_help
-from voke_align.app.demo import DEMO_FRAMES, DEMO_TRAIN_MINUTES
+from voke_align.app.demo import DEMO_FRAMES, DEMO_REFINE, DEMO_TRAIN_MINUTES
 
 #: Built-in names (see voke.builtin), so that the demo works from any folder.
 DEFAULT_RIG = "sim"
@@ -93,15 +93,15 @@ def add_serve_arguments(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument(
         "--backend",
-        choices=BACKENDS,
-        help="inference back-end of the live view (default: the live config's, compiled)",
+        choices=("auto", *BACKENDS),
+        help="inference back-end of the live view (default: the live config's, auto: timed "
+        "on the run's network)",
     )
     p.add_argument(
         "--refine",
         choices=("none", "silhouette"),
-        default="none",
         help="refine the live view's estimates on the masks with the reference's camera poses "
-        "(default: %(default)s)",
+        f"(default: none; --demo: {DEMO_REFINE})",
     )
     p.add_argument(
         "--demo",
@@ -249,7 +249,9 @@ def build_app(args: argparse.Namespace):
         image_rate_hz=args.image_rate,
         tolerances=tolerances,
         live=dataclasses.replace(
-            LiveConfig(), refine=args.refine, **({"backend": args.backend} if args.backend else {})
+            LiveConfig(),
+            refine=args.refine or (DEMO_REFINE if args.demo else "none"),
+            **({"backend": args.backend} if args.backend else {}),
         ),
         start_live=args.live,
     )
