@@ -21,6 +21,7 @@ The module sits above :mod:`voke.data` (the dataset format, mocap, rings, sync) 
 from __future__ import annotations
 
 import json
+import math
 import os
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
@@ -241,8 +242,8 @@ def parse_sync(spec: str) -> tuple[str, str]:
             return method, arg
     if method == "offset":
         try:
-            float(arg)
-            return method, arg
+            if math.isfinite(float(arg)):
+                return method, arg
         except ValueError:
             pass
     raise ValueError(
