@@ -437,10 +437,10 @@ class BoardConfig:
 
     name: str
     family: str
-    tag_size_m: float = field(metadata=within(0, 10, low_open=True))
+    tag_size_m: float = field(metadata=within(0, 1, low_open=True))
     tags: tuple[TagConfig, ...]
     board_size_m: tuple[float, float] = field(
-        default=(0.3, 0.3), metadata=within(0, 10, low_open=True)
+        default=(0.3, 0.3), metadata=within(0, 1, low_open=True)
     )
 
     def __post_init__(self) -> None:
