@@ -1,5 +1,7 @@
-"""MCAP recordings (voke.live.sinks.mcap): every message read back equals what was written, and
-a recording of ``voke live`` equals its CSV twin value for value."""
+"""MCAP recordings (voke.live.sinks.mcap): every message read back equals what was written, every
+Foxglove message fits Foxglove's own schema (foxglove-schemas-protobuf's descriptors), the scene
+is complete (transforms, calibrations, annotations, metadata), and a recording of ``voke live``
+equals its CSV twin value for value."""
 
 from __future__ import annotations
 
@@ -9,8 +11,9 @@ with contextlib.suppress(ImportError):
     # see test_train.py: triton must be loaded before any fixture renders
     import triton  # noqa: F401
 
-import base64
 import csv
+import json
+from pathlib import Path
 
 import cv2
 import numpy as np
@@ -18,13 +21,23 @@ import pytest
 from test_train import tiny_run
 
 from voke.cli import main
+from voke.geometry import project_world_points
 from voke.live.pipeline import Estimate
 from voke.live.sinks import open_sink
-from voke.live.sinks.mcap import McapSink, read_mcap, record_message, scene_message
+from voke.live.sinks.mcap import (
+    McapSink,
+    read_mcap,
+    read_mcap_metadata,
+    record_message,
+    scene_message,
+    truth_message,
+)
+from voke.live.sinks.scene import rig_scene
 from voke.sources import GroundTruth
 from voke.training import load_run
 
 FRAMES = 6
+LAYOUT = Path(__file__).resolve().parents[1] / "examples" / "foxglove-layout.json"
 
 
 @pytest.fixture(scope="module")
@@ -57,9 +70,73 @@ def _estimates(n: int) -> list[Estimate]:
     return out
 
 
-def _decode_image(message: dict) -> np.ndarray:
-    data = np.frombuffer(base64.b64decode(message["data"]), np.uint8)
-    return cv2.imdecode(data, cv2.IMREAD_UNCHANGED)
+def _decode_image(message) -> np.ndarray:
+    """The pixels of a ``foxglove.CompressedImage`` (protobuf)."""
+    return cv2.imdecode(np.frombuffer(message.data, np.uint8), cv2.IMREAD_UNCHANGED)
+
+
+def _check_json_against(value, descriptor, where: str) -> None:
+    """A JSON message fits a protobuf descriptor of foxglove-schemas-protobuf: every key is a
+    field, every value has its field's type (times as Foxglove's JSON ``{sec, nsec}``)."""
+    from google.protobuf.descriptor import FieldDescriptor as F
+
+    if descriptor.full_name in ("google.protobuf.Timestamp", "google.protobuf.Duration"):
+        assert isinstance(value, dict) and set(value) == {"sec", "nsec"}, where
+        assert all(isinstance(v, int) for v in value.values()), where
+        return
+    assert isinstance(value, dict), where
+    unknown = set(value) - set(descriptor.fields_by_name)
+    assert not unknown, f"{where}: fields {unknown} are not in {descriptor.full_name}"
+    for name, item in value.items():
+        field = descriptor.fields_by_name[name]
+        items = item if field.is_repeated else [item]
+        assert isinstance(items, list), f"{where}.{name}"
+        for i, v in enumerate(items):
+            at = f"{where}.{name}[{i}]"
+            if field.type == F.TYPE_MESSAGE:
+                _check_json_against(v, field.message_type, at)
+            elif field.type == F.TYPE_ENUM:
+                assert v in {e.number for e in field.enum_type.values}, at
+            elif field.type in (F.TYPE_DOUBLE, F.TYPE_FLOAT):
+                assert isinstance(v, int | float) and not isinstance(v, bool), at
+            elif field.type == F.TYPE_BOOL:
+                assert isinstance(v, bool), at
+            elif field.type == F.TYPE_STRING:
+                assert isinstance(v, str), at
+            else:
+                assert isinstance(v, int) and not isinstance(v, bool), at
+
+
+def _check_foxglove_messages(path: Path) -> set[str]:
+    """Every ``foxglove.*`` message of a recording fits Foxglove's schema; returns the schemas.
+
+    JSON messages are checked field by field against the descriptor of the same name, protobuf
+    ones must carry that descriptor (their schema record) and parse with it."""
+    import importlib
+
+    from google.protobuf import descriptor_pb2
+    from mcap.reader import make_reader
+
+    seen = set()
+    with open(path, "rb") as fh:
+        for schema, channel, message in make_reader(fh).iter_messages():
+            if not schema.name.startswith("foxglove."):
+                continue
+            name = schema.name.split(".")[1]
+            cls = getattr(importlib.import_module(f"foxglove_schemas_protobuf.{name}_pb2"), name)
+            if channel.message_encoding == "json":
+                assert schema.encoding == "jsonschema"
+                _check_json_against(json.loads(message.data), cls.DESCRIPTOR, channel.topic)
+            else:
+                assert (schema.encoding, channel.message_encoding) == ("protobuf", "protobuf")
+                files = descriptor_pb2.FileDescriptorSet.FromString(schema.data)
+                expected = descriptor_pb2.FileDescriptorProto()
+                cls.DESCRIPTOR.file.CopyToProto(expected)
+                assert expected in list(files.file), channel.topic
+                parsed = cls.FromString(message.data)
+                assert parsed.SerializeToString() == message.data, channel.topic
+            seen.add(schema.name)
+    return seen
 
 
 def test_every_message_reads_back_as_written(tmp_path):
@@ -71,14 +148,15 @@ def test_every_message_reads_back_as_written(tmp_path):
         sink.send(estimate)
     sink.close()
     messages = read_mcap(path)
-    assert len(messages) == sink.messages == 5 * 6  # estimate, scene, 2 images, 2 masks
+    # estimate, scene, truth, truth scene, 2 images, 2 masks
+    assert len(messages) == sink.messages == 5 * 8
     assert sink.rows == 5
     by_topic = {}
     for topic, schema, log_ns, publish_ns, message in messages:
         by_topic.setdefault(topic, []).append((schema, log_ns, publish_ns, message))
     assert set(by_topic) == {
-        "/voke/estimate", "/voke/keypoints", "/cam0/image", "/cam1/image", "/cam0/mask",
-        "/cam1/mask",
+        "/voke/estimate", "/voke/keypoints", "/voke/truth", "/voke/truth/keypoints",
+        "/cam0/image", "/cam1/image", "/cam0/mask", "/cam1/mask",
     }  # fmt: skip
     for i, estimate in enumerate(estimates):
         schema, log_ns, publish_ns, message = by_topic["/voke/estimate"][i]
@@ -93,17 +171,91 @@ def test_every_message_reads_back_as_written(tmp_path):
         spheres = scene["entities"][0]["spheres"]
         centres = [[s["pose"]["position"][a] for a in "xyz"] for s in spheres]
         np.testing.assert_array_equal(centres, estimate.keypoints)
+        schema, *_, truth = by_topic["/voke/truth"][i]
+        assert schema == "voke.Truth" and truth == truth_message(estimate, ["p1", "p2", "p3"])
+        np.testing.assert_array_equal(truth["keypoints"], estimate.truth.keypoints)
+        *_, truth_scene = by_topic["/voke/truth/keypoints"][i]
+        spheres = truth_scene["entities"][0]["spheres"]
+        centres = [[s["pose"]["position"][a] for a in "xyz"] for s in spheres]
+        np.testing.assert_array_equal(centres, estimate.truth.keypoints)
         for c, camera in enumerate(("cam0", "cam1")):
             schema, *_, image = by_topic[f"/{camera}/image"][i]
-            assert schema == "foxglove.CompressedImage" and image["format"] == "jpeg"
+            assert schema == "foxglove.CompressedImage" and image.format == "jpeg"
+            assert image.timestamp.ToNanoseconds() == round(estimate.t_capture_s * 1e9)
             decoded = cv2.cvtColor(_decode_image(image), cv2.COLOR_BGR2RGB)
             assert decoded.shape == (48, 64, 3)
             # JPEG is lossy: within a few grey levels of the image
             assert np.abs(decoded.astype(int) - estimate.images[camera]).mean() < 4
             *_, mask = by_topic[f"/{camera}/mask"][i]
-            assert mask["format"] == "png" and mask["frame_id"] == camera
+            assert mask.format == "png" and mask.frame_id == camera
             np.testing.assert_array_equal(_decode_image(mask) > 0, estimate.masks[c])  # lossless
     assert not (tmp_path / ".rec.mcap.partial").exists()
+    assert _check_foxglove_messages(path) == {"foxglove.SceneUpdate", "foxglove.CompressedImage"}
+
+
+def test_a_recording_with_the_rig_holds_the_whole_foxglove_scene(rig, tmp_path):
+    scene = rig_scene(rig, ["cam0", "cam1"], run="runs/wax", robot="waxcast-stripes")
+    estimates = _estimates(40)  # 40 estimates at 30 Hz: 1.3 s, so the scene is repeated once
+    path = tmp_path / "scene.mcap"
+    sink = open_sink(f"mcap+images:{path}", ["p1", "p2", "p3"], scene=scene)
+    for estimate in estimates:
+        estimate.keypoints = estimate.keypoints * 0.2 + [0, 0, 0.12]  # in front of the cameras
+        estimate.truth = GroundTruth(estimate.keypoints + 0.002)
+        sink.send(estimate)
+    sink.close()
+    assert read_mcap_metadata(path) == {
+        "voke": {
+            "rig": "sim", "cameras": "cam0,cam1", "run": "runs/wax", "robot": "waxcast-stripes",
+            "poses": "simulated rig",
+        }
+    }  # fmt: skip
+    by_topic: dict[str, list] = {}
+    for topic, schema, log_ns, _, message in read_mcap(path):
+        by_topic.setdefault(topic, []).append((schema, log_ns, message))
+    views = {view.name: view for view in scene.cameras}
+    # transforms and calibrations at the first estimate and a second later
+    transforms = by_topic["/tf"]
+    assert len(transforms) == 2 * 2
+    assert [ns for _, ns, _ in transforms[::2]] == [
+        round(estimates[i].t_estimate_s * 1e9) for i in (0, 30)
+    ]
+    for schema, _, transform in transforms:
+        view = views[transform.child_frame_id]
+        assert schema == "foxglove.FrameTransform" and transform.parent_frame_id == "base"
+        t, q = transform.translation, transform.rotation
+        np.testing.assert_allclose([t.x, t.y, t.z], view.T_base_cam[:3, 3])
+        from scipy.spatial.transform import Rotation
+
+        R = Rotation.from_quat([q.x, q.y, q.z, q.w]).as_matrix()
+        np.testing.assert_allclose(R, view.T_base_cam[:3, :3], atol=1e-12)
+    for camera, view in views.items():
+        calibrations = by_topic[f"/{camera}/calibration"]
+        assert len(calibrations) == 2
+        schema, _, calibration = calibrations[0]
+        assert schema == "foxglove.CameraCalibration" and calibration.frame_id == camera
+        assert (calibration.width, calibration.height) == (640, 480)
+        np.testing.assert_allclose(np.reshape(calibration.K, (3, 3)), view.intrinsics.K)
+        assert calibration.distortion_model == "plumb_bob" and len(calibration.D) == 5
+        # the key points and the truth drawn on every image, where the camera sees them
+        annotations = by_topic[f"/{camera}/annotations"]
+        assert len(annotations) == len(estimates)
+        for estimate, (schema, _, drawn) in zip(estimates, annotations):
+            assert schema == "foxglove.ImageAnnotations"
+            expected = project_world_points(estimate.keypoints, view.T_base_cam, view.intrinsics)
+            truth = project_world_points(estimate.truth.keypoints, view.T_base_cam, view.intrinsics)
+            circles = [[c.position.x, c.position.y] for c in drawn.circles]
+            np.testing.assert_allclose(circles, np.vstack([expected, truth]))
+            assert all(0 <= u < 640 and 0 <= v < 480 for u, v in circles)
+            assert [c.timestamp.ToNanoseconds() for c in drawn.circles[:1]] == [
+                round(estimate.t_capture_s * 1e9)
+            ]
+            estimate_line, truth_line = drawn.points
+            assert len(estimate_line.points) == len(truth_line.points) == 4  # base + 3
+            assert estimate_line.outline_color.r > 0.5 and truth_line.outline_color.g > 0.5
+    assert _check_foxglove_messages(path) == {
+        "foxglove.SceneUpdate", "foxglove.CompressedImage", "foxglove.FrameTransform",
+        "foxglove.CameraCalibration", "foxglove.ImageAnnotations",
+    }  # fmt: skip
 
 
 def test_an_existing_file_is_refused(tmp_path):
@@ -144,11 +296,34 @@ def test_voke_live_mcap_equals_its_csv_twin(tiny, sim_dataset, tmp_path):
         assert csv_keypoints == message["keypoints"]
         csv_truth = [[float(row[f"true_{n}_{a}"]) for a in "xyz"] for n in names]
         assert csv_truth == message["truth_keypoints"]
-    image_topics = {topic for topic, *_ in messages if topic.startswith("/cam")}
-    assert image_topics == {"/cam0/image", "/cam1/image", "/cam0/mask", "/cam1/mask"}
+    camera_topics = {topic for topic, *_ in messages if topic.startswith("/cam")}
+    assert camera_topics == {
+        f"/{camera}/{kind}" for camera in ("cam0", "cam1")
+        for kind in ("image", "mask", "calibration", "annotations")
+    }  # fmt: skip
     masks = [m for topic, _, _, _, m in messages if topic == "/cam0/mask"]
     size = load_run(tiny).preprocess.output_size
     assert len(masks) == FRAMES and _decode_image(masks[0]).shape == (size, size)
+    truths = [m for topic, _, _, _, m in messages if topic == "/voke/truth"]
+    assert [t["keypoints"] for t in truths] == [m["truth_keypoints"] for m in estimates]
+    assert {m.child_frame_id for topic, _, _, _, m in messages if topic == "/tf"} == {
+        "cam0",
+        "cam1",
+    }
+    assert read_mcap_metadata(mcap_path)["voke"]["run"] == str(tiny)
+    # the layout of examples/ draws topics that a recording has
+    layout = json.loads(LAYOUT.read_text())
+    drawn = set()
+    for config in layout["configById"].values():
+        drawn |= set(config.get("topics", {}))
+        image_mode = config.get("imageMode", {})
+        drawn |= {image_mode.get("imageTopic"), image_mode.get("calibrationTopic")}
+        drawn |= set(image_mode.get("annotations", {}))
+        drawn |= {config.get("topicPath")} | {
+            p["value"].split(".")[0] for p in config.get("paths", [])
+        }
+    drawn.discard(None)
+    assert len(drawn) >= 10 and drawn <= {topic for topic, *_ in messages}
 
 
 def test_voke_record_format_mcap_holds_the_images_and_true_key_points(robot, rig, board, tmp_path):
@@ -159,9 +334,14 @@ def test_voke_record_format_mcap_holds_the_images_and_true_key_points(robot, rig
             "--frames", "3", "--format", "mcap", "--out", str(out)]  # fmt: skip
     assert main(argv) == 0
     messages = read_mcap(out)
-    truths = [m for topic, _, _, _, m in messages if topic == "/voke/estimate"]
+    topics = {topic for topic, *_ in messages}
+    assert "/voke/estimate" not in topics and "/voke/keypoints" not in topics, "no estimate"
+    assert {"/voke/truth", "/voke/truth/keypoints", "/tf", "/cam0/calibration"} <= topics
+    truths = [m for topic, _, _, _, m in messages if topic == "/voke/truth"]
     images = [m for topic, _, _, _, m in messages if topic == "/cam0/image"]
-    assert len(truths) == len(images) == 3
+    drawn = [m for topic, _, _, _, m in messages if topic == "/cam0/annotations"]
+    assert len(truths) == len(images) == len(drawn) == 3
+    assert all(len(d.circles) == 3 for d in drawn), "the true key points drawn, no estimate"
     sim = SimRig(robot, rig, board)
     try:
         for truth, image in zip(truths, images):

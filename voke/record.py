@@ -40,7 +40,7 @@ import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Literal, Protocol
+from typing import TYPE_CHECKING, Literal, Protocol
 
 import numpy as np
 import yaml
@@ -49,6 +49,9 @@ from voke.config import ConfigError, RigConfig, RobotConfig, config_from_dict, c
 from voke.data.mocap import BodyColumns, CsvColumnMap, MarkerColumns
 from voke.data.rings import MarkerConfig, RingConfig
 from voke.io import atomic_write_text
+
+if TYPE_CHECKING:
+    from voke.live.sinks.scene import RecordingScene
 
 SESSION_FORMAT = "voke-session/1"
 
@@ -727,12 +730,16 @@ def record_mcap(
     frames: int | None = None,
     duration_s: float | None = None,
     progress: bool = True,
+    scene: RecordingScene | None = None,
 ) -> RecordReport:
     """Record frame pairs from ``source`` into one MCAP file (``voke record --format mcap``).
 
     Every camera's image as JPEG (``/<camera>/image``) and, when the source knows the ground truth
-    (the simulator, a dataset replay), the true key points on ``/voke/estimate`` and
-    ``/voke/keypoints`` (see :mod:`voke.live.sinks.mcap`); stamps are the capture times.
+    (the simulator, a dataset replay), the true key points on their own topics, ``/voke/truth``
+    and ``/voke/truth/keypoints`` (never ``/voke/estimate``: a recording and a live file overlay
+    and are told apart by topic); with ``scene`` the cameras' calibrations, transforms, the
+    truth drawn on the images and the metadata (see :mod:`voke.live.sinks.mcap`). Stamps are
+    the capture times.
 
     Stops like :func:`record` (Ctrl-C, SIGTERM and SIGHUP included); the file is written as
     a hidden ``.NAME.partial`` and renamed into place when the recording ends.
@@ -741,13 +748,57 @@ def record_mcap(
         OSError: ``out`` exists (FileExistsError), is a folder or its folder does not exist;
             the message names ``--out``. Checked before the first frame is read.
     """
-    from voke.live.pipeline import Estimate
     from voke.live.sinks.base import check_recording_path
     from voke.live.sinks.mcap import MCAP_MAGIC, McapSink
-    from voke.progress import progress_bar
 
     check_recording_path(out, False, MCAP_MAGIC, label=f"--out {out}")
-    sink = McapSink(out, keypoint_names, images=True)
+    sink = McapSink(out, keypoint_names, images=True, scene=scene)
+    return _record_frames(sink, source, out, rate_hz, frames, duration_s, progress)
+
+
+def record_rosbag2(
+    source,
+    out: str | os.PathLike,
+    rate_hz: float,
+    keypoint_names: Sequence[str] | None = None,
+    frames: int | None = None,
+    duration_s: float | None = None,
+    progress: bool = True,
+    scene: RecordingScene | None = None,
+) -> RecordReport:
+    """Record frame pairs from ``source`` into a ROS 2 bag (``voke record --format rosbag2``).
+
+    Every camera's image as ``sensor_msgs/msg/CompressedImage`` (JPEG) with its
+    ``sensor_msgs/msg/CameraInfo`` when ``scene`` knows the camera, the transforms ``base`` ->
+    camera on ``/tf``, and the true key points on ``/voke/truth/keypoints`` when the source knows
+    them (see :mod:`voke.live.sinks.rosbag2`). Stamps are the capture times.
+
+    Stops like :func:`record`; the bag is built in a hidden ``.NAME.partial`` folder and moved
+    into place when the recording ends.
+
+    Raises:
+        OSError: ``out`` exists (FileExistsError) or its folder does not exist; the message
+            names ``--out``. Checked before the first frame is read.
+        ConfigError: the ``rosbags`` package is missing (``pip install 'voke[ros2]'``).
+    """
+    from voke.live.sinks.rosbag2 import Rosbag2Sink, check_bag_path
+
+    check_bag_path(out, False, label=f"--out {out}")
+    sink = Rosbag2Sink(out, keypoint_names, images=True, scene=scene)
+    return _record_frames(sink, source, out, rate_hz, frames, duration_s, progress)
+
+
+def _record_frames(
+    sink, source, out: str | os.PathLike, rate_hz: float, frames, duration_s, progress: bool
+) -> RecordReport:
+    """Feed ``source``'s frame pairs to a recorder until a stop (see :func:`record`).
+
+    Each pair goes to the recorder's ``write_scene``, ``write_truth`` (with ground truth) and
+    ``write_images``; the recorder is closed at the end.
+    """
+    from voke.live.pipeline import Estimate
+    from voke.progress import progress_bar
+
     times: list[float] = []
     bar = progress_bar(total=frames, desc="record", unit="frame", disable=not progress)
     try:
@@ -758,14 +809,15 @@ def record_mcap(
             t = frame.time_s if frame.time_s is not None else frame.t_capture_s
             if duration_s is not None and times and t - times[0] > duration_s:
                 break
-            truth = frame.truth.keypoints if frame.truth is not None else None
+            # no estimate: the frame as one, with the capture time as its time and no key points
             as_estimate = Estimate(
                 seq=frame.seq, t_capture_s=frame.t_capture_s, t_estimate_s=frame.t_capture_s,
-                keypoints=truth, truth=frame.truth, index=frame.index, time_s=frame.time_s,
+                keypoints=None, truth=frame.truth, index=frame.index, time_s=frame.time_s,
                 images=frame.images,
             )  # fmt: skip
-            if truth is not None:
-                sink.write_keypoints(as_estimate)
+            sink.write_scene(as_estimate)
+            if frame.truth is not None:
+                sink.write_truth(as_estimate)
             sink.write_images(as_estimate)
             times.append(t)
             bar.update(1)

@@ -26,6 +26,7 @@ def _cmd_record(args: argparse.Namespace) -> int:
         new_session_meta,
         record,
         record_mcap,
+        record_rosbag2,
         sim_marker_config,
     )
     from voke.sources import open_source
@@ -44,16 +45,25 @@ def _cmd_record(args: argparse.Namespace) -> int:
         frames=args.frames,
         realtime=args.realtime,
     )
-    if args.format == "mcap":
+    if args.format in ("mcap", "rosbag2"):
+        from voke.live.sinks.scene import rig_scene
+
         if args.qtm:
-            raise CommandError("--format mcap records the cameras only; leave out --qtm")
+            raise CommandError(f"--format {args.format} records the cameras only; leave out --qtm")
+        recorder = record_mcap if args.format == "mcap" else record_rosbag2
         with source:
-            report = record_mcap(
+            scene = None
+            if rig is not None:
+                about = {"robot": robot.name} if robot else {}
+                scene = rig_scene(rig, source.camera_names, args.reference, **about)
+            report = recorder(
                 source, args.out, args.rate, robot.keypoint_names if robot else None,
-                args.frames, args.duration,
+                args.frames, args.duration, scene=scene,
             )  # fmt: skip
         print(report.describe())
         return EXIT_OK
+    if args.reference:
+        raise CommandError("--reference places the cameras of --format mcap or rosbag2 only")
     with source:
         meta = new_session_meta(args.source, source.camera_names, args.rate, robot, rig)
         mocap, markers = None, None
@@ -94,13 +104,24 @@ def add_record(sub: argparse._SubParsersAction) -> None:
         required=True,
         help=f"frame source: {source_help()}".replace("%", "%%"),
     )
-    p.add_argument("--out", required=True, help="new session folder (--format mcap: new file)")
+    p.add_argument(
+        "--out",
+        required=True,
+        help="new session folder (--format mcap: new file; rosbag2: new bag folder)",
+    )
     p.add_argument(
         "--format",
-        choices=("session", "mcap"),
+        choices=("session", "mcap", "rosbag2"),
         default="session",
         help="session: a session folder for voke dataset import (default); mcap: one MCAP file "
-        "with JPEG images and, for the simulator, the true key points (for Foxglove)",
+        "with JPEG images, the cameras' calibrations and poses and, for the simulator, the true "
+        "key points on their own topics (for Foxglove); rosbag2: the same as a ROS 2 bag with "
+        "standard messages (needs the 'ros2' extra)",
+    )
+    p.add_argument(
+        "--reference",
+        help="--format mcap or rosbag2: the cameras' poses from a 'voke-align save' reference "
+        "(default: the rig's simulated poses, where it has them)",
     )
     add_robot_argument(p, note="sim: required; stored in the session")
     add_rig_argument(p, note="the cameras and their image size")

@@ -197,6 +197,7 @@ def open_session(
             not exist.
     """
     from voke.live.sinks import check_sink_targets, open_sink
+    from voke.live.sinks.scene import session_scene
     from voke.sources import open_source
     from voke.training import load_run
     from voke.training.targets import tip_index
@@ -220,10 +221,9 @@ def open_session(
     opened = []
     frame_source = None
     try:
+        scene = session_scene(run, source_rig, reference) if sinks else None
         for spec in sinks:
-            opened.append(
-                open_sink(spec, run.robot.keypoint_names, pcc_sections, overwrite=overwrite)
-            )
+            opened.append(open_sink(spec, run.robot.keypoint_names, pcc_sections, overwrite, scene))
         frame_source = open_source(
             source,
             camera_names=run.cameras,

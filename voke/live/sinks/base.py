@@ -27,6 +27,11 @@ import numpy as np
 
 if TYPE_CHECKING:
     from voke.live.pipeline import Estimate
+    from voke.live.sinks.scene import RecordingScene
+
+
+#: The JPEG quality of recorded images.
+JPEG_QUALITY = 90
 
 
 class Sink(Protocol):
@@ -57,11 +62,14 @@ class SinkOptions:
             estimate).
         pcc_sections: PCC sections per estimate (0: none; None: as the first estimate has).
         overwrite: recorders may replace an earlier recording of their own kind.
+        scene: the cameras (calibrations, poses in the base frame) and what the recording is of
+            (run, rig, robot), for the recorders that write them (MCAP, rosbag2), or None.
     """
 
     keypoint_names: Sequence[str] | None = None
     pcc_sections: int | None = None
     overwrite: bool = False
+    scene: RecordingScene | None = None
 
 
 def estimate_message(estimate: Estimate) -> dict:
@@ -90,6 +98,24 @@ def estimate_message(estimate: Estimate) -> dict:
         message["residual_px"] = np.asarray(estimate.refinement.residual_px, float).tolist()
         message["doubtful"] = bool(estimate.doubtful)
     return message
+
+
+def encode_image(image: np.ndarray, fmt: str, camera: str) -> bytes:
+    """An RGB image (H, W, 3) uint8 as JPEG (``fmt`` ``jpeg``) or a bool mask as PNG (``png``).
+
+    Raises:
+        ValueError: OpenCV could not encode it (the message names the camera).
+    """
+    import cv2
+
+    if fmt == "jpeg":
+        bgr = cv2.cvtColor(image, cv2.COLOR_RGB2BGR)
+        ok, data = cv2.imencode(".jpg", bgr, [cv2.IMWRITE_JPEG_QUALITY, JPEG_QUALITY])
+    else:
+        ok, data = cv2.imencode(".png", np.asarray(image, np.uint8) * 255)
+    if not ok:
+        raise ValueError(f"{camera}: could not encode the image as {fmt}")
+    return data.tobytes()
 
 
 def encode_message(estimate: Estimate) -> bytes:

@@ -1,7 +1,9 @@
 """MCAP recordings of the live estimates, for robotics tools (Foxglove, the ``mcap`` CLI).
 
 ``--sink mcap:out.mcap`` (estimates) or ``--sink mcap+images:out.mcap`` (also every camera's
-image as JPEG and its mask as PNG). JSON messages, each channel with a JSON schema:
+image as JPEG and its mask as PNG). VOKE's own messages and the 3D scene are JSON with JSON
+schemas, Foxglove's camera types protobuf with Foxglove's own descriptors
+(:mod:`voke.live.sinks.foxglove_messages`):
 
 * ``/voke/estimate`` (``voke.Estimate``): :func:`voke.live.sinks.base.estimate_message` (seq, the
   capture and estimate times, key points in metres in the base frame, PCC, and for refined
@@ -10,7 +12,17 @@ image as JPEG and its mask as PNG). JSON messages, each channel with a JSON sche
   value of the CSV recorder's row (:mod:`tests.test_mcap` compares the two).
 * ``/voke/keypoints`` (``foxglove.SceneUpdate``): the key points as spheres and the backbone
   as a line strip in frame ``base``, which Foxglove's 3D panel draws.
-* ``/<camera>/image`` and ``/<camera>/mask`` (``foxglove.CompressedImage``), with images.
+* ``/voke/truth`` (``voke.Truth``: seq, capture time, names, key points with null where unknown)
+  and ``/voke/truth/keypoints`` (``foxglove.SceneUpdate``, green), when the source knows the
+  ground truth (the simulator, a dataset replay).
+* with the session's scene (:class:`voke.live.sinks.scene.RecordingScene`): ``/tf``
+  (``foxglove.FrameTransform`` ``base`` -> ``<camera>`` for every camera with a measured or
+  simulated pose) and ``/<camera>/calibration`` (``foxglove.CameraCalibration``), at the first
+  estimate and then once a second, and a metadata record ``voke`` (run, rig, robot, cameras,
+  where the poses come from).
+* ``/<camera>/image`` and ``/<camera>/mask`` (``foxglove.CompressedImage``), with images, and
+  ``/<camera>/annotations`` (``foxglove.ImageAnnotations``: the key points and the ground truth
+  projected onto the image) for every camera with a pose.
 
 Log time is the estimate time, publish time the capture time (nanoseconds of Unix time). The
 file is written as ``.NAME.partial`` and renamed into place on close, like the CSV recorder
@@ -20,7 +32,6 @@ zstd chunk compression).
 
 from __future__ import annotations
 
-import base64
 import json
 import os
 from collections.abc import Sequence
@@ -28,14 +39,23 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from voke.live.sinks.base import PartialFile, SinkOptions, estimate_message
+from voke.live.sinks import foxglove_messages as fox
+from voke.live.sinks.base import PartialFile, SinkOptions, encode_image, estimate_message
 
 if TYPE_CHECKING:
+    from google.protobuf.message import Message
+
     from voke.live.pipeline import Estimate
+    from voke.live.sinks.scene import RecordingScene
 
 ESTIMATE_TOPIC = "/voke/estimate"
 SCENE_TOPIC = "/voke/keypoints"
-JPEG_QUALITY = 90
+TRUTH_TOPIC = "/voke/truth"
+TRUTH_SCENE_TOPIC = "/voke/truth/keypoints"
+TF_TOPIC = "/tf"
+#: The transforms and calibrations are repeated this often (log time, seconds), so that a
+#: viewer that starts playing in the middle finds them.
+SCENE_EVERY_S = 1.0
 #: How every MCAP file begins, checked before one is replaced.
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 KEYPOINT_DIAMETER_M = 0.008
@@ -79,8 +99,29 @@ ESTIMATE_SCHEMA = {
         "raw_keypoints": _POINTS,
         "residual_px": _NUMBER_ARRAY,
         "doubtful": {"type": "boolean"},
+        "novelty_mm": {"type": "number", "description": "distance to the nearest training pose"},
+        "novel": {"type": "boolean"},
     },
     "required": ["seq", "t_capture", "t_estimate", "keypoints"],
+}
+
+#: The schema of ``/voke/truth``.
+TRUTH_SCHEMA = {
+    "title": "voke.Truth",
+    "type": "object",
+    "properties": {
+        "seq": {"type": "integer"},
+        "t_capture": {"type": "number", "description": "Unix time, s"},
+        "index": {"type": ["integer", "null"]},
+        "time_s": {"type": ["number", "null"]},
+        "names": {"type": "array", "items": {"type": "string"}},
+        "keypoints": {
+            "type": "array",
+            "items": {"type": "array", "items": {"type": ["number", "null"]}},
+            "description": "(K, 3) metres, base frame; null where unknown",
+        },
+    },
+    "required": ["seq", "t_capture", "keypoints"],
 }
 
 #: Foxglove's ``foxglove.SceneUpdate``, the fields VOKE writes.
@@ -126,18 +167,6 @@ SCENE_UPDATE_SCHEMA = {
     },
 }
 
-#: Foxglove's ``foxglove.CompressedImage``.
-COMPRESSED_IMAGE_SCHEMA = {
-    "title": "foxglove.CompressedImage",
-    "type": "object",
-    "properties": {
-        "timestamp": _TIME,
-        "frame_id": {"type": "string"},
-        "data": {"type": "string", "contentEncoding": "base64"},
-        "format": {"type": "string", "description": "jpeg or png"},
-    },
-}
-
 _IDENTITY_POSE = {"position": {"x": 0, "y": 0, "z": 0}, "orientation": {"x": 0, "y": 0, "z": 0, "w": 1}}  # fmt: skip
 
 
@@ -163,22 +192,37 @@ def record_message(estimate: Estimate, keypoint_names: Sequence[str]) -> dict:
     return message
 
 
-def scene_message(estimate: Estimate) -> dict:
-    """The ``/voke/keypoints`` message: spheres at the key points, a line through them."""
+def scene_message(
+    estimate: Estimate,
+    keypoints: np.ndarray | None = None,
+    entity_id: str = "voke-estimate",
+    rgba: Sequence[float] = fox.ESTIMATE_RGBA,
+) -> dict:
+    """The ``/voke/keypoints`` message: spheres at the key points, a line through them.
+
+    Args:
+        estimate: the estimate (its key points and capture time).
+        keypoints: (K, 3) other key points to draw instead (the ground truth), metres, base
+            frame; rows that are not finite are left out.
+        entity_id: the scene entity's id.
+        rgba: the colour.
+    """
+    drawn = np.asarray(estimate.keypoints if keypoints is None else keypoints, float)
     points = [
         {"x": float(x), "y": float(y), "z": float(z)}
-        for x, y, z in np.asarray(estimate.keypoints, float)
+        for x, y, z in drawn[np.all(np.isfinite(drawn), axis=1)]
     ]
-    red = {"r": 0.9, "g": 0.15, "b": 0.1, "a": 1.0}
+    color = dict(zip("rgba", (float(c) for c in rgba)))
     size = {axis: KEYPOINT_DIAMETER_M for axis in "xyz"}
     entity = {
         "timestamp": _stamp(estimate.t_capture_s),
         "frame_id": "base",
-        "id": "voke-estimate",
+        "id": entity_id,
         "lifetime": {"sec": 0, "nsec": 0},
         "frame_locked": False,
         "spheres": [
-            {"pose": {**_IDENTITY_POSE, "position": p}, "size": size, "color": red} for p in points
+            {"pose": {**_IDENTITY_POSE, "position": p}, "size": size, "color": color}
+            for p in points
         ],
         "lines": [
             {
@@ -187,29 +231,23 @@ def scene_message(estimate: Estimate) -> dict:
                 "thickness": BACKBONE_WIDTH_M,
                 "scale_invariant": False,
                 "points": [{"x": 0.0, "y": 0.0, "z": 0.0}, *points],
-                "color": red,
+                "color": color,
             }
         ],
     }
     return {"deletions": [], "entities": [entity]}
 
 
-def image_message(image: np.ndarray, fmt: str, t_capture_s: float, frame_id: str) -> dict:
-    """A ``foxglove.CompressedImage`` of an RGB image (``jpeg``) or a bool mask (``png``)."""
-    import cv2
-
-    if fmt == "jpeg":
-        bgr = cv2.cvtColor(image, cv2.COLOR_RGB2BGR)
-        ok, data = cv2.imencode(".jpg", bgr, [cv2.IMWRITE_JPEG_QUALITY, JPEG_QUALITY])
-    else:
-        ok, data = cv2.imencode(".png", np.asarray(image, np.uint8) * 255)
-    if not ok:
-        raise ValueError(f"{frame_id}: could not encode the image as {fmt}")
+def truth_message(estimate: Estimate, keypoint_names: Sequence[str]) -> dict:
+    """The ``/voke/truth`` message of an estimate with ground truth (null where unknown)."""
+    truth = np.asarray(estimate.truth.keypoints, float)
     return {
-        "timestamp": _stamp(t_capture_s),
-        "frame_id": frame_id,
-        "data": base64.b64encode(data.tobytes()).decode("ascii"),
-        "format": fmt,
+        "seq": int(estimate.seq),
+        "t_capture": float(estimate.t_capture_s),
+        "index": None if estimate.index is None else int(estimate.index),
+        "time_s": None if estimate.time_s is None else float(estimate.time_s),
+        "names": list(keypoint_names),
+        "keypoints": [[float(v) if np.isfinite(v) else None for v in row] for row in truth],
     }
 
 
@@ -222,6 +260,7 @@ class McapSink:
         images: also record each camera's image (JPEG) and mask (PNG); the pipeline must keep
             images (``wants_images`` tells :func:`voke.live.session.open_session`).
         overwrite: replace an earlier MCAP file instead of refusing.
+        scene: the cameras (calibrations, poses) and the metadata, or None.
 
     Raises:
         FileExistsError: ``path`` exists and ``overwrite`` is off.
@@ -236,6 +275,7 @@ class McapSink:
         keypoint_names: Sequence[str] | None = None,
         images: bool = False,
         overwrite: bool = False,
+        scene: RecordingScene | None = None,
     ) -> None:
         from mcap.writer import Writer
 
@@ -245,47 +285,63 @@ class McapSink:
         self.queue_size = 10_000  # a recorder keeps every estimate while the disk catches up
         self.wants_images = images
         self.keypoint_names = None if keypoint_names is None else list(keypoint_names)
+        self.scene = scene
         self._writer = Writer(self._file.file)
         self._writer.start(profile="", library="voke")
-        self._estimate_channel = self._channel(ESTIMATE_TOPIC, ESTIMATE_SCHEMA)
-        self._scene_channel = self._channel(SCENE_TOPIC, SCENE_UPDATE_SCHEMA)
-        self._image_schema: int | None = None
-        self._image_channels: dict[str, int] = {}
+        if scene is not None:
+            self._writer.add_metadata("voke", dict(scene.metadata))
+        self._schemas: dict[str, int] = {}
+        self._channels: dict[str, int] = {}
+        self._scene_written_ns: int | None = None
         self.messages = 0  # on all channels
         self.rows = 0  # estimates recorded (the count voke live reports per sink)
 
-    def _channel(self, topic: str, schema: dict, schema_id: int | None = None) -> int:
-        if schema_id is None:
-            schema_id = self._writer.register_schema(
-                name=schema["title"], encoding="jsonschema", data=json.dumps(schema).encode()
-            )
-        return self._writer.register_channel(
-            topic=topic, message_encoding="json", schema_id=schema_id
-        )
-
-    def _image_channel(self, topic: str) -> int:
-        if topic not in self._image_channels:
-            if self._image_schema is None:
-                self._image_schema = self._writer.register_schema(
-                    name=COMPRESSED_IMAGE_SCHEMA["title"],
-                    encoding="jsonschema",
-                    data=json.dumps(COMPRESSED_IMAGE_SCHEMA).encode(),
+    def _json_channel(self, topic: str, schema: dict) -> int:
+        if topic not in self._channels:
+            name = schema["title"]
+            if name not in self._schemas:
+                self._schemas[name] = self._writer.register_schema(
+                    name=name, encoding="jsonschema", data=json.dumps(schema).encode()
                 )
-            self._image_channels[topic] = self._channel(topic, {}, self._image_schema)
-        return self._image_channels[topic]
+            self._channels[topic] = self._writer.register_channel(
+                topic=topic, message_encoding="json", schema_id=self._schemas[name]
+            )
+        return self._channels[topic]
 
-    def _write(self, channel: int, message: dict, estimate: Estimate) -> None:
+    def _protobuf_channel(self, topic: str, message: Message) -> int:
+        if topic not in self._channels:
+            name = message.DESCRIPTOR.full_name
+            if name not in self._schemas:
+                self._schemas[name] = self._writer.register_schema(
+                    name=name, encoding="protobuf", data=fox.schema_data(type(message))
+                )
+            self._channels[topic] = self._writer.register_channel(
+                topic=topic, message_encoding="protobuf", schema_id=self._schemas[name]
+            )
+        return self._channels[topic]
+
+    def _add(self, channel: int, data: bytes, estimate: Estimate) -> None:
         self._writer.add_message(
             channel_id=channel,
             log_time=_ns(estimate.t_estimate_s),
             publish_time=_ns(estimate.t_capture_s),
             sequence=int(estimate.seq),
-            data=json.dumps(message, separators=(",", ":")).encode(),
+            data=data,
         )
         self.messages += 1
 
+    def _write(self, topic: str, schema: dict, message: dict, estimate: Estimate) -> None:
+        data = json.dumps(message, separators=(",", ":")).encode()
+        self._add(self._json_channel(topic, schema), data, estimate)
+
+    def _write_protobuf(self, topic: str, message: Message, estimate: Estimate) -> None:
+        self._add(self._protobuf_channel(topic, message), message.SerializeToString(), estimate)
+
     def send(self, estimate: Estimate) -> None:
+        self.write_scene(estimate)
         self.write_keypoints(estimate)
+        if estimate.truth is not None:
+            self.write_truth(estimate)
         if self.wants_images and estimate.images is not None:
             self.write_images(estimate)
         self.rows += 1
@@ -294,19 +350,55 @@ class McapSink:
         """The estimate's ``/voke/estimate`` and ``/voke/keypoints`` messages."""
         if self.keypoint_names is None:
             self.keypoint_names = [f"p{i + 1}" for i in range(len(estimate.keypoints))]
-        self._write(self._estimate_channel, record_message(estimate, self.keypoint_names), estimate)
-        self._write(self._scene_channel, scene_message(estimate), estimate)
+        message = record_message(estimate, self.keypoint_names)
+        self._write(ESTIMATE_TOPIC, ESTIMATE_SCHEMA, message, estimate)
+        self._write(SCENE_TOPIC, SCENE_UPDATE_SCHEMA, scene_message(estimate), estimate)
+
+    def write_truth(self, estimate: Estimate) -> None:
+        """The ground truth's ``/voke/truth`` and ``/voke/truth/keypoints`` messages."""
+        truth = np.asarray(estimate.truth.keypoints, float)
+        if self.keypoint_names is None:
+            self.keypoint_names = [f"p{i + 1}" for i in range(len(truth))]
+        message = truth_message(estimate, self.keypoint_names)
+        self._write(TRUTH_TOPIC, TRUTH_SCHEMA, message, estimate)
+        scene = scene_message(estimate, truth, "voke-truth", fox.TRUTH_RGBA)
+        self._write(TRUTH_SCENE_TOPIC, SCENE_UPDATE_SCHEMA, scene, estimate)
+
+    def write_scene(self, estimate: Estimate) -> None:
+        """The cameras' transforms and calibrations, at the first estimate and once a second."""
+        t_ns = _ns(estimate.t_estimate_s)
+        last = self._scene_written_ns
+        if self.scene is None or (last is not None and t_ns - last < SCENE_EVERY_S * 1e9):
+            return
+        self._scene_written_ns = t_ns
+        for view in self.scene.posed:
+            message = fox.frame_transform(view, estimate.t_capture_s)
+            self._write_protobuf(TF_TOPIC, message, estimate)
+        for view in self.scene.cameras:
+            message = fox.camera_calibration(view, estimate.t_capture_s)
+            self._write_protobuf(f"/{view.name}/calibration", message, estimate)
 
     def write_images(self, estimate: Estimate) -> None:
-        """The estimate's images (JPEG) and masks (PNG), when it holds them."""
+        """The estimate's images (JPEG), masks (PNG) and key points drawn on the images."""
         cameras = list(estimate.images)
+        t_s = estimate.t_capture_s
         for camera in cameras:
-            message = image_message(estimate.images[camera], "jpeg", estimate.t_capture_s, camera)
-            self._write(self._image_channel(f"/{camera}/image"), message, estimate)
+            data = encode_image(estimate.images[camera], "jpeg", camera)
+            message = fox.compressed_image(data, "jpeg", t_s, camera)
+            self._write_protobuf(f"/{camera}/image", message, estimate)
         if estimate.masks is not None:
             for camera, mask in zip(cameras, estimate.masks):
-                message = image_message(mask, "png", estimate.t_capture_s, camera)
-                self._write(self._image_channel(f"/{camera}/mask"), message, estimate)
+                data = encode_image(mask, "png", camera)
+                message = fox.compressed_image(data, "png", t_s, camera)
+                self._write_protobuf(f"/{camera}/mask", message, estimate)
+        truth = None if estimate.truth is None else np.asarray(estimate.truth.keypoints, float)
+        keypoints = None if estimate.keypoints is None else np.asarray(estimate.keypoints, float)
+        if self.scene is None or (truth is None and keypoints is None):
+            return
+        for view in self.scene.posed:
+            if view.name in estimate.images:
+                message = fox.keypoint_annotations(view, keypoints, t_s, truth)
+                self._write_protobuf(f"/{view.name}/annotations", message, estimate)
 
     def close(self) -> None:
         """Finish the file (summary and footer) and rename it into place."""
@@ -323,7 +415,7 @@ def open_mcap(spec: str, target: str, options: SinkOptions) -> McapSink:
     Args:
         spec: the whole spec, for messages.
         target: the path.
-        options: key point names, overwrite.
+        options: key point names, overwrite, the scene.
 
     Raises:
         ValueError: no path.
@@ -331,7 +423,9 @@ def open_mcap(spec: str, target: str, options: SinkOptions) -> McapSink:
     """
     if not target:
         raise ValueError(f"sink {spec!r}: expected mcap:PATH")
-    return McapSink(target, options.keypoint_names, overwrite=options.overwrite)
+    return McapSink(
+        target, options.keypoint_names, overwrite=options.overwrite, scene=options.scene
+    )
 
 
 def open_mcap_images(spec: str, target: str, options: SinkOptions) -> McapSink:
@@ -340,7 +434,7 @@ def open_mcap_images(spec: str, target: str, options: SinkOptions) -> McapSink:
     Args:
         spec: the whole spec, for messages.
         target: the path.
-        options: key point names, overwrite.
+        options: key point names, overwrite, the scene.
 
     Raises:
         ValueError: no path.
@@ -348,30 +442,56 @@ def open_mcap_images(spec: str, target: str, options: SinkOptions) -> McapSink:
     """
     if not target:
         raise ValueError(f"sink {spec!r}: expected mcap+images:PATH")
-    return McapSink(target, options.keypoint_names, images=True, overwrite=options.overwrite)
+    return McapSink(
+        target, options.keypoint_names, images=True, overwrite=options.overwrite,
+        scene=options.scene,
+    )  # fmt: skip
 
 
-def read_mcap(path: str | os.PathLike) -> list[tuple[str, str, int, int, dict]]:
+def read_mcap(path: str | os.PathLike) -> list[tuple[str, str, int, int, dict | Message]]:
     """Every message of a VOKE MCAP file, in log-time order.
 
-    Each as ``(topic, schema name, log_time_ns, publish_time_ns, decoded JSON)``.
+    Each as ``(topic, schema name, log_time_ns, publish_time_ns, message)``: the decoded JSON
+    (a dict) of a JSON channel, the protobuf message of a protobuf one (its class from
+    :data:`voke.live.sinks.foxglove_messages.MESSAGE_CLASSES`).
     """
     from mcap.reader import make_reader
 
+    def decoded(schema, channel, data: bytes) -> dict | Message:
+        if channel.message_encoding == "protobuf":
+            return fox.decode(schema.name, data)
+        return json.loads(data)
+
     with open(path, "rb") as fh:
         return [
-            (channel.topic, schema.name, msg.log_time, msg.publish_time, json.loads(msg.data))
+            (
+                channel.topic,
+                schema.name,
+                msg.log_time,
+                msg.publish_time,
+                decoded(schema, channel, msg.data),
+            )
             for schema, channel, msg in make_reader(fh).iter_messages(log_time_order=True)
         ]
+
+
+def read_mcap_metadata(path: str | os.PathLike) -> dict[str, dict[str, str]]:
+    """The metadata records of an MCAP file: ``{name: {key: text}}``."""
+    from mcap.reader import make_reader
+
+    with open(path, "rb") as fh:
+        return {record.name: dict(record.metadata) for record in make_reader(fh).iter_metadata()}
 
 
 __all__ = [
     "MCAP_MAGIC",
     "McapSink",
-    "image_message",
+    "read_mcap_metadata",
+    "truth_message",
     "open_mcap",
     "open_mcap_images",
     "read_mcap",
     "record_message",
     "scene_message",
+    "TRUTH_SCHEMA",
 ]

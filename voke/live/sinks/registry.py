@@ -11,12 +11,17 @@ from __future__ import annotations
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from voke.live.sinks.base import Sink, SinkOptions, check_recording_path
 from voke.live.sinks.csv import CSV_MAGIC, open_csv
 from voke.live.sinks.mcap import MCAP_MAGIC, open_mcap, open_mcap_images
+from voke.live.sinks.rosbag2 import open_rosbag2, open_rosbag2_images
 from voke.live.sinks.udp import open_udp
 from voke.live.sinks.zmq import open_zmq
+
+if TYPE_CHECKING:
+    from voke.live.sinks.scene import RecordingScene
 
 
 @dataclass(frozen=True)
@@ -52,6 +57,10 @@ SINKS: dict[str, SinkKind] = {
                      MCAP_MAGIC),
     "mcap+images": SinkKind("mcap+images:PATH", "the same with JPEG images and PNG masks",
                             open_mcap_images, True, MCAP_MAGIC),
+    "rosbag2": SinkKind("rosbag2:DIR", "a ROS 2 bag with standard messages (voke[ros2])",
+                        open_rosbag2),
+    "rosbag2+images": SinkKind("rosbag2+images:DIR", "the same with JPEG images and PNG masks",
+                               open_rosbag2_images),
 }  # fmt: skip
 
 #: Each kind's spec form (what the error of an unknown spec lists).
@@ -81,6 +90,7 @@ def open_sink(
     keypoint_names: Sequence[str] | None = None,
     pcc_sections: int | None = None,
     overwrite: bool = False,
+    scene: RecordingScene | None = None,
 ) -> Sink:
     """Build a sink from its spec (see :func:`sink_help` for the kinds).
 
@@ -90,6 +100,7 @@ def open_sink(
         keypoint_names: the key points' names (default: ``p1``, ``p2``, ...).
         pcc_sections: PCC sections per estimate (default: as the first estimate has).
         overwrite: recorders may replace an earlier recording of their kind.
+        scene: the cameras and metadata, for the recorders that write them (MCAP, rosbag2).
 
     Returns:
         The sink.
@@ -100,7 +111,8 @@ def open_sink(
             folder, or its folder does not exist.
     """
     _, kind, target = split_sink_spec(spec)
-    return kind.factory(spec, target, SinkOptions(keypoint_names, pcc_sections, overwrite))
+    options = SinkOptions(keypoint_names, pcc_sections, overwrite, scene)
+    return kind.factory(spec, target, options)
 
 
 def check_sink_targets(specs: Sequence[str], overwrite: bool, flag: str = "--sink") -> None:
