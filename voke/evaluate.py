@@ -27,6 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
+from voke.coverage import lookup_predictions, nearest_poses
 from voke.data.dataset import Dataset, read_dataset
 from voke.io import atomic_write_text, save_figure
 from voke.refine import (
@@ -40,6 +41,7 @@ from voke.refine import (
 )
 from voke.shapes.points import keypoint_errors_m
 from voke.training.masks import load_or_compute_masks, unpack_masks
+from voke.training.novelty import load_novelty
 from voke.training.run import LoadedRun, load_run
 from voke.training.splits import recipe_split, split_indices
 from voke.training.targets import tip_index
@@ -116,6 +118,15 @@ class EvalReport:
             pixels (:class:`voke.refine.Refinement`).
         split_mode: how the run cut its splits: ``blocks`` of time or ``shuffled`` frames
             (the paper's protocol).
+        coverage_tip_mm, coverage_mean_mm: (M,) per frame the distance from the true pose to
+            the nearest training pose (:mod:`voke.coverage`), at the tip and averaged over the
+            key points, mm.
+        lookup_stats: per key point statistics of the nearest-training-pose lookup (each
+            frame answered by the training pose nearest its true pose), the baseline a
+            network that only memorised its training frames could reach at best.
+        novelty_mm: (M,) distance of each estimate from the nearest training pose, mean over
+            the key points, mm (what the live engine reports).
+        novelty_threshold_mm: the run's novelty threshold (``novelty.json``), or None.
     """
 
     run: Path
@@ -134,9 +145,17 @@ class EvalReport:
     refined_stats: list[KeypointStats] | None = None
     refine_residual_px: np.ndarray | None = None
     split_mode: str = "blocks"
+    coverage_tip_mm: np.ndarray | None = None
+    coverage_mean_mm: np.ndarray | None = None
+    lookup_stats: list[KeypointStats] | None = None
+    novelty_mm: np.ndarray | None = None
+    novelty_threshold_mm: float | None = None
 
-    def tip_stats(self, train: bool = False, refined: bool = False) -> KeypointStats:
+    def tip_stats(
+        self, train: bool = False, refined: bool = False, lookup: bool = False
+    ) -> KeypointStats:
         rows = self.train_stats if train else self.refined_stats if refined else self.stats
+        rows = self.lookup_stats if lookup else rows
         return next(s for s in rows if s.name == self.tip)
 
     def to_dict(self) -> dict:
@@ -162,7 +181,31 @@ class EvalReport:
                 if self.refined_stats is not None
                 else {}
             ),
+            **_coverage_dict(self),
         }
+
+
+def _coverage_dict(report: EvalReport) -> dict:
+    """report.json's coverage entries (none where the report has no coverage)."""
+    if report.coverage_tip_mm is None:
+        return {}
+    return {
+        "lookup_keypoints": [asdict(s) for s in report.lookup_stats],
+        "coverage": {
+            "tip_mean_mm": float(np.nanmean(report.coverage_tip_mm)),
+            "tip_max_mm": float(np.nanmax(report.coverage_tip_mm)),
+            "mean_mm": float(np.nanmean(report.coverage_mean_mm)),
+        },
+        "novelty": {
+            "mean_mm": float(np.nanmean(report.novelty_mm)),
+            "threshold_mm": report.novelty_threshold_mm,
+            "flagged": (
+                int((report.novelty_mm > report.novelty_threshold_mm).sum())
+                if report.novelty_threshold_mm is not None
+                else None
+            ),
+        },
+    }
 
 
 def predict_frames(
@@ -317,6 +360,13 @@ def evaluate_run(
     train_stats = keypoint_stats(
         predict_frames(run, own_packed, train_idx), own.keypoints[train_idx], names, length
     )
+    tip_k = tip_index(run.robot)
+    train_poses = own.keypoints[train_idx]
+    nearest = nearest_poses(train_poses, truth, tip_k)
+    lookup_stats = keypoint_stats(
+        lookup_predictions(train_poses, truth, tip_k), truth, names, length
+    )
+    novelty_model = load_novelty(run.path, tip_k)
     refined = refined_stats = residual = None
     if refine == "silhouette":
         cameras = refine_cameras(run, dataset, reference)
@@ -324,6 +374,7 @@ def evaluate_run(
             run, packed, indices, predicted, cameras, refine_cfg, progress
         )
         refined_stats = keypoint_stats(refined, truth, names, length)
+    estimates = predicted if refined is None else refined  # what the live engine reports
     tip = names[tip_index(run.robot)]
     test_tip = next(s for s in stats if s.name == tip).mean_mm
     train_tip = next(s for s in train_stats if s.name == tip).mean_mm
@@ -343,6 +394,11 @@ def evaluate_run(
         refined_stats=refined_stats,
         refine_residual_px=residual,
         split_mode=run.train_cfg.split,
+        coverage_tip_mm=nearest.tip_mm,
+        coverage_mean_mm=nearest.mean_mm,
+        lookup_stats=lookup_stats,
+        novelty_mm=nearest_poses(train_poses, estimates, tip_k).mean_mm,
+        novelty_threshold_mm=None if novelty_model is None else novelty_model.threshold_mm,
     )
     if not write:
         return report
@@ -369,6 +425,8 @@ def report_csv(report: EvalReport) -> str:
     tables = [(report.split, report.stats), ("train", report.train_stats)]
     if report.refined_stats is not None:
         tables.insert(1, (f"{report.split}-refined", report.refined_stats))
+    if report.lookup_stats is not None:
+        tables.insert(1, (f"{report.split}-lookup", report.lookup_stats))
     for split, rows in tables:
         for s in rows:
             writer.writerow([split, s.name, *(getattr(s, c) for c in STAT_COLUMNS)])
@@ -435,12 +493,14 @@ def report_markdown(report: EvalReport) -> str:
         f"- training split: mean tip error {tip_train.mean_mm:.2f} mm; overfit ratio "
         f"(split / train) {report.overfit_ratio:.2f}",
         *_refined_summary(report),
+        *_coverage_summary(report),
         "",
         f"## Split `{report.split}`",
         "",
         *_md_table(report.stats),
         "",
         *_refined_section(report),
+        *_lookup_section(report),
         "## Training split",
         "",
         *_md_table(report.train_stats),
@@ -449,8 +509,49 @@ def report_markdown(report: EvalReport) -> str:
         "",
         "![error distribution](errors.png)",
         "",
+        *(
+            ["![error against the distance to the training poses](error_vs_coverage.png)", ""]
+            if report.coverage_tip_mm is not None
+            else []
+        ),
     ]
     return "\n".join(lines)
+
+
+def _coverage_summary(report: EvalReport) -> list[str]:
+    """The report's summary lines on coverage and the lookup baseline (none without them)."""
+    if report.coverage_tip_mm is None:
+        return []
+    lookup = report.tip_stats(lookup=True)
+    net = report.tip_stats()
+    flagged = ""
+    if report.novelty_threshold_mm is not None:
+        n = int((report.novelty_mm > report.novelty_threshold_mm).sum())
+        flagged = (
+            f"; {n} of {len(report.novelty_mm)} estimates novel (above the run's threshold "
+            f"{report.novelty_threshold_mm:.1f} mm)"
+        )
+    return [
+        f"- coverage: the true tip lies {np.nanmean(report.coverage_tip_mm):.2f} mm from the "
+        f"nearest training pose's on average (max {np.nanmax(report.coverage_tip_mm):.2f} mm), "
+        f"{np.nanmean(report.coverage_mean_mm):.2f} mm averaged over the key points",
+        f"- nearest-training-pose lookup (baseline): tip mean {lookup.mean_mm:.2f} mm "
+        f"({lookup.mean_pct:.3f} %); the network {net.mean_mm:.2f} mm is "
+        f"{net.mean_mm / lookup.mean_mm if lookup.mean_mm else float('nan'):.2f} times it",
+        f"- novelty of the estimates: mean {np.nanmean(report.novelty_mm):.2f} mm{flagged}",
+    ]
+
+
+def _lookup_section(report: EvalReport) -> list[str]:
+    """The lookup baseline's table (none without it)."""
+    if report.lookup_stats is None:
+        return []
+    return [
+        f"## Split `{report.split}`, nearest-training-pose lookup (baseline)",
+        "",
+        *_md_table(report.lookup_stats),
+        "",
+    ]
 
 
 def predictions_csv(report: EvalReport, names: Sequence[str]) -> str:
@@ -468,6 +569,9 @@ def predictions_csv(report: EvalReport, names: Sequence[str]) -> str:
     if refined:
         header += [f"{n}_{a}_refined" for n in names for a in "xyz"]
         header += [f"residual_px_{c}" for c in range(report.refine_residual_px.shape[1])]
+    coverage = report.coverage_tip_mm is not None
+    if coverage:
+        header += ["coverage_tip_mm", "coverage_mean_mm", "novelty_mm"]
     writer.writerow(header)
     for i, (f, p, t) in enumerate(zip(report.frames, report.predicted, report.truth)):
         row: list = [int(f)]
@@ -476,6 +580,12 @@ def predictions_csv(report: EvalReport, names: Sequence[str]) -> str:
         if refined:
             row += [repr(float(v)) for v in report.refined[i].ravel()]
             row += [repr(float(v)) for v in report.refine_residual_px[i]]
+        if coverage:
+            row += [
+                repr(float(report.coverage_tip_mm[i])),
+                repr(float(report.coverage_mean_mm[i])),
+                repr(float(report.novelty_mm[i])),
+            ]
         writer.writerow(row)
     return buf.getvalue()
 
@@ -490,6 +600,8 @@ def write_report(report: EvalReport, out_dir: Path) -> None:
     atomic_write_text(out_dir / "predictions.csv", predictions_csv(report, names))
     plot_keypoints_3d(report, names, out_dir / "keypoints_3d.png")
     plot_errors(report, names, out_dir / "errors.png")
+    if report.coverage_tip_mm is not None:
+        plot_error_vs_coverage(report, out_dir / "error_vs_coverage.png")
 
 
 def plot_keypoints_3d(report: EvalReport, names: Sequence[str], path: Path) -> None:
@@ -533,6 +645,31 @@ def plot_errors(report: EvalReport, names: Sequence[str], path: Path) -> None:
         ax.legend(fontsize=7)
     axes[0][0].set_ylabel("frames")
     fig.suptitle(f"key point error, split {report.split}")
+    save_figure(fig, path)
+
+
+def plot_error_vs_coverage(report: EvalReport, path: Path) -> None:
+    """Tip error per frame against its true pose's distance to the nearest training pose."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    tip = report.stats.index(report.tip_stats())
+    distance = report.coverage_tip_mm
+    fig, ax = plt.subplots(figsize=(6, 4.2))
+    error = keypoint_errors_m(report.predicted, report.truth)[:, tip] * 1000
+    ax.scatter(distance, error, s=6, label="network", color="tab:blue")
+    if report.refined is not None:
+        refined = keypoint_errors_m(report.refined, report.truth)[:, tip] * 1000
+        ax.scatter(distance, refined, s=6, label="refined", color="tab:green")
+    top = float(np.nanmax(distance)) if len(distance) else 1.0
+    ax.plot([0, top], [0, top], color="tab:red", lw=1, label="the lookup (error = distance)")
+    ax.set_xlabel("true tip's distance to the nearest training pose (mm)")
+    ax.set_ylabel("tip error (mm)")
+    ax.set_title(f"split {report.split}: error against coverage")
+    ax.legend(fontsize=8)
+    ax.grid(alpha=0.3)
     save_figure(fig, path)
 
 

@@ -1,4 +1,4 @@
-"""``voke dataset validate | import | info | split | merge``: datasets (format v1)."""
+"""``voke dataset validate | import | info | split | merge | coverage``: datasets (format v1)."""
 
 from __future__ import annotations
 
@@ -138,6 +138,22 @@ def _cmd_dataset_split(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def _cmd_dataset_coverage(args: argparse.Namespace) -> int:
+    import dataclasses
+
+    from voke.coverage import coverage_markdown, summarise_coverage
+    from voke.data.dataset import read_dataset
+
+    ds = read_dataset(args.dataset)
+    pcc = None if ds.pcc is None else ds.pcc[..., :2]
+    summary = summarise_coverage(
+        ds.meta.name, ds.keypoints, ds.time_s, ds.meta.robot, pcc, args.voxel_mm, args.blocks
+    )
+    text = json.dumps(dataclasses.asdict(summary), indent=2) if args.json else None
+    print(text or coverage_markdown(summary))
+    return EXIT_OK
+
+
 def _cmd_dataset_merge(args: argparse.Namespace) -> int:
     from voke.data.tools import merge_datasets
 
@@ -215,6 +231,27 @@ def _add_dataset_collection(dssub: argparse._SubParsersAction) -> None:
     p.add_argument("dataset", help="dataset folder")
     p.add_argument("--json", action="store_true", help="print JSON (metres) instead of text")
     p.set_defaults(handler=_cmd_dataset_info)
+
+    p = dssub.add_parser(
+        "coverage",
+        help="how the recording covers the robot's poses",
+        description=(
+            "Summarise a recording's coverage: the share of the tip's reachable workspace "
+            "(random poses within the robot's limits, in cubes) its tips visit, the spread of "
+            "each section's curvature and bending direction, and for each of --blocks "
+            "consecutive blocks of time how far its poses lie from the nearest pose outside it "
+            "(the last block is what a 90/10 block split tests on)."
+        ),
+    )
+    p.add_argument("dataset", help="dataset folder")
+    p.add_argument(
+        "--voxel-mm", type=positive_float, default=10.0, help="workspace cube edge (default: 10)"
+    )
+    p.add_argument(
+        "--blocks", type=number_in(2, 1000, integer=True), default=10, help="held-out blocks"
+    )
+    p.add_argument("--json", action="store_true", help="print JSON instead of Markdown")
+    p.set_defaults(handler=_cmd_dataset_coverage)
 
     p = dssub.add_parser(
         "split",

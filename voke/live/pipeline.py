@@ -82,6 +82,9 @@ class Estimate:
             ``keypoints`` and ``pcc`` are the refined ones), else None.
         refinement: the refinement's fit (per-camera residuals, matched share), or None.
         doubtful: the refinement's residual says the estimate should not be trusted.
+        novelty_mm: distance from the estimate to the run's nearest training pose, mean over
+            the key points, mm (:mod:`voke.training.novelty`), or None for a run without one.
+        novel: ``novelty_mm`` is above the run's threshold: a pose unlike those trained on.
     """
 
     seq: int
@@ -98,6 +101,8 @@ class Estimate:
     raw_keypoints: np.ndarray | None = None
     refinement: Refinement | None = None
     doubtful: bool = False
+    novelty_mm: float | None = None
+    novel: bool = False
 
     @property
     def latency_s(self) -> float:
@@ -320,6 +325,8 @@ class Pipeline:
         window: number of recent estimates the rates and latencies are computed over.
         max_estimates: stop after this many estimates (None: until the source ends or stop()).
         sink_queue_size: capacity of a sink's queue when the sink names none.
+        novelty: ``keypoints (K, 3) -> Novelty`` (:class:`voke.training.novelty.NoveltyModel`'s
+            ``assess``) for each estimate, or None.
     """
 
     STAGES = ("preprocess", "inference")
@@ -337,8 +344,10 @@ class Pipeline:
         window: int = 120,
         max_estimates: int | None = None,
         sink_queue_size: int = 64,
+        novelty: Callable[[np.ndarray], object] | None = None,
     ) -> None:
         self.source = source
+        self.novelty = novelty
         self.preprocess = preprocess
         self.infer = infer
         self.refine = refine
@@ -459,6 +468,7 @@ class Pipeline:
                     - refine_ms
                     - (item.t_read_s - frame.t_capture_s) * 1e3,
                 )
+                novelty = None if self.novelty is None else self.novelty(keypoints)
                 estimate = Estimate(
                     seq=frame.seq,
                     t_capture_s=frame.t_capture_s,
@@ -474,6 +484,8 @@ class Pipeline:
                     raw_keypoints=raw_keypoints,
                     refinement=refinement,
                     doubtful=refinement is not None and self.refine.doubtful(refinement),
+                    novelty_mm=None if novelty is None else novelty.novelty_mm,
+                    novel=novelty is not None and novelty.novel,
                 )
                 self._publish(estimate)
                 if self.max_estimates is not None and self._estimates >= self.max_estimates:
@@ -709,6 +721,8 @@ class Estimator:
         decode: ``(B, D) outputs -> ((B, K, 3) key points, (B, n, 2) pcc or None)``.
         cameras: camera names in input-channel order.
         refiner: refines every estimate (:class:`SilhouetteRefiner`), or None.
+        novelty: the run's training poses and threshold
+            (:class:`voke.training.novelty.NoveltyModel`), or None.
     """
 
     def __init__(
@@ -718,8 +732,10 @@ class Estimator:
         decode: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray | None]],
         cameras: Sequence[str],
         refiner: SilhouetteRefiner | None = None,
+        novelty=None,
     ) -> None:
         self.mask_fn = mask_fn
+        self.novelty = novelty
         self.backend = backend
         self.decode = decode
         self.cameras = tuple(cameras)
@@ -729,7 +745,7 @@ class Estimator:
     def from_run(
         cls,
         run,
-        backend: str = "torch",
+        backend="torch",
         threads: int | None = None,
         parallel: bool = True,
         model_file=None,
@@ -739,23 +755,25 @@ class Estimator:
 
         Args:
             run: the loaded run.
-            backend: a back-end name (:data:`voke.live.backends.BACKENDS`).
+            backend: a back-end name (:data:`voke.live.backends.BACKENDS`), ``auto`` (timed:
+                :mod:`voke.live.backend_choice`) or a built back-end.
             threads: intra-op threads of the back-end.
             parallel: preprocess the cameras in parallel threads.
             model_file: an exported model for the ``torchscript``/``onnx`` back-ends.
             refiner: refines every estimate, or None.
         """
-        from voke.live.backends import make_backend
+        from voke.live.backend_choice import backend_for_run
         from voke.live.fast_preprocess import PairMasker
+        from voke.training.novelty import load_novelty
+        from voke.training.targets import tip_index
 
-        size = run.preprocess.output_size
-        shape = (1, len(run.cameras), size, size)
-        forward = make_backend(backend, run.net, shape, threads, model_file)
+        forward = backend_for_run(run, backend, threads, model_file)
         masker = PairMasker(
             run.crops, run.preprocess, parallel=parallel, backgrounds=run.backgrounds
         )
         decode = output_decoder(run.codec, run.robot)
-        return cls(masker, forward, decode, run.cameras, refiner)
+        novelty = load_novelty(run.path, tip_index(run.robot))
+        return cls(masker, forward, decode, run.cameras, refiner, novelty)
 
     def masks(self, images: dict[str, np.ndarray] | Sequence[np.ndarray]) -> np.ndarray:
         """(C, S, S) bool masks from ``{camera: image}`` or images in camera order."""
@@ -800,6 +818,8 @@ class Estimator:
                 f"the run expects cameras {list(self.cameras)}, the source has "
                 f"{list(source.camera_names)}"
             )
+        novelty = None if self.novelty is None else self.novelty.assess
+        kwargs.setdefault("novelty", novelty)
         return Pipeline(source, self.preprocess_frame, self.predict, refine=self.refiner, **kwargs)
 
 

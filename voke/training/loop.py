@@ -46,7 +46,7 @@ from voke.nets import build_net, count_parameters
 from voke.preprocess import rig_backgrounds, rig_crops
 from voke.progress import progress_bar
 from voke.shapes.points import keypoint_errors_m
-from voke.training import recipe
+from voke.training import novelty, recipe, speed, synthetic
 from voke.training.masks import load_or_compute_masks, unpack_masks
 from voke.training.run import (
     RUN_FORMAT,
@@ -69,6 +69,8 @@ METRIC_COLUMNS = (
     "val_tip_error_max_mm",
     "epoch_time_s",
     "elapsed_s",
+    "planned_epochs",
+    "lr_last",
 )
 #: TrainConfig fields that ``--resume`` may change (to extend or shorten the run).
 RESUMABLE_CHANGES = ("max_epochs", "time_budget_min", "early_stopping_patience")
@@ -132,11 +134,27 @@ def _all_reduce(values: Sequence[float], d: _Dist) -> np.ndarray:
     return t.cpu().numpy()
 
 
-def _broadcast_flag(flag: bool, d: _Dist) -> bool:
-    t = torch.tensor([1.0 if flag else 0.0], device=d.device)
+def _broadcast_int(value: int, d: _Dist) -> int:
+    """Rank 0's ``value`` on every rank."""
+    t = torch.tensor([float(value)], device=d.device)
     if d.world > 1:
         dist.broadcast(t, src=0)
-    return bool(t.item())
+    return int(t.item())
+
+
+def _step_variant(cfg: TrainConfig, out: Path, resume: bool, outputs: int, cameras: int, d: _Dist):
+    """The training step's precision and layout: the run's recorded ones when resuming.
+
+    Otherwise the fastest of a few timed steps of each variant (:mod:`voke.training.speed`),
+    every rank timing its share of the batch and taking rank 0's pick.
+    """
+    if resume:
+        recorded = speed.recorded_variant(read_run_meta(out), d.device)
+        return speed.VariantChoice(recorded, {}, measured=False)
+    choice = speed.choose_variant(cfg, d.device, outputs, cameras, cfg.batch_size // d.world)
+    candidates = speed.supported_variants(cfg.precision, d.device)
+    picked = _broadcast_int(candidates.index(choice.variant), d)
+    return speed.VariantChoice(candidates[picked], choice.ms_per_sample, choice.measured)
 
 
 def _barrier(d: _Dist) -> None:
@@ -208,7 +226,7 @@ def _write_metrics(path: Path, history: list[dict]) -> None:
     writer = csv.DictWriter(buf, fieldnames=METRIC_COLUMNS, lineterminator="\n")
     writer.writeheader()
     for row in history:
-        writer.writerow({k: row[k] for k in METRIC_COLUMNS})
+        writer.writerow({k: row.get(k, "") for k in METRIC_COLUMNS})  # older runs: fewer
     atomic_write_text(path, buf.getvalue())
 
 
@@ -221,7 +239,7 @@ def _write_run_files(
     splits: dict[str, np.ndarray],
     net: nn.Module,
     d: _Dist,
-    precision: recipe.Precision,
+    choice: speed.VariantChoice,
 ) -> None:
     out.mkdir(parents=True, exist_ok=True)
     meta = {
@@ -236,7 +254,12 @@ def _write_run_files(
         "torch": str(torch.__version__),
         "world_size": d.world,
         "device": d.device.type,
-        "precision": precision,
+        "precision": choice.variant.precision,
+        "layout": choice.variant.layout,
+        "precision_choice": {
+            "measured": choice.measured,
+            "ms_per_sample": {k: round(v, 3) for k, v in choice.ms_per_sample.items()},
+        },
     }
     atomic_write_text(out / "run.yaml", yaml.safe_dump(meta, sort_keys=False))
     dump_config(cfg, out / "train.yaml")
@@ -257,6 +280,13 @@ def _write_run_files(
         {**codec.to_dict(), "names": target_names(cfg.target, dataset.meta.robot)},
     )
     write_json(out / "splits.json", {k: dataset.frame[v].tolist() for k, v in splits.items()})
+
+
+def _record_epochs(out: Path, planned: int, done: int) -> None:
+    """Keep the planned and the finished epochs in ``run.yaml`` (``epochs_planned``, ``epochs_done``)."""
+    meta = yaml.safe_load((out / "run.yaml").read_text())
+    meta.update(epochs_planned=planned, epochs_done=done)
+    atomic_write_text(out / "run.yaml", yaml.safe_dump(meta, sort_keys=False))
 
 
 def _usable_splits(
@@ -390,9 +420,14 @@ def train(
         in_channels=len(dataset.meta.cameras),
         input_size=cfg.preprocess.output_size,
     )
-    precision = recipe.resolve_precision(cfg.precision, d.device)
-    layout = recipe.memory_format(precision, d.device)
+    choice = _step_variant(cfg, out, resume, codec.size, len(dataset.meta.cameras), d)
+    precision, layout = choice.variant.precision, choice.variant.memory_format
     net.to(d.device, memory_format=layout)
+    pretrained = None
+    if cfg.pretrain == "synthetic" and not resume:  # every rank the same (seeded) weights
+        pretrained = synthetic.pretrain_for_run(
+            net, cfg, codec, dataset, rig, packed, splits["train"], d.device, progress and d.main
+        )
     steps_per_epoch = len(_batches(splits["train"], cfg.batch_size, cfg.seed, 1))
     # the fused AdamW step takes 7 ms per step for VGG-s-bn on 2 CPU cores, the default 25-45 ms
     optimizer = torch.optim.AdamW(
@@ -401,7 +436,10 @@ def train(
         weight_decay=cfg.weight_decay,
         fused=d.device.type in ("cpu", "cuda"),
     )
-    scheduler = torch.optim.lr_scheduler.LambdaLR(optimizer, recipe.lr_factor(cfg, steps_per_epoch))
+    plan = recipe.EpochPlan(cfg.max_epochs)  # re-planned before every epoch with a budget
+    scheduler = torch.optim.lr_scheduler.LambdaLR(
+        optimizer, recipe.lr_factor(cfg, steps_per_epoch, plan)
+    )
     scaler = recipe.grad_scaler(precision, d.device)
     average = recipe.WeightAverage(net, cfg.ema_epochs, steps_per_epoch) if cfg.ema_epochs else None
     kept = average.network if average else net  # what is validated and saved as best.pt
@@ -424,7 +462,9 @@ def train(
         if resume:
             dump_config(cfg, out / "train.yaml")
         else:
-            _write_run_files(out, dataset, cfg, rig, codec, splits, net, d, precision)
+            _write_run_files(out, dataset, cfg, rig, codec, splits, net, d, choice)
+        if pretrained is not None:
+            write_json(out / "pretrain.json", pretrained.to_dict())
     model = nn.parallel.DistributedDataParallel(net) if d.world > 1 else net
 
     loss_fn = recipe.make_loss(cfg, torch.from_numpy(codec.std))
@@ -434,12 +474,14 @@ def train(
     stop_reason = "max_epochs"
     for epoch in range(state["epoch"] + 1, cfg.max_epochs + 1):
         elapsed = elapsed_before + time.perf_counter() - start_time
-        budget = cfg.time_budget_min
-        # the next epoch is expected to take as long as the slowest of the last three (the
-        # machine's load changes); stop when it would end after the budget
-        recent_s = max([r["epoch_time_s"] for r in history[-3:]], default=0.0)
-        over_budget = budget is not None and elapsed + recent_s > budget * 60
-        if _broadcast_flag(over_budget, d):
+        # the epochs that fit the budget; the cosine schedule ends with the last of them
+        planned = recipe.plan_epochs(cfg, epoch - 1, elapsed, [r["epoch_time_s"] for r in history])
+        plan.epochs = _broadcast_int(planned, d)
+        for group, base, factor in zip(
+            optimizer.param_groups, scheduler.base_lrs, scheduler.lr_lambdas
+        ):
+            group["lr"] = base * factor(scheduler.last_epoch)
+        if plan.epochs < epoch:
             stop_reason = "time_budget"
             break
         epoch_start = time.perf_counter()
@@ -450,7 +492,7 @@ def train(
         shards = [s for s, b in zip(shards, batches) if len(b) >= d.world]
         bar = progress_bar(
             shards,
-            desc=f"epoch {epoch}/{cfg.max_epochs}",
+            desc=f"epoch {epoch}/{plan.epochs}",
             unit="batch",
             disable=not (progress and d.main),
             leave=True,
@@ -466,6 +508,7 @@ def train(
                 loss = loss_fn(model(x), y)
             optimizer.zero_grad(set_to_none=True)
             scaler.scale(loss).backward()
+            lr_last = optimizer.param_groups[0]["lr"]
             scaler.step(optimizer)
             scaler.update()
             scheduler.step()
@@ -503,6 +546,8 @@ def train(
             "val_tip_error_max_mm": float(tip_max_mm),
             "epoch_time_s": round(epoch_s, 3),
             "elapsed_s": round(elapsed_before + time.perf_counter() - start_time, 3),
+            "planned_epochs": plan.epochs,
+            "lr_last": float(lr_last),
         }
         history.append(row)
         improved = val_loss < state["best_val_loss"]
@@ -528,12 +573,15 @@ def train(
             _write_metrics(out / "metrics.csv", history)
             if on_epoch is not None:
                 on_epoch({**row, "max_epochs": cfg.max_epochs})
+            _record_epochs(out, plan.epochs, epoch)
         _barrier(d)
         patience = cfg.early_stopping_patience
         if patience and state["bad_epochs"] >= patience:
             stop_reason = "early_stopping"
             break
     elapsed_total = elapsed_before + time.perf_counter() - start_time
+    if d.main and state["best_epoch"]:  # the run's training poses and novelty threshold
+        novelty.write_run_novelty(out, dataset.keypoints, dataset.frame, packed, splits)
     if d.world > 1:
         dist.destroy_process_group()
     return TrainResult(

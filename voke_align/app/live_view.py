@@ -78,6 +78,23 @@ def refinement_markdown(estimate, camera_names: Sequence[str]) -> str:
     return line
 
 
+def novelty_markdown(estimate) -> str:
+    """The live view's novelty line; empty for a run without training poses.
+
+    The estimate's distance from the nearest training pose, and a warning when it is above the
+    run's threshold (a pose unlike those the network was trained on: its error can be large).
+    """
+    if getattr(estimate, "novelty_mm", None) is None:
+        return ""
+    line = f"Distance to the nearest training pose: {estimate.novelty_mm:.1f} mm."
+    if estimate.novel:
+        line = (
+            "⚠ **Novel pose**: unlike any the network was trained on, so the estimate may be "
+            "far off; record such poses and train again. " + line
+        )
+    return line
+
+
 def drift_markdown(statuses: Mapping[str, CameraStatus]) -> str:
     """The live view's camera check: a warning for every camera that left its saved pose."""
     drifted = [s for s in statuses.values() if s.state in ("not aligned", "no tags", "dropped")]
@@ -280,6 +297,7 @@ class ViserViewSink:
             None if raw is None else backbone_curve(self.robot, raw, None),
         )
         text = refinement_markdown(estimate, self.camera_names)
+        text = "\n\n".join(t for t in (novelty_markdown(estimate), text) if t)
         if self.panel.refinement.content != text:
             self.panel.refinement.content = text
         self.drawn += 1

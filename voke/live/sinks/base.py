@@ -83,7 +83,9 @@ def estimate_message(estimate: Estimate) -> dict:
         plus ``"pcc": [[kappa, phi], ...]`` when the estimate has PCC parameters, and for a
         refined estimate (``voke live --refine silhouette``) the network's ``"raw_keypoints"``,
         each camera's fit ``"residual_px"`` and ``"doubtful"`` (true when the fit is too poor
-        to trust). Metres, base frame; seconds of Unix time.
+        to trust), and for a run with training poses ``"novelty_mm"`` (the estimate's distance
+        from the nearest training pose, mean over the key points) and ``"novel"`` (above the
+        run's threshold). Metres, base frame; seconds of Unix time.
     """
     message = {
         "seq": int(estimate.seq),
@@ -97,6 +99,9 @@ def estimate_message(estimate: Estimate) -> dict:
         message["raw_keypoints"] = np.asarray(estimate.raw_keypoints, dtype=float).tolist()
         message["residual_px"] = np.asarray(estimate.refinement.residual_px, float).tolist()
         message["doubtful"] = bool(estimate.doubtful)
+    if estimate.novelty_mm is not None:
+        message["novelty_mm"] = float(estimate.novelty_mm)
+        message["novel"] = bool(estimate.novel)
     return message
 
 
@@ -128,6 +133,7 @@ def csv_header(
     pcc_sections: int = 0,
     with_truth: bool = False,
     refined: bool = False,
+    novelty: bool = False,
 ) -> list[str]:
     """Columns of the CSV recorder.
 
@@ -135,13 +141,15 @@ def csv_header(
     ``<kp>_x, <kp>_y, <kp>_z`` per key point (metres, base frame), ``s<i>_kappa, s<i>_phi`` per
     section for PCC runs, with ground truth ``true_<kp>_x, ...`` and ``error_<kp>_mm``, and for
     refined estimates the network's ``raw_<kp>_x, ...``, the worst camera's fit residual
-    ``residual_px`` and ``doubtful`` (0 or 1).
+    ``residual_px`` and ``doubtful`` (0 or 1), and for a run with training poses
+    ``novelty_mm`` and ``novel`` (0 or 1).
 
     Args:
         keypoint_names: the key points' names, in order.
         pcc_sections: PCC sections recorded (0: none).
         with_truth: ground truth and error columns.
         refined: the refinement's columns.
+        novelty: the novelty columns.
 
     Returns:
         The column names, in order.
@@ -158,6 +166,8 @@ def csv_header(
     if refined:
         header += [f"raw_{n}_{a}" for n in keypoint_names for a in "xyz"]
         header += ["residual_px", "doubtful"]
+    if novelty:
+        header += ["novelty_mm", "novel"]
     return header
 
 

@@ -75,8 +75,9 @@ class CsvSink:
         if self.with_truth is None:
             self.with_truth = estimate.truth is not None
         self.refined = estimate.refinement is not None
+        self.novelty = estimate.novelty_mm is not None
         self._header = csv_header(
-            self.keypoint_names, self.pcc_sections, self.with_truth, self.refined
+            self.keypoint_names, self.pcc_sections, self.with_truth, self.refined, self.novelty
         )
         self._writer.writerow(self._header)
 
@@ -118,6 +119,8 @@ class CsvSink:
         if self.refined:
             row += [_cell(v) for v in np.asarray(estimate.raw_keypoints, dtype=float).ravel()]
             row += [_cell(estimate.refinement.worst_residual_px()), int(estimate.doubtful)]
+        if self.novelty:
+            row += [_cell(estimate.novelty_mm), int(estimate.novel)]
         self._writer.writerow(row)
         self._file.file.flush()
         self.rows += 1
