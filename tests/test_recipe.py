@@ -108,6 +108,49 @@ def test_shuffled_split_has_the_block_splits_shares_in_a_seeded_order():
     assert np.array_equal(via, shuffled)
 
 
+def test_cosine_schedule_ends_with_the_planned_epochs():
+    cfg = TrainConfig(lr_schedule="cosine", warmup_epochs=1, max_epochs=10)
+    plan = recipe.EpochPlan(10)
+    factor = recipe.lr_factor(cfg, 4, plan)
+    assert factor(39) == pytest.approx(recipe.lr_factor(cfg, 4)(39))
+    plan.epochs = 6  # re-planned: the decay now ends with the sixth epoch's last step
+    assert factor(23) < 0.01 * factor(4) and factor(24) == pytest.approx(0.0)
+    assert factor(2) == pytest.approx(0.75), "the warm-up does not depend on the plan"
+
+
+def test_epochs_are_planned_from_the_budget_and_the_slowest_recent_epoch():
+    budget = TrainConfig(max_epochs=30, time_budget_min=1.0)  # 60 s
+    assert recipe.plan_epochs(budget, 0, 0.0, []) == 30, "the first epoch's time is unknown"
+    assert recipe.plan_epochs(budget, 2, 20.0, [10.0, 10.0]) == 6
+    assert recipe.plan_epochs(budget, 3, 35.0, [5.0, 5.0, 15.0]) == 4, "the slowest of three"
+    assert recipe.plan_epochs(budget, 5, 59.0, [10.0] * 5) == 5, "nothing more fits: stop"
+    assert recipe.plan_epochs(budget, 2, 2.0, [1.0, 1.0]) == 30, "at most max_epochs"
+    assert recipe.plan_epochs(TrainConfig(max_epochs=7), 3, 1e9, [1e9]) == 7, "no budget"
+
+
+def test_precision_auto_times_every_supported_variant_and_keeps_the_fastest():
+    from voke.config import PreprocessConfig
+    from voke.training import speed
+
+    cpu = torch.device("cpu")
+    cfg = TrainConfig(batch_size=4, preprocess=PreprocessConfig(output_size=64))
+    candidates = speed.supported_variants("auto", cpu)
+    assert [v.precision for v in candidates][:2] == ["fp32", "fp32"]
+    assert len(candidates) == (4 if recipe.cpu_has_bf16() else 2)
+    choice = speed.choose_variant(cfg, cpu, output_size=9, in_channels=2)
+    assert choice.measured and set(choice.ms_per_sample) == {v.name for v in candidates}
+    assert choice.ms_per_sample[choice.variant.name] == min(choice.ms_per_sample.values())
+    assert speed.choose_variant(cfg, cpu, 9, 2) is choice, "measured once per process"
+    fp32 = speed.supported_variants("fp32", cpu)
+    assert [v.name for v in fp32] == ["fp32 NCHW", "fp32 channels-last"]
+    recorded = speed.recorded_variant({"precision": "bf16"}, cpu)  # a run from before layouts
+    assert recorded.name == "bf16 NCHW" and recorded.memory_format == torch.contiguous_format
+    with pytest.raises(ValueError, match="needs a CUDA GPU"):
+        speed.supported_variants("amp", cpu)
+    with pytest.raises(ValueError, match="unknown layout"):
+        speed.recorded_variant({"precision": "fp32", "layout": "NHWC"}, cpu)
+
+
 def test_search_variants_change_only_what_they_name(tmp_path):
     path = tmp_path / "search.yaml"
     path.write_text("variants:\n  - {name: a}\n  - {name: b, lr: 0.002, ema_epochs: 1}\n")
@@ -150,9 +193,11 @@ def test_bench_train_times_every_precision_and_layout(tmp_path, capsys):
     assert code == 0
     result = json.loads(capsys.readouterr().out)
     assert result["batch_size"] == 4 and result["input_size"] == 64
-    assert result["auto"] == recipe.resolve_precision("auto", torch.device("cpu"))
     variants = result["variants"]
-    assert {v["precision"] for v in variants.values()} == {"fp32", "bf16"}
+    medians = {name: v["ms_per_sample"]["median"] for name, v in variants.items()}
+    assert result["auto"] == min(medians, key=medians.get)
+    expected = {"fp32", "bf16"} if recipe.cpu_has_bf16() else {"fp32"}
+    assert {v["precision"] for v in variants.values()} == expected
     assert {v["layout"] for v in variants.values()} == {"NCHW", "channels-last"}
     for v in variants.values():
         t = v["ms_per_sample"]

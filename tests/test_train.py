@@ -187,6 +187,13 @@ def test_tiny_training_lowers_the_validation_error(tiny, sim_dataset):
     targets = json.loads((tiny / "targets.json").read_text())
     assert targets["kind"] == "keypoints" and len(targets["mean"]) == 9
     assert targets["names"][:3] == ["p1_x", "p1_y", "p1_z"]
+    # precision: auto timed every variant and kept the fastest; the plan is recorded
+    meta = yaml.safe_load((tiny / "run.yaml").read_text())
+    timings = meta["precision_choice"]["ms_per_sample"]
+    picked = f"{meta['precision']} {meta['layout']}"
+    assert meta["precision_choice"]["measured"] and timings[picked] == min(timings.values())
+    assert meta["epochs_planned"] == meta["epochs_done"] == 6
+    assert {int(r["planned_epochs"]) for r in rows} == {6}
 
 
 def csv_rows(path: Path):
@@ -366,3 +373,18 @@ def test_time_budget_stops_before_an_epoch_that_would_overrun(sim_dataset, tmp_p
     )
     assert result.stop_reason == "time_budget" and result.epochs == 1
     assert len(list(csv_rows(out / "metrics.csv"))) == 1
+
+
+def test_a_budget_run_plans_its_epochs_and_anneals_by_the_last(sim_dataset, tmp_path_factory):
+    cfg = dataclasses.replace(
+        TINY, max_epochs=3, lr_schedule="cosine", warmup_epochs=1, time_budget_min=60.0
+    )
+    out = tmp_path_factory.mktemp("budget-cosine") / "run"
+    result = train(
+        sim_dataset, cfg, out, cache_dir=mask_cache_dir(tmp_path_factory), progress=False
+    )
+    rows = list(csv_rows(out / "metrics.csv"))
+    assert result.epochs == 3 and [int(r["planned_epochs"]) for r in rows] == [3, 3, 3]
+    assert float(rows[-1]["lr_last"]) < 0.01 * cfg.lr, "annealed by the last step"
+    meta = yaml.safe_load((out / "run.yaml").read_text())
+    assert meta["epochs_planned"] == meta["epochs_done"] == 3

@@ -28,10 +28,12 @@ import platform
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from operator import itemgetter
 
 import numpy as np
 
 from voke.config import LiveConfig, PreprocessConfig, RobotConfig, load_robot
+from voke.timing import time_interleaved, time_ms
 
 TARGET_END_TO_END_MS = 5.0
 #: The robot rendered without a run (a built-in name).
@@ -70,24 +72,6 @@ def machine_info(threads: int) -> dict:
         "onnxruntime": onnxruntime.__version__,
         "opencv": cv2.__version__,
         "numpy": np.__version__,
-    }
-
-
-def time_ms(fn: Callable[[int], object], repeats: int, warmup: int = 10) -> dict:
-    """Median and 90th percentile of ``fn(i)`` in milliseconds over ``repeats`` calls."""
-    for i in range(warmup):
-        fn(i)
-    times = np.empty(repeats)
-    for i in range(repeats):
-        start = time.perf_counter()
-        fn(i)
-        times[i] = time.perf_counter() - start
-    times *= 1e3
-    return {
-        "median": float(np.median(times)),
-        "p90": float(np.percentile(times, 90)),
-        "min": float(times.min()),
-        "repeats": repeats,
     }
 
 
@@ -284,43 +268,6 @@ def accuracy_vs_fp32(
     return out
 
 
-def time_interleaved(
-    fns: dict[str, Callable[[int], object]],
-    repeats: dict[str, int],
-    rounds: int = 5,
-    warmup: int = 5,
-    progress: bool = False,
-) -> dict[str, dict]:
-    """Time several functions in interleaved rounds, so that every figure sees the same load.
-
-    The rounds interleave so that the functions share the background load. Returns
-    :func:`time_ms`-style figures over all samples of each.
-    """
-    from voke.progress import progress_bar
-
-    for fn in fns.values():
-        for i in range(warmup):
-            fn(i)
-    samples: dict[str, list[float]] = {name: [] for name in fns}
-    for _ in progress_bar(range(rounds), desc="bench rounds", unit="round", disable=not progress):
-        for name, fn in fns.items():
-            time.sleep(0.02)  # let the previous figure's worker threads go idle
-            for i in range(max(1, repeats[name] // rounds)):
-                start = time.perf_counter()
-                fn(i)
-                samples[name].append((time.perf_counter() - start) * 1e3)
-    out = {}
-    for name, values in samples.items():
-        arr = np.asarray(values)
-        out[name] = {
-            "median": float(np.median(arr)),
-            "p90": float(np.percentile(arr, 90)),
-            "min": float(arr.min()),
-            "repeats": len(arr),
-        }
-    return out
-
-
 def _step_functions(frames: Sequence[np.ndarray], crop, cfg: PreprocessConfig) -> dict:
     """The preprocessing steps of the live implementation, one by one (and OpenCV's median)."""
     import cv2
@@ -353,6 +300,15 @@ def _step_functions(frames: Sequence[np.ndarray], crop, cfg: PreprocessConfig) -
         "median7_opencv": lambda i: cv2.medianBlur(small[i % n], 7),
         "threshold_and_morphology": threshold_morphology,
     }
+
+
+def _auto_backend(setup: BenchSetup, masks: list[np.ndarray], threads: int):
+    """``backend: auto``'s pick: on the run's test frames, else on the benchmark's frames."""
+    from voke.live.backend_choice import pick_backend, run_test_masks
+
+    test = run_test_masks(setup.run, 16) if setup.run is not None else None
+    inputs = test if test is not None else np.concatenate(masks) > 0
+    return pick_backend(setup.net, inputs, setup.decode, threads)
 
 
 def _refine_functions(setup: BenchSetup, pair_masker, forward, decode) -> dict:
@@ -416,8 +372,6 @@ def run_bench(
     threads = threads or live.threads
     default_backend = default_backend or live.backend
     backends = list(backends or BACKENDS)
-    if default_backend not in backends:
-        backends.append(default_backend)
     set_threads(threads)
     cfg, crops, pairs = setup.preprocess, setup.crops, setup.pairs
     frames = [img for pair in pairs for img in pair]
@@ -431,6 +385,12 @@ def run_bench(
     masker = FastMasker(crops[0], cfg, setup.backgrounds[0])
     pair_masker = PairMasker(crops, cfg, parallel=True, backgrounds=setup.backgrounds)
     masks = [pair_masker(pair)[None].astype(np.float32) for pair in pairs]
+    if default_backend == "auto":  # what a live session would pick, on the run's test frames
+        choice = _auto_backend(setup, masks, threads)
+        result["backend_choice"] = choice.summary()
+        default_backend = result["backend"] = choice.name
+    if default_backend not in backends:
+        backends.append(default_backend)
     forwards = {name: make_backend(name, setup.net, shape, threads) for name in backends}
 
     def decode(outputs: np.ndarray):
@@ -486,6 +446,32 @@ def run_bench(
     return result
 
 
+def _choice_lines(result: dict) -> list[str]:
+    """What ``backend: auto`` picked, and how its forward pass compares with the fastest here."""
+    choice = result.get("backend_choice")
+    if not choice:
+        return []
+    timed = ", ".join(
+        f"{k} {v:.2f}" for k, v in sorted(choice["forward_ms"].items(), key=itemgetter(1))
+    )
+    left_out = [k for k, v in choice["agreement_mm"].items() if v > choice["tolerance_mm"]]
+    lines = [
+        f"back-end auto picked {choice['picked']} (forward ms on {choice['frames']} frames: "
+        f"{timed}; over {choice['tolerance_mm']:g} mm from fp32, left out: "
+        f"{', '.join(left_out) or 'none'})"
+    ]
+    forward = {k: t["median"] for k, t in result["forward_ms"].items()}
+    agreeing = {k: v for k, v in forward.items() if k not in left_out}
+    if choice["picked"] in forward and agreeing:
+        fastest = min(agreeing, key=agreeing.get)
+        lines.append(
+            f"  in this benchmark's timing the pick takes {forward[choice['picked']]:.2f} ms, "
+            f"the fastest agreeing back-end ({fastest}) {agreeing[fastest]:.2f} ms "
+            f"({forward[choice['picked']] / agreeing[fastest]:.2f}x)"
+        )
+    return lines
+
+
 def format_bench(result: dict) -> str:
     """The human-readable report."""
     from voke.live.backends import CompiledHead
@@ -501,6 +487,7 @@ def format_bench(result: dict) -> str:
         f"{m['threads']} threads (torch {m['torch']}, onnxruntime {m['onnxruntime']}, "
         f"opencv {m['opencv']}; 1-min load average {m['load_average_1min']:.2f})",
         f"network: {result['arch']}, batch 1; default back-end: {result['backend']}",
+        *_choice_lines(result),
         "",
         f"preprocess one {w}x{h} frame (live)       {q(result['preprocess_ms'])}",
         f"preprocess one {w}x{h} frame (reference)  {q(result['preprocess_reference_ms'])}",

@@ -684,10 +684,15 @@ class LiveConfig:
             period, e.g. 0.017 at 30 Hz).
         camera_timeout_s: a live camera that delivers nothing this long has stopped, seconds.
         reconnect: reopen a stopped camera instead of ending with an error.
-        backend: inference back-end (``voke.live.backends``): ``compiled`` (VGG-s-bn's first
-            block and head as compiled kernels, the rest in ONNX Runtime; the fastest),
-            ``torch`` (eager, channels-last), ``torch-int8`` (int8 fully connected layers),
-            ``torchscript``, ``onnx`` (ONNX Runtime) or ``onnx-int8``.
+        backend: inference back-end (``voke.live.backends``): ``auto`` (the default: every
+            back-end timed on the run's own network and test frames at start, the fastest
+            whose key points stay within ``backend_tolerance_mm`` of fp32 kept;
+            ``voke.live.backend_choice``), ``compiled`` (VGG-s-bn's first block and head as
+            compiled kernels, the rest in ONNX Runtime), ``torch`` (eager, channels-last),
+            ``torch-int8`` (int8 fully connected layers), ``torchscript``, ``onnx`` (ONNX
+            Runtime) or ``onnx-int8``.
+        backend_tolerance_mm: ``auto`` picks only back-ends whose key points lie within this
+            of fp32 eager PyTorch's on the run's test frames, mm.
         threads: intra-op threads of the back-end.
         refine: ``silhouette`` refines every estimate on its masks with the cameras' measured
             poses (``voke.refine``); ``none`` keeps the network's.
@@ -701,9 +706,10 @@ class LiveConfig:
     max_pair_skew_s: float = field(default=0.010, metadata=within(0, 60))
     camera_timeout_s: float = field(default=2.0, metadata=within(0, 3600, low_open=True))
     reconnect: bool = False
-    backend: Literal["torch", "torch-int8", "torchscript", "onnx", "onnx-int8", "compiled"] = (
-        "compiled"
-    )
+    backend: Literal[
+        "auto", "torch", "torch-int8", "torchscript", "onnx", "onnx-int8", "compiled"
+    ] = "auto"
+    backend_tolerance_mm: float = field(default=0.1, metadata=within(0, 1e3))
     threads: int = field(default=2, metadata=within(1, 1024))
     refine: Literal["none", "silhouette"] = "none"
     refine_max_residual_px: float = field(default=3.0, metadata=within(0, 1e4, low_open=True))

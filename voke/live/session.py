@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from voke.config import BoardConfig, LiveConfig, RigConfig, RobotConfig
+from voke.live.backend_choice import BackendChoice, choose_backend
 from voke.live.pipeline import Estimate, Estimator, Pipeline, PipelineStats, SilhouetteRefiner
 
 
@@ -73,6 +74,7 @@ class LiveSession:
         backend: the back-end name.
         sinks: the sinks from the specs.
         summary: the summary sink (latency and tip error of every estimate).
+        backend_choice: what ``backend: auto`` timed and compared (None for a named one).
     """
 
     pipeline: Pipeline
@@ -80,6 +82,7 @@ class LiveSession:
     backend: str
     sinks: list = field(default_factory=list)
     summary: SummarySink | None = None
+    backend_choice: BackendChoice | None = None
 
     def run(
         self,
@@ -114,6 +117,7 @@ class LiveSession:
             "elapsed_s": stats.elapsed_s,
             "fps": stats.estimates / stats.elapsed_s if stats.elapsed_s > 0 else 0.0,
             "backend": self.backend,
+            "backend_choice": self.backend_choice.summary() if self.backend_choice else None,
             "latency_ms": {
                 "median": float(np.median(latency)) if len(latency) else float("nan"),
                 "p90": float(np.percentile(latency, 90)) if len(latency) else float("nan"),
@@ -216,7 +220,11 @@ def open_session(
             f"(--rig configs/rigs/sim.yaml)"
         )
     refiner = live_refiner(run, live, source_rig, reference) if live.refine != "none" else None
-    estimator = Estimator.from_run(run, backend, live.threads, refiner=refiner)
+    choice = None
+    if backend == "auto":  # timed on the run's own network and test frames
+        choice = choose_backend(run, live.threads, tolerance_mm=live.backend_tolerance_mm)
+    forward = choice.backend if choice else backend
+    estimator = Estimator.from_run(run, forward, live.threads, refiner=refiner)
     pcc_sections = run.robot.n_sections if run.kind == "pcc" else 0
     opened = []
     frame_source = None
@@ -252,7 +260,9 @@ def open_session(
         keep_images=keep_images or any(getattr(s, "wants_images", False) for s in opened),
         max_estimates=frames,
     )
-    return LiveSession(pipeline, estimator, backend, opened, summary)
+    return LiveSession(
+        pipeline, estimator, choice.name if choice else backend, opened, summary, choice
+    )
 
 
 def close_all(sinks: Sequence) -> None:
@@ -311,6 +321,10 @@ def format_report(report: dict) -> str:
         "stage medians: "
         + ", ".join(f"{k} {v:.2f} ms" for k, v in report["stage_ms"].items() if v == v),
     ]
+    if report.get("backend_choice"):
+        choice = report["backend_choice"]
+        timed = ", ".join(f"{k} {v:.2f} ms" for k, v in choice["forward_ms"].items())
+        lines.append(f"back-end auto picked {choice['picked']}: {timed or choice['note']}")
     for name, counts in report["sinks"].items():
         lines.append(f"sink {name}: {counts['sent']} sent, {counts['dropped']} dropped")
     if "tip_error_mm" in report:

@@ -1,17 +1,22 @@
 """The parts of a training recipe that the loop applies: schedule, loss, weight average, precision.
 
 - Learning-rate schedule (:func:`lr_factor`): the paper's fixed halvings (``step``), or a linear
-  warm-up followed by a cosine decay that reaches zero at the last optimisation step of
-  ``max_epochs`` (``cosine``), so a short run anneals within the budget it has.
+  warm-up followed by a cosine decay that reaches zero at the last optimisation step of the
+  planned epochs (``cosine``), so a short run anneals within the budget it has. Without a time
+  budget the plan is ``max_epochs``; with ``time_budget_min`` it is re-planned before every
+  epoch from the time left and the measured epoch time (:func:`plan_epochs`), so a run cut by
+  its budget has annealed too.
 - Loss (:func:`make_loss`): L1 or MSE on the standardised targets, or ``keypoint_mm``, the mean
   Euclidean key point error in millimetres, which is what evaluation scores. Standardising
   divides every coordinate by its spread, so the L1 loss counts a millimetre of the tip (which
   moves most) less than a millimetre of a point near the base.
 - Exponential moving average of the weights (:class:`WeightAverage`), with a time constant given
   in epochs; validation, ``best.pt`` and so the live engine use the average.
-- Precision (:func:`resolve_precision`): bf16 autocast on CPUs with bf16 hardware (AMX or
-  AVX512-BF16), automatic mixed precision on GPUs, fp32 elsewhere. bf16 pays on the CPU only in
-  NCHW layout, fp32 in channels-last (:func:`memory_format`).
+- Precision: the autocast of each precision (:func:`autocast`, :func:`grad_scaler`); which
+  precision and memory layout a run trains in is measured at its start
+  (:mod:`voke.training.speed`). :func:`resolve_precision` and :func:`memory_format` are the
+  rule of thumb that measurement replaced (bf16 wherever the CPU has bf16 hardware, in NCHW),
+  for code that trains without timing first.
 - Mask-space augmentation (:func:`augment_masks`): small random shifts, rotations and scalings
   of each camera's mask (as a camera moved a little would give; the targets stay, so the network
   learns to ignore such motion at some cost in accuracy) and random erasing (occlusions).
@@ -21,7 +26,7 @@ from __future__ import annotations
 
 import contextlib
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 
 import torch
 from torch import nn
@@ -34,13 +39,55 @@ Precision = str  # "fp32", "bf16" or "amp" (resolved, never "auto")
 LossFn = Callable[[torch.Tensor, torch.Tensor], torch.Tensor]
 
 
-def lr_factor(cfg: TrainConfig, steps_per_epoch: int) -> Callable[[int], float]:
+class EpochPlan:
+    """The number of epochs a run plans to train, which the cosine schedule ends with.
+
+    Attributes:
+        epochs: planned epochs in all (``max_epochs`` until :func:`plan_epochs` says otherwise).
+    """
+
+    def __init__(self, epochs: int) -> None:
+        self.epochs = epochs
+
+
+def plan_epochs(
+    cfg: TrainConfig, done: int, elapsed_s: float, epoch_times_s: Sequence[float]
+) -> int:
+    """How many epochs in all fit the recipe's time budget, planned before epoch ``done + 1``.
+
+    The next epochs are expected to take as long as the slowest of the last three (the
+    machine's load changes), so an epoch is planned only when it is expected to end within
+    ``time_budget_min``; at most ``max_epochs``. This is also the budget's stopping rule: the
+    run stops when the plan is ``done``.
+
+    Args:
+        cfg: the recipe (``max_epochs``, ``time_budget_min``).
+        done: epochs finished.
+        elapsed_s: training time so far, seconds.
+        epoch_times_s: the finished epochs' durations, seconds.
+
+    Returns:
+        Planned epochs in all, between ``done`` and ``max_epochs`` (``max_epochs`` without a
+        budget or before the first epoch's time is known).
+    """
+    if cfg.time_budget_min is None or not epoch_times_s:
+        return cfg.max_epochs
+    epoch_s = max(max(epoch_times_s[-3:]), 1e-9)
+    more = math.floor((cfg.time_budget_min * 60.0 - elapsed_s) / epoch_s)
+    return max(done, min(cfg.max_epochs, done + more))
+
+
+def lr_factor(
+    cfg: TrainConfig, steps_per_epoch: int, plan: EpochPlan | None = None
+) -> Callable[[int], float]:
     """The learning rate's multiplier of ``cfg.lr`` as a function of the optimisation step.
 
     Args:
         cfg: the recipe (``lr_schedule``, ``warmup_epochs``, ``lr_halve_every_epochs``,
             ``max_epochs``).
         steps_per_epoch: optimisation steps in one epoch.
+        plan: the planned epochs, read at every call (``cosine`` decays to zero at the last
+            step of ``plan.epochs``); None: ``max_epochs``.
 
     Returns:
         ``factor(step)`` for step = 0, 1, ... (the number of steps taken before this one).
@@ -50,11 +97,12 @@ def lr_factor(cfg: TrainConfig, steps_per_epoch: int) -> Callable[[int], float]:
         every = cfg.lr_halve_every_epochs * steps_per_epoch
         return lambda step: 0.5 ** (step // every)
     warmup = cfg.warmup_epochs * steps_per_epoch
-    total = cfg.max_epochs * steps_per_epoch
+    plan = plan or EpochPlan(cfg.max_epochs)
 
     def cosine(step: int) -> float:
         if step < warmup:
             return (step + 1) / warmup
+        total = plan.epochs * steps_per_epoch
         progress = min(1.0, (step - warmup) / max(1.0, total - warmup))
         return 0.5 * (1.0 + math.cos(math.pi * progress))
 
@@ -132,7 +180,7 @@ def cpu_has_bf16() -> bool:
 
 
 def resolve_precision(asked: str, device: torch.device) -> Precision:
-    """The precision a run trains in.
+    """The precision by the hardware rule of thumb (the training loop measures instead).
 
     Args:
         asked: ``auto``, ``fp32``, ``bf16`` or ``amp``.
@@ -155,10 +203,11 @@ def resolve_precision(asked: str, device: torch.device) -> Precision:
 
 
 def memory_format(precision: Precision, device: torch.device) -> torch.memory_format:
-    """The faster tensor layout for a precision.
+    """The tensor layout by the rule of thumb; also that of runs recorded without a layout.
 
-    Measured for VGG-s-bn on a 2-core CPU: bf16 10.6 ms per sample in NCHW, 15.5 channels-last; fp32
-    16.3 channels-last, 19.2 NCHW.
+    Measured for VGG-s-bn on a 2-core Xeon with AMX: bf16 10.6 ms per sample in NCHW, 15.5
+    channels-last; fp32 16.3 channels-last, 19.2 NCHW. (On a 2-core AMD EPYC with AVX512-BF16
+    bf16 channels-last was the fastest: hence :mod:`voke.training.speed`.)
     """
     if device.type == "cpu" and precision == "bf16":
         return torch.contiguous_format

@@ -55,6 +55,9 @@ DEMO_DATASET_RATE_HZ = 6.0
 DEMO_TRAIN_MINUTES = 6.0
 #: Frames whose median pose the demo reference holds.
 DEMO_REFERENCE_FRAMES = 5
+#: The demo's live view refines the network's estimates on the masks with the reference's
+#: camera poses (``voke-align serve --demo --refine none`` shows the network's alone).
+DEMO_REFINE = "silhouette"
 
 Stage = Literal["starting", "rendering", "cropping", "training", "ready", "failed"]
 
@@ -183,16 +186,17 @@ def _tip_text(tip_mm: float | None) -> str:
 def expected_epochs(rows: Sequence[dict], max_epochs: int, budget_min: float | None) -> int:
     """About how many epochs a training runs, judged from its finished epochs' metrics rows.
 
-    ``max_epochs``, or fewer when the time budget ends it first: like ``train()``, an epoch
-    starts only if the slowest of the last three epochs would still end within the budget
+    The training loop's own plan (:func:`voke.training.recipe.plan_epochs`, which its cosine
+    schedule ends with): ``max_epochs``, or fewer when the time budget ends it first, an epoch
+    planned only if the slowest of the last three epochs would still end within the budget
     (early stopping is not foreseen).
     """
-    last = rows[-1]
-    if budget_min is None:
-        return max_epochs
-    slowest_s = max(float(r["epoch_time_s"]) for r in rows[-3:])
-    more = int((budget_min * 60 - float(last["elapsed_s"])) // max(slowest_s, 1e-9))
-    return min(max_epochs, int(last["epoch"]) + max(0, more))
+    from voke.config import TrainConfig
+    from voke.training.recipe import plan_epochs
+
+    cfg = TrainConfig(max_epochs=max_epochs, time_budget_min=budget_min)
+    times_s = [float(r["epoch_time_s"]) for r in rows]
+    return plan_epochs(cfg, int(rows[-1]["epoch"]), float(rows[-1]["elapsed_s"]), times_s)
 
 
 def training_seconds_left(rows: Sequence[dict], epochs_expected: int) -> float:
