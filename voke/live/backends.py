@@ -29,6 +29,7 @@ from __future__ import annotations
 import contextlib
 import copy
 import io
+import logging
 import os
 import tempfile
 import threading
@@ -171,7 +172,8 @@ def quantize_onnx_bytes(model: bytes) -> bytes:
     with tempfile.TemporaryDirectory(prefix="voke-onnx-") as tmp:
         src, dst = Path(tmp) / "fp32.onnx", Path(tmp) / "int8.onnx"
         src.write_bytes(model)
-        with contextlib.redirect_stdout(io.StringIO()):
+        # quietly: the quantiser prints, and logs a pre-processing hint on the root logger
+        with contextlib.redirect_stdout(io.StringIO()), _logging_below_error():
             quantize_dynamic(
                 str(src),
                 str(dst),
@@ -179,6 +181,16 @@ def quantize_onnx_bytes(model: bytes) -> bytes:
                 weight_type=QuantType.QInt8,
             )
         return dst.read_bytes()
+
+
+@contextlib.contextmanager
+def _logging_below_error():
+    """Drop log records below ERROR while inside (every logger's)."""
+    logging.disable(logging.WARNING)
+    try:
+        yield
+    finally:
+        logging.disable(logging.NOTSET)
 
 
 def _onnx_session(model: bytes | str | os.PathLike, threads: int | None):
