@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 from pathlib import Path
@@ -60,6 +61,8 @@ def _cmd_train(args: argparse.Namespace) -> int:
         out, resume=args.resume, config=args.config, dataset=args.dataset, rig=args.rig
     )
     cfg = apply_overrides(cfg, args.epochs, args.batch_size, args.time_budget_min)
+    if args.pretrain is not None:
+        cfg = dataclasses.replace(cfg, pretrain=args.pretrain)
     result = train(
         dataset,
         cfg,
@@ -109,6 +112,12 @@ def add_train(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--batch-size", type=positive_int, help="override batch_size")
     p.add_argument(
         "--time-budget-min", type=positive_float, help="override time_budget_min (minutes)"
+    )
+    p.add_argument(
+        "--pretrain",
+        choices=("none", "synthetic"),
+        help="override pretrain: synthetic first trains on masks of the robot's model in random "
+        "poses (pretrain_poses, pretrain_epochs in the recipe)",
     )
     p.add_argument("--cache-dir", help="mask cache folder (default: DATASET/.cache)")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
