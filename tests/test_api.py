@@ -58,6 +58,10 @@ def test_estimate_gives_the_live_engines_key_points_in_metres_with_the_latency(
     assert sensor.cameras == ("cam0", "cam1") and reading.pcc is None
     in_order = sensor.estimate([images["cam0"], images["cam1"]])
     np.testing.assert_array_equal(in_order.keypoints, reading.keypoints)
+    # the run knows its training poses: the reading says how far it is from them
+    novelty = sensor.estimator.novelty.assess(reading.keypoints)
+    assert (reading.novelty_mm, reading.novel) == (novelty.novelty_mm, novelty.novel)
+    assert reading.novelty_mm > 0 and isinstance(reading.novel, bool)
 
 
 def test_readings_of_a_source_match_estimates_of_its_frames(sensor, sim_dataset):
@@ -112,7 +116,10 @@ def test_images_that_are_not_rgb_uint8_of_the_rig_size_are_refused(sensor, sim_d
 def test_a_context_manager_closes_the_sensor_and_warm_up_runs_the_path(tiny, sim_dataset):
     images = _dataset_images(sim_dataset, 0)
     with voke.ShapeSensor.load(tiny, backend="torch") as sensor:
-        assert sensor.warm_up(repeats=2) is sensor
+        assert sensor.warm_up(repeats=1) is sensor  # blank images of the rig's size
+        assert sensor.warm_up(images, repeats=2) is sensor  # a pair like those to come
+        with pytest.raises(ValueError, match="grayscale"):
+            sensor.warm_up([images["cam0"][..., 0], images["cam1"]])
         reading = sensor.estimate(images)
         assert not sensor.closed
     assert sensor.closed

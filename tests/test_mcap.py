@@ -323,7 +323,12 @@ def test_voke_live_mcap_equals_its_csv_twin(tiny, sim_dataset, tmp_path):
             p["value"].split(".")[0] for p in config.get("paths", [])
         }
     drawn.discard(None)
-    assert len(drawn) >= 10 and drawn <= {topic for topic, *_ in messages}
+    assert drawn == {
+        "/voke/estimate", "/voke/keypoints", "/voke/truth/keypoints",
+        *(f"/{camera}/{kind}" for camera in ("cam0", "cam1")
+          for kind in ("image", "calibration", "annotations")),
+    }  # fmt: skip
+    assert drawn <= {topic for topic, *_ in messages}
 
 
 def test_voke_record_format_mcap_holds_the_images_and_true_key_points(robot, rig, board, tmp_path):

@@ -15,8 +15,10 @@
 
 Each call runs the live engine's path (masks, the network, decoding, and with ``refine=True``
 the silhouette refinement) in the calling thread; for a threaded pipeline with sinks, use
-:func:`voke.live.session.open_session`. A refined reading carries its quality: the network's own
-key points, each camera's fit residual and whether the fit is too poor to trust (``doubtful``).
+:func:`voke.live.session.open_session`. A reading carries its quality: refined, the network's own
+key points, each camera's fit residual and whether the fit is too poor to trust (``doubtful``);
+for a run that knows its training poses, how far the estimate is from them (``novelty_mm``,
+``novel``).
 """
 
 from __future__ import annotations
@@ -60,9 +62,11 @@ class ShapeReading:
             frame), or None when not refined.
         residual_px: (C,) per camera the refinement's fit residual, image pixels, or None.
         doubtful: the refinement's fit is too poor to trust the estimate (False unrefined).
-        novelty_mm: how unlike the run's training poses the estimate is (mean distance of the
-            key points to the nearest training pose, mm), when the run knows its training poses.
-        novel: whether ``novelty_mm`` is above the run's threshold, or None.
+        novelty_mm: how unlike the run's training poses the estimate is (distance of the key
+            points to the nearest training pose, mean over the key points, mm), or None for a run
+            without its training poses (trained before VOKE wrote them).
+        novel: whether ``novelty_mm`` is above the run's threshold (a pose unlike those trained
+            on, where the error grows), or None without novelty.
     """
 
     keypoints: np.ndarray
@@ -238,22 +242,35 @@ class ShapeSensor:
         if self._closed:
             raise RuntimeError(f"{self.run.path}: the shape sensor was closed")
 
-    def warm_up(self, repeats: int = 3) -> ShapeSensor:
-        """Run the whole path ``repeats`` times on blank images, so the first real call is fast.
+    def warm_up(self, images: Images | None = None, repeats: int = 3) -> ShapeSensor:
+        """Run the whole path ``repeats`` times before the first real estimate.
 
         The first estimate of a process pays for allocations, thread start-up and the back-end's
-        first run; after this it costs what later ones do. Returns the sensor, so that
+        first run. Give ``images`` like those to come (a pair from the cameras): the path then
+        also touches the weights such images need, so the first real call costs what later ones
+        do; without, blank images of the rig's size warm what does not depend on the content
+        (the README compares both). Returns the sensor, so that
         ``ShapeSensor.load(run).warm_up()`` chains.
 
+        Args:
+            images: one image per camera (as :meth:`estimate` takes), or None for blank ones.
+            repeats: how many times to run the path.
+
         Raises:
-            ValueError: the run has no rig, so the image size is unknown.
+            ValueError: ``images`` that :meth:`estimate` would refuse, or none and a run without
+                a rig (so no image size).
+            RuntimeError: the sensor was closed.
         """
         self._check_open()
-        if sorted(self.image_sizes) != sorted(self.cameras):
+        if images is not None:
+            ordered = check_images(images, self.cameras, self.image_sizes)
+        elif sorted(self.image_sizes) == sorted(self.cameras):
+            sizes = [self.image_sizes[camera] for camera in self.cameras]
+            ordered = [np.zeros((height, width, 3), np.uint8) for width, height in sizes]
+        else:
             raise ValueError(f"{self.run.path}: the run has no rig.yaml, so no image size")
-        blank = [np.zeros((h, w, 3), np.uint8) for w, h in map(self.image_sizes.get, self.cameras)]
         for _ in range(repeats):
-            self._reading(blank, time.time())
+            self._reading(ordered, time.time())
         return self
 
     # -- estimates -------------------------------------------------------------------------
@@ -288,18 +305,22 @@ class ShapeSensor:
         reading = ShapeReading(
             keypoints, self.keypoint_names, pcc, t_capture_s, time.time(), seq, stamps_s, time_s
         )
-        if estimator.refiner is None:
+        if estimator.refiner is not None:
+            fit = estimator.refiner(masks, keypoints, pcc)
+            reading = replace(
+                reading,
+                keypoints=fit.keypoints,
+                pcc=None if pcc is None else fit.pcc,
+                raw_keypoints=keypoints,
+                residual_px=np.asarray(fit.residual_px, dtype=float),
+                doubtful=estimator.refiner.doubtful(fit),
+            )
+        if estimator.novelty is not None:  # of the key points given, as the live engine's
+            novelty = estimator.novelty.assess(reading.keypoints)
+            reading = replace(reading, novelty_mm=novelty.novelty_mm, novel=novelty.novel)
+        if estimator.refiner is None and estimator.novelty is None:
             return reading
-        fit = estimator.refiner(masks, keypoints, pcc)
-        return replace(
-            reading,
-            keypoints=fit.keypoints,
-            pcc=None if pcc is None else fit.pcc,
-            t_estimate_s=time.time(),
-            raw_keypoints=keypoints,
-            residual_px=np.asarray(fit.residual_px, dtype=float),
-            doubtful=estimator.refiner.doubtful(fit),
-        )
+        return replace(reading, t_estimate_s=time.time())
 
     def estimate(
         self, images: Images, t_capture_s: float | None = None, seq: int | None = None
