@@ -24,6 +24,13 @@ messages for subscribers that fall behind. The modules:
   ``voke.live.sinks.mcap.McapSink``, an MCAP recording for Foxglove and other robotics tools,
   with the CSV row's values, the key points as a ``foxglove.SceneUpdate`` and optionally the
   images and masks (its names are imported from that module).
+* :mod:`~voke.live.sinks.rosbag2` (``rosbag2:DIR``, ``rosbag2+images:DIR``):
+  ``voke.live.sinks.rosbag2.Rosbag2Sink``, a ROS 2 bag with standard messages (PoseArray,
+  TFMessage, CameraInfo, CompressedImage), written by ``rosbags`` (the ``ros2`` extra).
+* :mod:`~voke.live.sinks.scene`: ``RecordingScene``, the cameras (intrinsics, poses in the base
+  frame) and metadata the recorders write beside the estimates (``SinkOptions.scene``);
+  :mod:`~voke.live.sinks.foxglove_messages`: Foxglove's protobuf types the MCAP recorder writes
+  (calibrations, transforms, image annotations, images).
 * :mod:`~voke.live.sinks.registry`: :data:`SINKS`, the table from a spec's kind to its factory
   and help text; :func:`open_sink` builds a sink through it, :func:`check_sink_targets` checks a
   session's specs before it starts (two sinks on one file, a folder, a missing folder), and
