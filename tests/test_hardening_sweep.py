@@ -319,6 +319,15 @@ def test_unclear_train_config_numbers(sim_dataset, tmp_path, capsys):
         assert not out.exists()
 
 
+def test_unclear_flag_overrides_of_a_recipe_keep_its_ranges(sim_dataset, tmp_path, capsys):
+    out = tmp_path / "run"
+    argv = ["train", "--dataset", str(sim_dataset), "--batch-size", "100000", "--out", str(out)]
+    assert voke(argv) == 2
+    line = error_line(capsys.readouterr().err, "voke")
+    assert "the command line: batch_size: expected a number in [1, 65536], got 100000" in line
+    assert not out.exists()
+
+
 def test_unclear_serve_checks_the_port_before_serving():
     from voke_align.app.app import check_port_free
 
@@ -481,7 +490,7 @@ FLAG_CASES = {
     "noise-nan": (["sim", "dataset", "--robot", "waxcast", "--frames", "2", "--noise", "nan"],
                   "--noise: expected a number in 0..255"),
     "seed-negative": (["sim", "dataset", "--robot", "waxcast", "--frames", "2", "--seed", "-1"],
-                      "--seed: expected an integer in 0..4.29497e+09"),
+                      "--seed: expected an integer in 0..4294967295"),
     "colour-nan": (["sim", "frame", "--robot-color", "nan,0,0"], "--robot-color: expected R,G,B"),
     "variation-nan": (["sim", "frame", "--curvature-variation", "nan"],
                       "--curvature-variation: expected a finite number"),

@@ -265,10 +265,10 @@ def number_in(low: float, high: float, *, integer: bool = False) -> Callable[[st
         except ValueError:
             value = math.nan
         if not low <= value <= high:  # NaN fails too
-            raise argparse.ArgumentTypeError(f"expected {kind} in {low:g}..{high:g}, got {text!r}")
+            raise argparse.ArgumentTypeError(f"expected {kind} in {low}..{high}, got {text!r}")
         return value
 
-    parse.__name__ = f"{'integer' if integer else 'number'} in {low:g}..{high:g}"
+    parse.__name__ = f"{'integer' if integer else 'number'} in {low}..{high}"
     return parse
 
 

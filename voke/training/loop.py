@@ -35,6 +35,7 @@ from torch import nn
 from voke.config import (
     RigConfig,
     TrainConfig,
+    check_config,
     config_to_dict,
     dump_config,
     load_config,
@@ -675,4 +676,6 @@ def apply_overrides(
         changes["batch_size"] = batch_size
     if time_budget_min is not None:
         changes["time_budget_min"] = time_budget_min
-    return dataclasses.replace(cfg, **changes)
+    changed = dataclasses.replace(cfg, **changes)
+    check_config(changed, "the command line")  # the loader's ranges, for the flags' values
+    return changed
