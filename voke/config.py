@@ -59,13 +59,20 @@ class Range:
         return low_ok and high_ok
 
     def __str__(self) -> str:
+        low, high = _number(self.low), _number(self.high)
         if self.low is not None and self.high is not None:
-            return f"in {'(' if self.low_open else '['}{self.low:g}, {self.high:g}{')' if self.high_open else ']'}"
+            opening, closing = "(" if self.low_open else "[", ")" if self.high_open else "]"
+            return f"in {opening}{low}, {high}{closing}"
         if self.low is not None:
-            return f"{'>' if self.low_open else '>='} {self.low:g}"
+            return f"{'>' if self.low_open else '>='} {low}"
         if self.high is not None:
-            return f"{'<' if self.high_open else '<='} {self.high:g}"
+            return f"{'<' if self.high_open else '<='} {high}"
         return "any value"
+
+
+def _number(value: float | None) -> str:
+    """A number as a message shows it: an integer exactly, any other in ``%g`` form."""
+    return str(value) if isinstance(value, int) else f"{value:g}" if value is not None else ""
 
 
 def within(low: float | None = None, high: float | None = None, **open_ends: bool) -> dict:
@@ -118,7 +125,7 @@ def _check_number(value: Any, allowed: Range | None, where: str) -> None:
     if not math.isfinite(value):
         raise ConfigError(f"{where}: expected a finite number, got {value}")
     if allowed is not None and value not in allowed:
-        raise ConfigError(f"{where}: expected a number {allowed}, got {value:g}")
+        raise ConfigError(f"{where}: expected a number {allowed}, got {_number(value)}")
 
 
 def check_config(cfg: Any, where: str = "") -> None:
