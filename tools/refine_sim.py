@@ -6,6 +6,10 @@ Through the real mask pipeline, from perturbed ground-truth starts (no trained n
     MUJOCO_GL=egl .venv/bin/python tools/refine_sim.py --non-pcc       # curvature variation, sag
     MUJOCO_GL=egl .venv/bin/python tools/refine_sim.py --moved-camera  # cam0 moved, re-measured
     MUJOCO_GL=egl .venv/bin/python tools/refine_sim.py --doubtful      # does the flag catch misfits?
+    # an arm that is not PCC (issue 23's): curvature 0.4-1.6 along each section, sag, sections
+    # up to 10 % longer when bent; the robot's shape model, or another, PCC's beside it
+    MUJOCO_GL=egl .venv/bin/python tools/refine_sim.py --variation 1.2 --sag 5 --lengthening 0.1 \
+        --model linear --segments 4 --variation-prior 0.01 --model-lengthening 0.1 --compare-pcc
 
 Frames: ``--frames`` pairs of WaxCast with stripes evenly over 200 s of its motion; crop boxes
 around the union of the robot's silhouettes plus 10 % (as ``voke preprocess auto-crop``). Each
@@ -14,21 +18,24 @@ is the given distance off. ``--moved-camera`` moves cam0 (2 mm, 5 mm along its x
 degree about its y axis), measures its new pose from its images with voke-align's tag pipeline
 and refines with the stale and with the measured pose. ``--doubtful`` refines from starts 10 to
 80 mm off and counts how many fits with a tip error above 5 mm (and below) the live config's
-doubtful thresholds flag.
+doubtful thresholds flag. ``--variation``, ``--profile``, ``--sag`` and ``--lengthening`` render
+an arm that is not PCC (``voke.sim.motion.BackboneOptions``); ``--model`` and its options choose
+the shape model fitted (default: the robot config's), ``--compare-pcc`` adds PCC's figures.
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import os
 import time
 
 import numpy as np
 
-from voke.config import PreprocessConfig, load_board, load_rig, load_robot
+from voke.config import PreprocessConfig, ShapeModelConfig, load_board, load_rig, load_robot
 from voke.live.fast_preprocess import PairMasker
 from voke.preprocess import crop_around
-from voke.refine import CameraGeometry, refine_silhouette, rig_cameras, start_off_by
+from voke.refine import CameraGeometry, ShapeModel, refine_silhouette, rig_cameras, start_off_by
 from voke.shapes.pcc import pcc_from_kxy, pcc_to_kxy
 from voke.sim.motion import BackboneOptions
 from voke.sim.rig import SimOptions, SimRig
@@ -46,15 +53,27 @@ MOVES = {
 }
 
 
-def tip_errors_mm(frames, masks, cameras, robot, tip_offset_m, rng) -> np.ndarray:
+def tip_errors_mm(frames, masks, cameras, robot, tip_offset_m, rng, model=None) -> np.ndarray:
     """Refined tip error (mm) of every frame from a start ``tip_offset_m`` off."""
     errors = []
     for frame, pair in zip(frames, masks):
         kxy = pcc_to_kxy(frame.kappa, frame.phi)
         start = kxy if tip_offset_m == 0 else start_off_by(kxy, robot, tip_offset_m, rng)
-        refined = refine_silhouette(pair, cameras, robot, start)
+        refined = refine_silhouette(pair, cameras, robot, start, model=model)
         errors.append(np.linalg.norm(refined.keypoints[-1] - frame.keypoints[-1]) * 1e3)
     return np.array(errors)
+
+
+def with_model(args, robot):
+    """The robot with the shape model the options name (else its config's)."""
+    if args.model is None:
+        return robot
+    stretch = tuple(float(v) for v in args.stretch.split(",")) if args.stretch else None
+    model = ShapeModelConfig(
+        args.model, args.segments, args.variation_prior, stretch, args.stretch_prior,
+        args.tip_end_weight, args.model_lengthening,
+    )  # fmt: skip
+    return dataclasses.replace(robot, shape_model=model)
 
 
 def summary(errors: np.ndarray, length_m: float) -> str:
@@ -75,10 +94,30 @@ def main() -> None:
     parser.add_argument("--non-pcc", action="store_true", help="curvature variation 0.3, sag 1")
     parser.add_argument("--moved-camera", action="store_true")
     parser.add_argument("--doubtful", action="store_true")
+    parser.add_argument("--variation", default="0", help="curvature variation V[,V,V] (1.2: x4)")
+    parser.add_argument("--profile", default="linear", choices=("linear", "arch"))
+    parser.add_argument("--sag", type=float, default=0.0, help="gravity sag, 1/m per m")
+    parser.add_argument("--lengthening", type=float, default=0.0, help="0.1: 10 %% when bent")
+    parser.add_argument("--model", choices=("pcc", "linear", "quadratic"), default=None)
+    parser.add_argument("--segments", type=int, default=4)
+    parser.add_argument("--variation-prior", type=float, default=1.0)
+    parser.add_argument("--stretch", default=None, help="LOWER,UPPER relative section lengths")
+    parser.add_argument("--stretch-prior", type=float, default=0.0)
+    parser.add_argument("--tip-end-weight", type=float, default=0.0)
+    parser.add_argument("--model-lengthening", type=float, default=0.0, help="coupled, 0.1")
+    parser.add_argument("--compare-pcc", action="store_true", help="PCC's figures beside")
     args = parser.parse_args()
     robot, rig, board = load_robot(ROBOT), load_rig(RIG), load_board(BOARD)
-    backbone = BackboneOptions(curvature_variation=0.3, gravity_sag=1.0) if args.non_pcc else None
-    sim = SimRig(robot, rig, board, SimOptions(backbone=backbone) if backbone else None)
+    variation = tuple(float(v) for v in args.variation.split(","))
+    backbone = BackboneOptions(
+        curvature_variation=variation[0] if len(variation) == 1 else variation,
+        gravity_sag=args.sag,
+        lengthening=args.lengthening,
+        curvature_profile=args.profile,
+    )
+    if args.non_pcc:
+        backbone = BackboneOptions(curvature_variation=0.3, gravity_sag=1.0)
+    sim = SimRig(robot, rig, board, None if backbone.is_pcc else SimOptions(backbone=backbone))
     times = np.linspace(0, 200, args.frames)
     frames = [sim.render(t, silhouettes=True) for t in times]
     crops = [
@@ -95,29 +134,46 @@ def main() -> None:
         return [masker([f.images[c] for c in rig.camera_names]) for f in some_frames]
 
     masks = masks_of(frames)
-    rng = np.random.default_rng(0)
-    print(f"{'non-PCC' if args.non_pcc else 'PCC'} robot, {len(frames)} frames, crops {crops}")
-    for offset_mm in [float(v) for v in args.offsets_mm.split(",")]:
-        errors = tip_errors_mm(frames, masks, cameras, robot, offset_mm / 1e3, rng)
-        print(f"start {offset_mm:4.0f} mm off: {summary(errors, robot.length_m)}")
-    starts = [start_off_by(pcc_to_kxy(f.kappa, f.phi), robot, 0.010, rng) for f in frames]
-    elapsed, iterations = [], []
-    for _ in range(5):
-        for pair, start in zip(masks, starts):
-            t0 = time.perf_counter()
-            refined = refine_silhouette(pair, cameras, robot, start)
-            elapsed.append(time.perf_counter() - t0)
-            iterations.append(refined.iterations)
-    print(
-        f"latency per frame pair (start 10 mm off): median {np.median(elapsed) * 1e3:.2f} ms, "
-        f"p90 {np.percentile(elapsed, 90) * 1e3:.2f} ms over {len(elapsed)} calls, "
-        f"{np.median(iterations):.0f} edge-fit iterations median (1-min load average "
-        f"{os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs)"
-    )
+    print(f"{'PCC' if backbone.is_pcc else backbone} robot, {len(frames)} frames, crops {crops}")
+    robot = with_model(args, robot)  # the rendered arm is the same, only the fit changes
+    models = {"model": ShapeModel.of(robot)} | ({"PCC": ShapeModel()} if args.compare_pcc else {})
+    for name, fitted in models.items():
+        print(f"{name}: {fitted}")
+        all_errors, rng = [], np.random.default_rng(0)  # the same starts for every model
+        for offset_mm in [float(v) for v in args.offsets_mm.split(",")]:
+            errors = tip_errors_mm(frames, masks, cameras, robot, offset_mm / 1e3, rng, fitted)
+            all_errors.append(errors)
+            print(f"  start {offset_mm:4.0f} mm off: {summary(errors, robot.length_m)}")
+        print(f"  all starts: {summary(np.concatenate(all_errors), robot.length_m)}")
+    latency(frames, masks, cameras, robot, rng, models)  # rng: after the starts
     if args.moved_camera:
         moved_camera(sim, frames, times, cameras, masks_of, robot, board)
     if args.doubtful:
         doubtful_flags(frames, masks, cameras, robot)
+
+
+def latency(frames, masks, cameras, robot, rng, models) -> None:
+    """Median and 90th percentile time of a refinement from 10 mm off, 5 calls per pair.
+
+    The models' calls alternate, so that background load affects them alike.
+    """
+    starts = [start_off_by(pcc_to_kxy(f.kappa, f.phi), robot, 0.010, rng) for f in frames]
+    elapsed = {name: [] for name in models}
+    iterations = {name: [] for name in models}
+    for _ in range(5):
+        for pair, start in zip(masks, starts):
+            for name, model in models.items():
+                t0 = time.perf_counter()
+                refined = refine_silhouette(pair, cameras, robot, start, model=model)
+                elapsed[name].append(time.perf_counter() - t0)
+                iterations[name].append(refined.iterations)
+    for name, times in elapsed.items():
+        print(
+            f"{name} latency per frame pair (start 10 mm off): median "
+            f"{np.median(times) * 1e3:.2f} ms, p90 {np.percentile(times, 90) * 1e3:.2f} ms over "
+            f"{len(times)} calls, {np.median(iterations[name]):.0f} edge-fit iterations median "
+            f"(1-min load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs)"
+        )
 
 
 def doubtful_flags(frames, masks, cameras, robot) -> None:

@@ -208,6 +208,48 @@ class MotionConfig:
 
 
 @dataclass(frozen=True)
+class ShapeModelConfig:
+    """The shape model the refinement fits (``voke.refine.models``; README, "Refinement").
+
+    Attributes:
+        kind: ``pcc`` (constant curvature per section), ``linear`` or ``quadratic``
+            (curvature varying along each section in arc length).
+        segments: constant-curvature sub-segments per section that carry a varying curvature
+            (ignored for ``pcc``).
+        variation_prior: prior weight of the curvature variation along a section (px^2 m^2):
+            keeps the fit near PCC where the masks do not say otherwise.
+        stretch: ``[lower, upper]`` bounds of each section's length relative to
+            ``sections_m`` (e.g. ``[0.97, 1.12]``): the lengths become parameters; none: fixed.
+        stretch_prior: prior weight of a section's relative stretch, px^2.
+        tip_end_weight: how many outline points the tube's end counts in each camera (0: the
+            silhouette's end does not constrain the tip).
+        lengthening: instead of ``stretch``: how much longer a section is when bent to its
+            ``motion.max_curvature``, in proportion below it (0.1: 10 %), no free parameter.
+    """
+
+    kind: Literal["pcc", "linear", "quadratic"] = "pcc"
+    segments: int = field(default=4, metadata=within(1, 64))
+    variation_prior: float = field(default=0.0, metadata=NON_NEGATIVE)
+    stretch: tuple[float, float] | None = field(default=None, metadata=within(0, 10, low_open=True))
+    stretch_prior: float = field(default=0.0, metadata=NON_NEGATIVE)
+    tip_end_weight: float = field(default=0.0, metadata=NON_NEGATIVE)
+    lengthening: float = field(default=0.0, metadata=within(0, 1, high_open=True))
+
+    def __post_init__(self) -> None:
+        if self.lengthening and self.stretch is not None:
+            raise ConfigError("shape_model: give either stretch bounds or lengthening, not both")
+        if self.stretch is not None and not self.stretch[0] <= 1.0 <= self.stretch[1]:
+            raise ConfigError(
+                f"shape_model.stretch must satisfy lower <= 1 <= upper, got {list(self.stretch)}"
+            )
+        fewest = {"pcc": 1, "linear": 2, "quadratic": 3}[self.kind]
+        if self.segments < fewest:
+            raise ConfigError(
+                f"shape_model: a {self.kind} model needs segments >= {fewest}, got {self.segments}"
+            )
+
+
+@dataclass(frozen=True)
 class RobotConfig:
     """A soft robot: sections along a backbone, key points, look and motion.
 
@@ -223,6 +265,7 @@ class RobotConfig:
         color_rgb: body colour, each channel 0..1.
         stripes: optional black stripes.
         motion: the simulated motion.
+        shape_model: the shape model the refinement fits (PCC by default).
     """
 
     name: str
@@ -235,6 +278,7 @@ class RobotConfig:
         default=(0.92, 0.92, 0.88), metadata=UNIT_INTERVAL
     )
     stripes: StripesConfig | None = None
+    shape_model: ShapeModelConfig = ShapeModelConfig()
 
     def __post_init__(self) -> None:
         if not self.sections_m:
@@ -941,6 +985,7 @@ __all__ = [
     "PreprocessConfig",
     "RigConfig",
     "RobotConfig",
+    "ShapeModelConfig",
     "SimPoseConfig",
     "StripesConfig",
     "TagConfig",

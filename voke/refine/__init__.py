@@ -26,6 +26,7 @@ in image pixels, the share of outline points that found an edge and the fitted e
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -40,8 +41,9 @@ from voke.refine.cameras import (
     simulated_poses,
 )
 from voke.refine.edges import blurred_masks
+from voke.refine.models import ShapeModel
 from voke.refine.solve import circle_start, fit_keypoints, fit_silhouette
-from voke.refine.tube import backbone, outline_samples, project_outline
+from voke.refine.tube import outline_samples, project_shape, shape_backbone
 from voke.shapes.pcc import pcc_from_kxy, pcc_to_kxy
 
 
@@ -76,6 +78,9 @@ class RefineConfig:
             the simulated rig's largest errors. Measured after the edge fit: synthetic masks
             of a tube about 5-6 %; the simulated rig's rendered frames mostly 15-36 %, a few
             between 8 and 10 % (a gate of 10 % let those take the step, and they got worse).
+        tip_end_offset_factor: where a shape model with a tip-end term expects the mask's end:
+            this many edge offsets beyond the tube's end (the mask pipeline's rim is wider
+            round the end than along the sides; measured on the simulated rig's PCC arm).
     """
 
     n_samples: int = 64
@@ -88,6 +93,7 @@ class RefineConfig:
     label_iterations: int = 1
     label_scale_px: float = 0.05
     label_max_wrong: float = 0.08
+    tip_end_offset_factor: float = 2.0
 
     def __post_init__(self) -> None:
         if self.n_samples < 2 or self.max_iterations < 1:
@@ -125,6 +131,12 @@ class Refinement:
             robot's outline, image pixels (0 when not fitted).
         iterations: Levenberg-Marquardt iterations run.
         converged: whether the last step was below ``step_tol``.
+        params: (n_theta,) the shape model's refined parameters (PCC: ``kxy`` row by row).
+        lengths_m: (n,) the refined section lengths, metres (the robot's unless the model
+            stretches).
+        model: the shape model fitted.
+
+    ``kappa`` and ``phi`` are each section's mean bending (the model's first coefficient).
     """
 
     kappa: np.ndarray
@@ -135,6 +147,9 @@ class Refinement:
     edge_offset_px: np.ndarray
     iterations: int
     converged: bool
+    params: np.ndarray | None = None
+    lengths_m: np.ndarray | None = None
+    model: ShapeModel | None = None
 
     @property
     def kxy(self) -> np.ndarray:
@@ -151,33 +166,50 @@ class Refinement:
         return float(np.max(self.residual_px))
 
 
+def _model_params(params: np.ndarray, robot: RobotConfig, model: ShapeModel | None):
+    """The model (PCC when None) and its parameter vector: ``params`` is kxy (n, 2) for PCC."""
+    model = model or ShapeModel()
+    theta = np.ascontiguousarray(params, dtype=float).ravel()
+    if len(theta) != model.n_params(robot.n_sections):
+        raise ValueError(
+            f"shape model {model.kind!r} of {robot.n_sections} sections needs "
+            f"{model.n_params(robot.n_sections)} parameters, got {len(theta)}"
+        )
+    return model, theta
+
+
 def tube_outline(
-    kxy: np.ndarray,
+    params: np.ndarray,
     robot: RobotConfig,
     cameras: Sequence[CameraGeometry],
     mask_size: int,
     n_samples: int = 64,
+    model: ShapeModel | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """The robot's projected outline in each camera's mask (for drawing and checks).
+    """The robot's projected outline in each camera's mask (for drawing, checks, synthetic masks).
 
     Args:
-        kxy: (n, 2) bending components, 1/m.
+        params: the shape: for PCC (``model`` None or ``pcc``) the bending components (n, 2),
+            1/m; else the model's parameter vector (:mod:`voke.refine.models`).
         robot: the robot (section lengths, length, diameter).
         cameras: one geometry per mask.
         mask_size: the masks' edge S, pixels.
         n_samples: cross-sections along the tube.
+        model: the shape model (None: PCC).
 
     Returns:
         outline (C, n_samples, 2, 2): per camera, cross-section and side the outline point
         (u, v) in mask pixels; axis (C, n_samples, 2): the projected backbone.
     """
+    model, theta = _model_params(params, robot, model)
     C = len(cameras)
     outline = np.empty((C, n_samples, 2, 2))
     axis = np.empty((C, n_samples, 2))
-    project_outline(
-        np.ascontiguousarray(kxy, dtype=float).reshape(-1, 2),
-        np.asarray(robot.sections_m, dtype=float),
-        outline_samples(robot, n_samples),
+    s = outline_samples(robot, n_samples)
+    project_shape(
+        model.pack(robot, s),
+        theta,
+        s,
         robot.diameter_m / 2,
         pack_cameras(cameras, mask_size),
         outline,
@@ -186,22 +218,21 @@ def tube_outline(
     return outline, axis
 
 
-def backbone_points(kxy: np.ndarray, robot: RobotConfig, s: np.ndarray) -> np.ndarray:
+def backbone_points(
+    params: np.ndarray, robot: RobotConfig, s: np.ndarray, model: ShapeModel | None = None
+) -> np.ndarray:
     """Backbone positions (M, 3), metres, base frame, at arc lengths ``s`` (M,).
 
-    Compiled; as :func:`voke.shapes.pcc.pcc_forward` within the sections, straight beyond
-    them.
+    Compiled; for PCC (``model`` None) as :func:`voke.shapes.pcc.pcc_forward` within the
+    sections, straight beyond them, ``params`` the bending components (n, 2). For another
+    model ``params`` is its parameter vector and ``s`` the robot's nominal arc lengths: a
+    stretching model moves the material points there with their sections.
     """
+    model, theta = _model_params(params, robot, model)
     s = np.ascontiguousarray(s, dtype=float).ravel()
     centres = np.empty((len(s), 3))
     tangents = np.empty((len(s), 3))
-    backbone(
-        np.ascontiguousarray(kxy, dtype=float).reshape(-1, 2),
-        np.asarray(robot.sections_m, dtype=float),
-        s,
-        centres,
-        tangents,
-    )
+    shape_backbone(model.pack(robot, s), theta, s, centres, tangents)
     return centres
 
 
@@ -226,7 +257,7 @@ def start_from_keypoints(keypoints: np.ndarray, robot: RobotConfig) -> np.ndarra
     s = np.asarray(robot.keypoint_s_m, dtype=float)
     at_section_ends = len(s) == len(lengths) and np.allclose(s, np.cumsum(lengths))
     start = circle_start(points, lengths) if at_section_ends else np.zeros((len(lengths), 2))
-    return fit_keypoints(points, lengths, s, start, 5)
+    return fit_keypoints(points, ShapeModel().pack(robot, s), s, start, 5)
 
 
 def start_off_by(
@@ -247,14 +278,30 @@ def start_off_by(
                 return start
 
 
+@functools.lru_cache(maxsize=16)
+def _packed_shape(model: ShapeModel, robot: RobotConfig, n_samples: int):
+    """The cross-sections' arc lengths (N,) and the kernels' view of ``model`` for ``robot``."""
+    s = outline_samples(robot, n_samples)
+    return s, model.pack(robot, s)
+
+
+def _keypoints(shape, theta: np.ndarray, robot: RobotConfig) -> np.ndarray:
+    """(K, 3) the robot's key points for the model's parameters ``theta``, metres."""
+    s = np.asarray(robot.keypoint_s_m, dtype=float)
+    centres, tangents = np.empty((len(s), 3)), np.empty((len(s), 3))
+    shape_backbone(shape, theta, s, centres, tangents)
+    return centres
+
+
 def refine_silhouette(
     masks: np.ndarray,
     cameras: Sequence[CameraGeometry],
     robot: RobotConfig,
     kxy0: np.ndarray,
     cfg: RefineConfig | None = None,
+    model: ShapeModel | None = None,
 ) -> Refinement:
-    """Fit the robot's PCC shape to the masks of its cameras.
+    """Fit the robot's shape model to the masks of its cameras.
 
     Args:
         masks: (C, S, S) bool, True on the robot: each camera's mask of its crop box (the
@@ -262,13 +309,15 @@ def refine_silhouette(
         cameras: C camera geometries (intrinsics, ``T_base_cam``, crop box), in mask order.
         robot: the robot (section lengths, length with tip cap, diameter, key points).
         kxy0: (n, 2) start, bending components ``(kappa cos phi, kappa sin phi)``, 1/m (from a
-            PCC run's output, or :func:`start_from_keypoints`).
+            PCC run's output, or :func:`start_from_keypoints`): the model's PCC shape.
         cfg: the fit's settings.
+        model: the shape model; by default the robot config's (``shape_model:``, PCC without).
 
     Returns:
         The refined shape, key points and per-camera residuals.
     """
     cfg = cfg or RefineConfig()
+    model = model or ShapeModel.of(robot)
     masks = np.asarray(masks)
     if masks.ndim != 3 or masks.shape[1] != masks.shape[2]:
         raise ValueError(f"masks must have shape (C, S, S), got {masks.shape}")
@@ -279,12 +328,13 @@ def refine_silhouette(
         raise ValueError(f"expected kxy0 of shape ({robot.n_sections}, 2), got {kxy0.shape}")
     size = masks.shape[1]
     cams = pack_cameras(cameras, size)
-    kxy, bias, r, w, offsets, iterations, converged = fit_silhouette(
+    s, shape = _packed_shape(model, robot, cfg.n_samples)
+    theta, bias, r, w, offsets, _, iterations, converged = fit_silhouette(
         blurred_masks(masks, cfg.edge_blur_px),
         np.ascontiguousarray(masks, dtype=np.bool_),
-        kxy0,
-        np.asarray(robot.sections_m, dtype=float),
-        outline_samples(robot, cfg.n_samples),
+        model.start(kxy0),
+        shape,
+        s,
         robot.diameter_m / 2,
         cams,
         float(cfg.search_px),
@@ -295,6 +345,8 @@ def refine_silhouette(
         int(cfg.label_iterations),
         float(cfg.label_scale_px),
         float(cfg.label_max_wrong),
+        float(model.tip_end_weight),
+        float(cfg.tip_end_offset_factor),
     )
     image_px = 1.0 / cams[:, 29]  # image pixels per mask pixel
     matched = np.isfinite(offsets) & (np.abs(r) < 3 * cfg.loss_scale_px)
@@ -304,16 +356,19 @@ def refine_silhouette(
             for c in range(len(cams))
         ]
     )
-    kappa, phi = pcc_from_kxy(kxy)
+    kappa, phi = pcc_from_kxy(model.mean_kxy(theta))
     return Refinement(
         kappa=kappa,
         phi=phi,
-        keypoints=backbone_points(kxy, robot, np.asarray(robot.keypoint_s_m)),
+        keypoints=_keypoints(shape, theta, robot),
         residual_px=residual * image_px,
         matched_fraction=matched.reshape(len(cams), -1).mean(axis=1),
         edge_offset_px=bias * image_px,
         iterations=int(iterations),
         converged=bool(converged),
+        params=theta,
+        lengths_m=model.section_lengths(theta, robot),
+        model=model,
     )
 
 
@@ -321,6 +376,7 @@ __all__ = [
     "CameraGeometry",
     "RefineConfig",
     "Refinement",
+    "ShapeModel",
     "backbone_points",
     "blurred_masks",
     "outline_samples",

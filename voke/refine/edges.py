@@ -74,8 +74,7 @@ def find_edges(masks, outline, axis, expected, search_px, normals, offsets):
     where there is none. The search walks from the expected place in both directions at once
     and stops at the first crossing.
     """
-    step = SEARCH_STEP_PX
-    n_steps = int(search_px / step)
+    n_steps = int(search_px / SEARCH_STEP_PX)
     for c in range(outline.shape[0]):
         mask = masks[c]
         for j in range(outline.shape[1]):
@@ -96,21 +95,77 @@ def find_edges(masks, outline, axis, expected, search_px, normals, offsets):
                 normals[c, j, side, 1] = ny
                 qx = outline[c, j, side, 0] + expected[c] * nx
                 qy = outline[c, j, side, 1] + expected[c] * ny
-                centre = _bilinear(mask, qx, qy)
-                out_prev, in_prev = centre, centre
-                for i in range(1, n_steps + 1):
-                    tau = i * step
-                    out_value = _bilinear(mask, qx + tau * nx, qy + tau * ny)
-                    in_value = _bilinear(mask, qx - tau * nx, qy - tau * ny)
-                    outward = _crossing(out_prev, out_value, tau, step)
-                    inward = _crossing(in_value, in_prev, -tau + step, step)
-                    if not np.isnan(outward) or not np.isnan(inward):
-                        if np.isnan(inward) or (not np.isnan(outward) and outward < -inward):
-                            offsets[c, j, side] = expected[c] + outward
-                        else:
-                            offsets[c, j, side] = expected[c] + inward
-                        break
-                    out_prev, in_prev = out_value, in_value
+                offsets[c, j, side] = expected[c] + search_along(mask, qx, qy, nx, ny, n_steps)
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def search_along(mask, qx, qy, nx, ny, n_steps):
+    """The signed distance from (qx, qy) along the unit direction (nx, ny) to the nearest edge.
+
+    The nearest inside-to-outside crossing of ``mask`` (S, S) within ``n_steps`` samples
+    :data:`SEARCH_STEP_PX` apart in either direction, mask pixels; NaN where there is none.
+    """
+    step = SEARCH_STEP_PX
+    centre = _bilinear(mask, qx, qy)
+    out_prev, in_prev = centre, centre
+    for i in range(1, n_steps + 1):
+        tau = i * step
+        out_value = _bilinear(mask, qx + tau * nx, qy + tau * ny)
+        in_value = _bilinear(mask, qx - tau * nx, qy - tau * ny)
+        outward = _crossing(out_prev, out_value, tau, step)
+        inward = _crossing(in_value, in_prev, -tau + step, step)
+        if not np.isnan(outward) or not np.isnan(inward):
+            if np.isnan(inward) or (not np.isnan(outward) and outward < -inward):
+                return outward
+            return inward
+        out_prev, in_prev = out_value, in_value
+    return np.nan
+
+
+@numba.njit(cache=True, nogil=True)
+def find_end_edges(masks, ends, end_normals, expected, search_px, end_offsets):
+    """For each camera's tube end point (C, 2), the distance along its normal to the mask's end.
+
+    As :func:`find_edges` for one point per camera whose normal ``end_normals`` (C, 2) is the
+    projected tip tangent: ``end_offsets`` (C,), NaN where no edge was found.
+    """
+    n_steps = int(search_px / SEARCH_STEP_PX)
+    for c in range(ends.shape[0]):
+        nx, ny = end_normals[c, 0], end_normals[c, 1]
+        end_offsets[c] = np.nan
+        if not (np.isfinite(ends[c, 0]) and math.hypot(nx, ny) > 0.5):
+            continue
+        qx = ends[c, 0] + expected[c] * nx
+        qy = ends[c, 1] + expected[c] * ny
+        end_offsets[c] = expected[c] + search_along(masks[c], qx, qy, nx, ny, n_steps)
+
+
+@numba.njit(cache=True, nogil=True)
+def end_residuals(end_offsets, bias, scale, weight, end_r, end_w):
+    """Residuals (C,), weights (C,) and robust cost of the tube's end points, as the outline's.
+
+    Each end point counts ``weight`` outline points (0: no end term); one without an edge costs
+    as much as one 3 scales off.
+    """
+    cost = 0.0
+    if weight == 0.0:
+        end_r[:] = 0.0
+        end_w[:] = 0.0
+        return cost
+    far = scale * scale * 0.5 * math.log(1.0 + 9.0)
+    for c in range(end_offsets.shape[0]):
+        tau = end_offsets[c]
+        if np.isnan(tau):
+            end_r[c] = 0.0
+            end_w[c] = 0.0
+            cost += weight * far
+            continue
+        res = bias[c] - tau
+        z = (res / scale) ** 2
+        end_r[c] = res
+        end_w[c] = weight / (1.0 + z)
+        cost += weight * scale * scale * 0.5 * math.log(1.0 + z)
+    return cost
 
 
 @numba.njit(cache=True, nogil=True)

@@ -20,6 +20,7 @@ import numpy as np
 
 from voke.config import RobotConfig
 from voke.refine.cameras import project_to_mask
+from voke.refine.models import segments, stretched_arcs
 
 
 @numba.njit(cache=True, nogil=True)
@@ -155,53 +156,114 @@ def outline_normals(outline, axis, normals):
 
 
 @numba.njit(cache=True, nogil=True)
-def first_moved(lengths, s):
-    """(2 n,) per bending component the first cross-section (of arc lengths ``s`` (N,)) it moves.
+def project_end(kxy, lengths, s_end, radius, cams, ends, end_normals):
+    """The tube's end point in every camera's mask, ``ends`` (C, 2), and its normal (C, 2).
 
-    It moves those beyond its section's start.
+    The normal is the projected tip tangent (unit, mask pixels); the end point is the point of
+    the end face's rim (centre at arc length ``s_end``, radius ``radius``) that projects
+    farthest along it: the rim direction ``w`` normal to the tangent that maximises the
+    projection's motion along the normal, to first order (the projection's Jacobian at the
+    centre). Normal 0 where the tangent points along the viewing ray.
     """
-    n = lengths.shape[0]
-    first = np.empty(2 * n, dtype=np.int64)
-    start = 0.0
-    for k in range(n):
-        j = 0
-        while j < s.shape[0] and s[j] <= start:
-            j += 1
-        first[2 * k] = j
-        first[2 * k + 1] = j
-        start += lengths[k]
-    return first
+    s = np.array([s_end])
+    centre = np.empty((1, 3))
+    tangent = np.empty((1, 3))
+    backbone(kxy, lengths, s, centre, tangent)
+    c0, t = centre[0], tangent[0]
+    eps = 1e-4
+    uv0, uv1, point = np.empty(2), np.empty(2), np.empty(3)
+    for c in range(cams.shape[0]):
+        project_to_mask(c0, cams[c], uv0)
+        point[:] = c0 + eps * t
+        project_to_mask(point, cams[c], uv1)
+        du, dv = uv1[0] - uv0[0], uv1[1] - uv0[1]
+        norm = math.hypot(du, dv)
+        if not norm > 1e-6 * eps:  # along the viewing ray, or behind the camera
+            ends[c, 0], ends[c, 1] = uv0[0], uv0[1]
+            end_normals[c, 0], end_normals[c, 1] = 0.0, 0.0
+            continue
+        du, dv = du / norm, dv / norm
+        w = np.zeros(3)
+        for i in range(3):  # w = J^T d, J the projection's Jacobian at the centre
+            point[:] = c0
+            point[i] += eps
+            project_to_mask(point, cams[c], uv1)
+            w[i] = (du * (uv1[0] - uv0[0]) + dv * (uv1[1] - uv0[1])) / eps
+        w -= (w[0] * t[0] + w[1] * t[1] + w[2] * t[2]) * t
+        w_norm = math.sqrt(w[0] * w[0] + w[1] * w[1] + w[2] * w[2])
+        if w_norm > 0.0:
+            w /= w_norm
+        point[:] = c0 + radius * w
+        project_to_mask(point, cams[c], uv1)
+        ends[c, 0], ends[c, 1] = uv1[0], uv1[1]
+        end_normals[c, 0], end_normals[c, 1] = du, dv
 
 
 @numba.njit(cache=True, nogil=True)
-def normal_jacobian(kxy, lengths, s, radius, cams, outline, normals, first, fit_bias, J):
-    """Fill ``J`` (C, N, 2, P), the outline's Jacobian along its normals.
+def project_shape(shape, theta, s, radius, cams, outline, axis, first=0, with_axis=True):
+    """:func:`project_outline` of the shape model's parameters ``theta`` (``shape``: its kernels' view).
 
-    The outline points' motion along their (fixed) normals per unit change of each bending
-    component (forward differences; only the cross-sections a
-    component moves are projected again), then 1 for each camera's edge offset when it is
-    fitted.
+    Cross-sections at the nominal arc lengths ``s`` (N,), moved with the material when the
+    model stretches; returns the sub-segments' bending components and lengths.
     """
-    n = kxy.shape[0]
+    kxy, lengths = segments(shape, theta)
+    arcs = stretched_arcs(shape, theta, s)
+    project_outline(kxy, lengths, arcs, radius, cams, outline, axis, first, with_axis)
+    return kxy, lengths
+
+
+@numba.njit(cache=True, nogil=True)
+def project_shape_end(shape, theta, radius, cams, ends, end_normals):
+    """:func:`project_end` of the shape model's parameters ``theta``: the tube's far end."""
+    kxy, lengths = segments(shape, theta)
+    project_end(kxy, lengths, np.sum(lengths) + shape.cap, radius, cams, ends, end_normals)
+
+
+@numba.njit(cache=True, nogil=True)
+def normal_jacobian(
+    shape, theta, s, radius, cams, outline, normals, fit_bias, J, ends, end_normals, J_end,
+    with_end,
+):  # fmt: skip
+    """Fill ``J`` (C, N, 2, P), the outline's Jacobian along its normals, and ``J_end`` (C, P).
+
+    The outline points' motion along their (fixed) normals per unit change of each shape
+    parameter (forward differences, backward at a stretch's upper bound; only the
+    cross-sections a parameter moves, from ``shape.first``, are projected again), then 1 for
+    each camera's edge offset when it is fitted. With ``with_end`` the same for the tube's end
+    points ``ends`` (C, 2) along ``end_normals`` (C, 2), else ``J_end`` stays 0.
+    """
+    n_theta = theta.shape[0]
     C, N = outline.shape[0], outline.shape[1]
     h = 1e-6
     moved = np.empty((C, N, 2, 2))
     moved_axis = np.empty((C, N, 2))
+    moved_ends = np.empty((C, 2))
+    moved_end_normals = np.empty((C, 2))
     J[:] = 0.0
-    for k in range(2 * n):
-        kxy_h = kxy.copy()
-        kxy_h[k // 2, k % 2] += h
-        project_outline(kxy_h, lengths, s, radius, cams, moved, moved_axis, first[k], False)
+    J_end[:] = 0.0
+    n_coeffs = 2 * shape.lengths.shape[0] * shape.basis.shape[1]
+    for k in range(n_theta):
+        theta_h = theta.copy()
+        step = -h if k >= n_coeffs and theta[k] + h > shape.upper else h
+        theta_h[k] += step
+        project_shape(shape, theta_h, s, radius, cams, moved, moved_axis, shape.first[k], False)
         for c in range(C):
-            for j in range(first[k], N):
+            for j in range(shape.first[k], N):
                 for side in range(2):
                     du = moved[c, j, side, 0] - outline[c, j, side, 0]
                     dv = moved[c, j, side, 1] - outline[c, j, side, 1]
-                    d = (normals[c, j, side, 0] * du + normals[c, j, side, 1] * dv) / h
+                    d = (normals[c, j, side, 0] * du + normals[c, j, side, 1] * dv) / step
                     J[c, j, side, k] = d if np.isfinite(d) else 0.0
+        if with_end:
+            project_shape_end(shape, theta_h, radius, cams, moved_ends, moved_end_normals)
+            for c in range(C):
+                du, dv = moved_ends[c, 0] - ends[c, 0], moved_ends[c, 1] - ends[c, 1]
+                d = (end_normals[c, 0] * du + end_normals[c, 1] * dv) / step
+                J_end[c, k] = d if np.isfinite(d) else 0.0
     if fit_bias:
         for c in range(C):
-            J[c, :, :, 2 * n + c] = 1.0
+            J[c, :, :, n_theta + c] = 1.0
+            J_end[c, n_theta + c] = 1.0
 
 
 def outline_samples(robot: RobotConfig, n_samples: int) -> np.ndarray:
@@ -210,3 +272,13 @@ def outline_samples(robot: RobotConfig, n_samples: int) -> np.ndarray:
     Evenly spaced over the robot's whole length (tip cap included), centred in their intervals.
     """
     return robot.length_m * (np.arange(n_samples) + 0.5) / n_samples
+
+
+@numba.njit(cache=True, nogil=True)
+def shape_backbone(shape, theta, s, centres, tangents):
+    """Backbone positions and tangents (N, 3) of the model's ``theta`` at nominal arc lengths ``s``.
+
+    The material points at ``s`` (N,), moved with their section's stretch.
+    """
+    kxy, lengths = segments(shape, theta)
+    backbone(kxy, lengths, stretched_arcs(shape, theta, s), centres, tangents)
