@@ -218,3 +218,42 @@ def test_a_run_away_fit_with_the_richer_model_is_flagged(robot, varying_arm):
     error_mm = np.linalg.norm(refined.keypoints[-1] - truth[-1]) * 1e3
     assert refined.model == ShapeModel.of(soft_robot)
     assert error_mm <= 5 or refiner.doubtful(refined)
+
+
+def test_soft_model_follows_the_simulators_soft_arm_through_the_mask_pipeline(robot, rig, board):
+    """Rendered frames of the issue's arm (curvature x4 along each section, sag, sections up to
+    10 % longer when bent), the paper's mask pipeline, starts 10 mm off at the tip: the soft
+    robot's model against PCC (README, "Shape models of the refinement")."""
+    from voke.config import PreprocessConfig, load_robot
+    from voke.preprocess import crop_around, preprocess_image
+    from voke.refine import CameraGeometry, rig_cameras
+    from voke.sim.motion import BackboneOptions
+    from voke.sim.rig import SimOptions, SimRig
+
+    soft = load_robot("configs/robots/waxcast-stripes-soft.yaml")
+    arm = BackboneOptions(curvature_variation=1.2, gravity_sag=5.0, lengthening=0.1)
+    with SimRig(robot, rig, board, SimOptions(backbone=arm)) as sim:
+        frames = [sim.render(t, silhouettes=True) for t in (0.0, 200 / 11, 400 / 11)]
+    crops = [
+        crop_around(np.any([f.silhouettes[c] for f in frames], axis=0), 0.1)
+        for c in rig.camera_names
+    ]
+    cameras = [
+        CameraGeometry(cam.intrinsics, cam.T_base_cam, crop)
+        for cam, crop in zip(rig_cameras(rig, rig.camera_names), crops)
+    ]
+    rng = np.random.default_rng(0)
+    errors = {"pcc": [], "soft": []}
+    for frame in frames:
+        masks = np.stack(
+            [
+                preprocess_image(frame.images[c], crop, PreprocessConfig())
+                for c, crop in zip(rig.camera_names, crops)
+            ]
+        )
+        start = start_off_by(pcc_to_kxy(frame.kappa, frame.phi), robot, 0.010, rng)
+        for name, fitted in (("pcc", robot), ("soft", soft)):
+            refined = refine_silhouette(masks, cameras, fitted, start)
+            errors[name].append(np.linalg.norm(refined.keypoints[-1] - frame.keypoints[-1]) * 1e3)
+    assert np.mean(errors["soft"]) <= 1.5 and np.max(errors["soft"]) <= 3.0, errors
+    assert np.mean(errors["pcc"]) > 3 * np.mean(errors["soft"]), errors
