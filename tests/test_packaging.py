@@ -26,6 +26,9 @@ def test_pyproject_declares_scripts_and_extras():
     extras = project["optional-dependencies"]
     assert any(d.startswith("pyrealsense2") for d in extras["realsense"])
     assert any(d.startswith("qtm-rt") for d in extras["qualisys"])
+    assert any(d.startswith("rosbags") for d in extras["ros2"])  # ROS 2 bags, not a dependency
+    assert not any(d.startswith("rosbags") for d in project["dependencies"])
+    assert any(c.startswith("Typing :: Typed") for c in project["classifiers"])
     assert "dev" in extras
     assert "torch>=2.4" in project["dependencies"], "the package keeps torch's range open"
 
