@@ -176,31 +176,38 @@ def latency(frames, masks, cameras, robot, rng, models) -> None:
         )
 
 
-def doubtful_flags(frames, masks, cameras, robot) -> None:
-    """Count how many fits off by more than 5 mm (and how many others) the live flag marks."""
+def doubtful_flags(frames, masks, cameras, robot, min_matched=(0.65, 0.7)) -> None:
+    """Count how many fits off by more than 5 mm (and how many others) the live flag marks.
+
+    With the live config's thresholds, then with the other ``min_matched`` shares.
+    """
     from voke.config import LiveConfig
     from voke.live.pipeline import SilhouetteRefiner
 
     live = LiveConfig()
-    refiner = SilhouetteRefiner(
-        cameras, robot, None, live.refine_max_residual_px, live.refine_min_matched
-    )
+    refiners = [
+        SilhouetteRefiner(cameras, robot, None, live.refine_max_residual_px, share)
+        for share in (live.refine_min_matched, *min_matched)
+    ]
     rng = np.random.default_rng(5)
-    wrong, flagged_wrong, right, flagged_right = 0, 0, 0, 0
+    wrong, right = 0, 0
+    flagged_wrong, flagged_right = np.zeros(len(refiners), int), np.zeros(len(refiners), int)
     for offset_m in (0.010, 0.040, 0.060, 0.080):
         for frame, pair in zip(frames, masks):
             start = start_off_by(pcc_to_kxy(frame.kappa, frame.phi), robot, offset_m, rng)
-            refined = refiner(pair, None, np.stack(pcc_from_kxy(start), axis=-1))
+            refined = refiners[0](pair, None, np.stack(pcc_from_kxy(start), axis=-1))
             error_mm = np.linalg.norm(refined.keypoints[-1] - frame.keypoints[-1]) * 1e3
+            flags = np.array([refiner.doubtful(refined) for refiner in refiners])
             if error_mm > 5:
-                wrong, flagged_wrong = wrong + 1, flagged_wrong + refiner.doubtful(refined)
+                wrong, flagged_wrong = wrong + 1, flagged_wrong + flags
             else:
-                right, flagged_right = right + 1, flagged_right + refiner.doubtful(refined)
-    print(
-        f"doubtful (residual > {live.refine_max_residual_px} px or matched < "
-        f"{live.refine_min_matched}): {flagged_wrong} of {wrong} fits off by more than 5 mm, "
-        f"{flagged_right} of {right} others"
-    )
+                right, flagged_right = right + 1, flagged_right + flags
+    for refiner, fw, fr in zip(refiners, flagged_wrong, flagged_right):
+        print(
+            f"doubtful (residual > {refiner.max_residual_px} px or matched < "
+            f"{refiner.min_matched}): {fw} of {wrong} fits off by more than 5 mm, {fr} of "
+            f"{right} others"
+        )
 
 
 def moved_camera(sim, frames, times, cameras, masks_of, robot, board) -> None:
