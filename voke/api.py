@@ -246,11 +246,10 @@ class ShapeSensor:
         """Run the whole path ``repeats`` times before the first real estimate.
 
         The first estimate of a process pays for allocations, thread start-up and the back-end's
-        first run. Give ``images`` like those to come (a pair from the cameras): the path then
-        also touches the weights such images need, so the first real call costs what later ones
-        do; without, blank images of the rig's size warm what does not depend on the content
-        (the README compares both). Returns the sensor, so that
-        ``ShapeSensor.load(run).warm_up()`` chains.
+        first run. ``images`` like those to come (a pair from the cameras) take the path real
+        estimates take; blank images of the rig's size (the default) give empty masks, which
+        leave the network's sparse first layer almost no work (the README measures both).
+        Returns the sensor, so that ``ShapeSensor.load(run).warm_up()`` chains.
 
         Args:
             images: one image per camera (as :meth:`estimate` takes), or None for blank ones.
