@@ -357,3 +357,12 @@ def test_voke_record_format_mcap_holds_the_images_and_true_key_points(robot, rig
     finally:
         sim.close()
     assert main([*argv[:-1], str(tmp_path / "again.mcap"), "--qtm", "localhost"]) == 2
+
+
+def test_only_the_recorders_of_the_scene_make_a_session_build_it():
+    from voke.live.sinks.registry import sinks_want_scene
+
+    assert sinks_want_scene(["csv:a.csv", "mcap+images:b.mcap"])
+    assert sinks_want_scene(["rosbag2:bag"])
+    assert not sinks_want_scene(["csv:a.csv", "udp://127.0.0.1:9870", "zmq://127.0.0.1:9871"])
+    assert not sinks_want_scene([])

@@ -201,6 +201,7 @@ def open_session(
             not exist.
     """
     from voke.live.sinks import check_sink_targets, open_sink
+    from voke.live.sinks.registry import sinks_want_scene
     from voke.live.sinks.scene import session_scene
     from voke.sources import open_source
     from voke.training import load_run
@@ -229,7 +230,7 @@ def open_session(
     opened = []
     frame_source = None
     try:
-        scene = session_scene(run, source_rig, reference) if sinks else None
+        scene = session_scene(run, source_rig, reference) if sinks_want_scene(sinks) else None
         for spec in sinks:
             opened.append(open_sink(spec, run.robot.keypoint_names, pcc_sections, overwrite, scene))
         frame_source = open_source(

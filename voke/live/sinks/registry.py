@@ -36,6 +36,8 @@ class SinkKind:
         writes_file: the target is a file path, a recording written through
             :class:`~voke.live.sinks.base.PartialFile` (checked by :func:`check_sink_targets`).
         magic: how such a recording begins (an existing file that does not is never replaced).
+        wants_scene: the sink writes the session's cameras and metadata
+            (:class:`~voke.live.sinks.scene.RecordingScene`, built only when a sink wants it).
     """
 
     usage: str
@@ -43,6 +45,7 @@ class SinkKind:
     factory: Callable[[str, str, SinkOptions], Sink]
     writes_file: bool = False
     magic: bytes = b""
+    wants_scene: bool = False
 
 
 #: Every sink kind by the kind of its spec, in the order help texts list them. A new sink is one
@@ -54,13 +57,13 @@ SINKS: dict[str, SinkKind] = {
     "csv": SinkKind("csv:PATH", "a CSV recording, one row per estimate", open_csv, True,
                     CSV_MAGIC),
     "mcap": SinkKind("mcap:PATH", "an MCAP recording for Foxglove", open_mcap, True,
-                     MCAP_MAGIC),
+                     MCAP_MAGIC, wants_scene=True),
     "mcap+images": SinkKind("mcap+images:PATH", "the same with JPEG images and PNG masks",
-                            open_mcap_images, True, MCAP_MAGIC),
+                            open_mcap_images, True, MCAP_MAGIC, wants_scene=True),
     "rosbag2": SinkKind("rosbag2:DIR", "a ROS 2 bag with standard messages (voke[ros2])",
-                        open_rosbag2),
+                        open_rosbag2, wants_scene=True),
     "rosbag2+images": SinkKind("rosbag2+images:DIR", "the same with JPEG images and PNG masks",
-                               open_rosbag2_images),
+                               open_rosbag2_images, wants_scene=True),
 }  # fmt: skip
 
 #: Each kind's spec form (what the error of an unknown spec lists).
@@ -148,6 +151,11 @@ def check_sink_targets(specs: Sequence[str], overwrite: bool, flag: str = "--sin
                 f"{flag} {spec}: the same target as {flag} {seen[key]}; give each sink its own"
             )
         seen[key] = spec
+
+
+def sinks_want_scene(specs: Sequence[str]) -> bool:
+    """Whether a sink of ``specs`` writes the session's cameras and metadata (known kinds)."""
+    return any(split_sink_spec(spec)[1].wants_scene for spec in specs)
 
 
 def sink_help() -> str:
