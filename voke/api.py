@@ -56,7 +56,7 @@ class ShapeReading:
         t_estimate_s: host wall-clock time when the key points were ready, seconds of Unix time.
         seq: the frame pair's sequence number from a source or the caller, else None.
         stamps_s: ``{camera: capture stamp}`` on the source's clock (seconds), from a source;
-            empty for :meth:`ShapeSensor.estimate`.
+            None for :meth:`ShapeSensor.estimate`.
         time_s: simulated or recorded time of the frame pair (seconds), or None.
         raw_keypoints: (K, 3) the network's key points before the refinement (metres, base
             frame), or None when not refined.
