@@ -302,6 +302,22 @@ def _step_functions(frames: Sequence[np.ndarray], crop, cfg: PreprocessConfig) -
     }
 
 
+def _paper_threshold_function(frames: Sequence[np.ndarray], crop, cfg: PreprocessConfig) -> dict:
+    """``preprocess_paper_threshold_ms``: the live masker with the paper's threshold.
+
+    Only when the run's method is another (for the comparison on the same frames).
+    """
+    import dataclasses
+
+    from voke.live.fast_preprocess import FastMasker
+
+    if cfg.threshold_method == "mean" and not cfg.largest_component:
+        return {}
+    paper = dataclasses.replace(cfg, threshold_method="mean", largest_component=False)
+    masker = FastMasker(crop, paper)
+    return {"preprocess_paper_threshold_ms": lambda i: masker(frames[i % len(frames)])}
+
+
 def _auto_backend(setup: BenchSetup, masks: list[np.ndarray], threads: int):
     """``backend: auto``'s pick: on the run's test frames, else on the benchmark's frames."""
     from voke.live.backend_choice import pick_backend, run_test_masks
@@ -405,6 +421,8 @@ def run_bench(
             frames[i % nf], crops[0], cfg, setup.backgrounds[0]
         ),
         "preprocess_pair_ms": lambda i: pair_masker(pairs[i % npairs]),
+        # the paper's adaptive threshold on the same frames, for a run with another method
+        **_paper_threshold_function(frames, crops[0], cfg),
         "decode_ms": lambda i: setup.decode(outputs),
         "end_to_end_ms": lambda i: estimator.estimate(pairs[i % npairs]),
         "end_to_end_reference_ms": _reference_path(setup, reference_net),
@@ -472,6 +490,13 @@ def _choice_lines(result: dict) -> list[str]:
     return lines
 
 
+def _paper_threshold_line(result: dict, q: Callable[[dict], str]) -> list[str]:
+    if "preprocess_paper_threshold_ms" not in result:
+        return []
+    timing = q(result["preprocess_paper_threshold_ms"])
+    return [f"  the same, live, the paper's threshold   {timing}"]
+
+
 def format_bench(result: dict) -> str:
     """The human-readable report."""
     from voke.live.backends import CompiledHead
@@ -491,6 +516,7 @@ def format_bench(result: dict) -> str:
         "",
         f"preprocess one {w}x{h} frame (live)       {q(result['preprocess_ms'])}",
         f"preprocess one {w}x{h} frame (reference)  {q(result['preprocess_reference_ms'])}",
+        *_paper_threshold_line(result, q),
         f"preprocess a pair (cameras in parallel)   {q(result['preprocess_pair_ms'])}",
     ]
     for name, t in result.get("preprocess_steps_ms", {}).items():
