@@ -220,6 +220,46 @@ def test_a_run_away_fit_with_the_richer_model_is_flagged(robot, varying_arm):
     assert error_mm <= 5 or refiner.doubtful(refined)
 
 
+def test_bend_ratio_is_the_largest_sub_segment_curvature_over_the_sections_max(robot):
+    kxy = np.array([[4.0, 0.0], [0.0, 1.0], [0.0, 0.0]])
+    slope = np.array([[2.0, 0.0], [0.0, 0.0], [0.0, 0.0]])
+    theta = linear_params(LINEAR, kxy, slope)
+    # section 0's last sub-segment (u = 0.75) bends 4 + 0.75 * 2 = 5.5 1/m
+    assert LINEAR.bend_ratio(theta, robot) == pytest.approx(5.5 / robot.motion.max_curvature[0])
+    assert ShapeModel().bend_ratio(kxy.ravel(), robot) == pytest.approx(4.0 / 5.0)
+
+
+def test_fits_that_run_away_bend_beyond_the_arm_and_are_flagged(robot, varying_arm):
+    """From starts 40-80 mm off: every fit off by more than 5 mm is doubtful; the good ones
+    stay within the arm's bending (bend ratio below MAX_BEND_RATIO) and are not flagged."""
+    from voke.config import LiveConfig
+    from voke.live.pipeline import SilhouetteRefiner
+    from voke.refine import MAX_BEND_RATIO
+
+    live = LiveConfig()
+    soft_robot = dataclasses.replace(
+        robot, shape_model=ShapeModelConfig("linear", 4, 0.01, lengthening=0.1)
+    )
+    rng = np.random.default_rng(3)
+    outcomes = []
+    for kxy, truth, cameras, masks, _ in varying_arm:
+        refiner = SilhouetteRefiner(
+            cameras, soft_robot, RefineConfig(), live.refine_max_residual_px,
+            live.refine_min_matched,
+        )  # fmt: skip
+        for offset_m in (0.010, 0.040, 0.060, 0.080, 0.080, 0.080):
+            start = start_off_by(kxy, robot, offset_m, rng)
+            refined = refiner(masks, None, np.stack(pcc_from_kxy(start), axis=-1))
+            error_mm = np.linalg.norm(refined.keypoints[-1] - truth[-1]) * 1e3
+            outcomes.append((error_mm, refined.bend_ratio, refiner.doubtful(refined)))
+    bad = [o for o in outcomes if o[0] > 5]
+    good = [o for o in outcomes if o[0] <= 5]
+    # (one of them, 20 mm off, fits the outline well: residual and matched share let it through)
+    assert bad and good, outcomes
+    assert all(flagged for _, _, flagged in bad), outcomes
+    assert all(ratio < MAX_BEND_RATIO and not flagged for _, ratio, flagged in good), outcomes
+
+
 def test_soft_model_follows_the_simulators_soft_arm_through_the_mask_pipeline(robot, rig, board):
     """Rendered frames of the issue's arm (curvature x4 along each section, sag, sections up to
     10 % longer when bent), the paper's mask pipeline, starts 10 mm off at the tip: the soft

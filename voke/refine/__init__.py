@@ -115,6 +115,14 @@ class RefineConfig:
             )
 
 
+#: A fit whose curvature somewhere exceeds this many times its section's
+#: ``motion.max_curvature`` has run away (:attr:`Refinement.ran_away`, part of the live doubtful
+#: flag). On the issue-23 soft arm's rendered frames the good fits stay below 1.7, the fits off
+#: by more than 10 mm that residual and matched share let through lie at 2.7 to 8.3 (README,
+#: "Shape models of the refinement").
+MAX_BEND_RATIO = 2.0
+
+
 @dataclass(frozen=True)
 class Refinement:
     """The outcome of :func:`refine_silhouette`.
@@ -135,6 +143,9 @@ class Refinement:
         lengths_m: (n,) the refined section lengths, metres (the robot's unless the model
             stretches).
         model: the shape model fitted.
+        bend_ratio: the largest curvature along the refined backbone (any sub-segment) over
+            its section's ``motion.max_curvature``: a fit bent far beyond what the arm can
+            bend has run away (the soft arm's good fits stay below 1.7, measured).
 
     ``kappa`` and ``phi`` are each section's mean bending (the model's first coefficient).
     """
@@ -150,6 +161,7 @@ class Refinement:
     params: np.ndarray | None = None
     lengths_m: np.ndarray | None = None
     model: ShapeModel | None = None
+    bend_ratio: float = 0.0
 
     @property
     def kxy(self) -> np.ndarray:
@@ -160,6 +172,11 @@ class Refinement:
     def pcc(self) -> np.ndarray:
         """(n, 2) kappa, phi per section (the live pipeline's ``pcc`` layout)."""
         return np.stack([self.kappa, self.phi], axis=-1)
+
+    @property
+    def ran_away(self) -> bool:
+        """Whether the fit bent beyond :data:`MAX_BEND_RATIO` times what the arm can bend."""
+        return self.bend_ratio > MAX_BEND_RATIO
 
     def worst_residual_px(self) -> float:
         """The larger camera residual, image pixels (what marks an estimate as doubtful)."""
@@ -369,10 +386,12 @@ def refine_silhouette(
         params=theta,
         lengths_m=model.section_lengths(theta, robot),
         model=model,
+        bend_ratio=model.bend_ratio(theta, robot),
     )
 
 
 __all__ = [
+    "MAX_BEND_RATIO",
     "CameraGeometry",
     "RefineConfig",
     "Refinement",

@@ -147,6 +147,14 @@ class ShapeModel:
         bend = np.linalg.norm(self.mean_kxy(theta), axis=1) / np.asarray(robot.motion.max_curvature)
         return lengths * (1 + self.lengthening * np.minimum(1.0, bend))
 
+    def bend_ratio(self, theta: np.ndarray, robot: RobotConfig) -> float:
+        """The largest sub-segment curvature of ``theta`` over its section's max curvature."""
+        n, q = robot.n_sections, self.coefficients
+        coeffs = np.asarray(theta[: 2 * n * q]).reshape(n, q, 2)
+        sub_kxy = np.einsum("mb,nbx->nmx", self.basis(), coeffs)  # (n, segments, 2), 1/m
+        kmax = np.maximum(np.asarray(robot.motion.max_curvature, dtype=float), 1e-9)
+        return float(np.max(np.linalg.norm(sub_kxy, axis=-1) / kmax[:, None]))
+
     def pack(self, robot: RobotConfig, s: np.ndarray) -> Shape:
         """The kernels' view of the model for ``robot``, cross-sections at arc lengths ``s`` (N,)."""
         n, q = robot.n_sections, self.coefficients
