@@ -139,6 +139,20 @@ def _parse_size(text: str) -> tuple[int, int]:
         raise argparse.ArgumentTypeError(str(err)) from None
 
 
+def _parse_image_size(text: str) -> tuple[int, int]:
+    """``"640x480"`` -> (640, 480), each side within the rig configs' image-size range."""
+    from voke.config.ranges import IMAGE_EDGE_PX
+
+    parts = text.lower().split("x")
+    low, high = IMAGE_EDGE_PX["range"].low, IMAGE_EDGE_PX["range"].high
+    if len(parts) != 2 or not all(p.isdigit() and low <= int(p) <= high for p in parts):
+        raise argparse.ArgumentTypeError(
+            f"expected WIDTHxHEIGHT in pixels such as 640x480 (each {low:g}..{high:g}), "
+            f"got {text!r}"
+        )
+    return int(parts[0]), int(parts[1])
+
+
 def _cmd_calibrate(args: argparse.Namespace) -> int:
     from voke_align import calibrate as cal
 
@@ -233,7 +247,7 @@ def add_calibrate(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument(
         "--size",
-        type=_parse_size,
+        type=_parse_image_size,
         default=(640, 480),
         metavar="WxH",
         help="RealSense colour stream size (default: 640x480)",
