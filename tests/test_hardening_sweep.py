@@ -2,8 +2,8 @@
 
 Each test names its case of the issue's list ("case 1" .. "case 15"; "unclear" for its paragraph
 on unclear messages). Every bad input is one line ``PROG: error: ...`` naming the file, key or
-flag, exit status 2 (``dataset validate``: 1), and nothing is written. A bad flag is refused by
-argparse, which prints its usage before that line. Cases that crashed the process (a
+flag, exit status 2 (``dataset validate``: 1), and nothing is written; a bad flag's message is one
+line too (no usage block). Cases that crashed the process (a
 segmentation fault) run in a subprocess.
 """
 
@@ -49,14 +49,13 @@ FISH = REPO / "configs/robots/fish.yaml"
 
 
 def error_line(stderr: str, prog: str) -> str:
-    """The last line of stderr, after checking it is ``PROG[ SUB]: error: ...``, that there is
-    no traceback, and that every line before it is argparse's usage."""
+    """The one line of stderr, after checking it is ``PROG[ SUB]: error: ...`` (a bad flag
+    too: argparse's usage block is not printed, voke.command.OneLineErrorParser)."""
     assert "Traceback" not in stderr, stderr
     lines = stderr.strip().splitlines()
-    assert lines and lines[-1].startswith(prog) and ": error: " in lines[-1], stderr
-    assert all(not line.startswith(prog) or "usage" in line for line in lines[:-1]), stderr
-    assert len(lines) == 1 or lines[0].startswith("usage:"), stderr
-    return lines[-1]
+    assert len(lines) == 1, stderr
+    assert lines[0].startswith(prog) and ": error: " in lines[0], stderr
+    return lines[0]
 
 
 def edited_yaml(src: Path, dst: Path, edit) -> Path:

@@ -39,6 +39,7 @@ import signal
 import sys
 import threading
 from collections.abc import Callable, Iterator, Sequence
+from typing import NoReturn
 
 #: Exit statuses of every command: success, a check that ran and found problems, bad input.
 EXIT_OK, EXIT_PROBLEMS, EXIT_BAD_INPUT = 0, 1, 2
@@ -79,6 +80,21 @@ def error_line(err: BaseException) -> str:
     return " ".join(text.split())
 
 
+class OneLineErrorParser(argparse.ArgumentParser):
+    """An ``ArgumentParser`` whose bad-argument message is one line, as every other error is.
+
+    argparse prints its usage block above the message; this parser prints only
+    ``PROG SUB: error: MESSAGE (PROG SUB --help shows the usage)`` and exits with status 2. Its
+    subcommands' parsers are of the same class (argparse makes them with the parent's).
+    """
+
+    def error(self, message: str) -> NoReturn:
+        """Print the one-line message and exit with status 2."""
+        self.exit(
+            EXIT_BAD_INPUT, f"{self.prog}: error: {message} ({self.prog} --help shows the usage)\n"
+        )
+
+
 def command_parser(
     prog: str,
     description: str,
@@ -95,7 +111,7 @@ def command_parser(
     Returns:
         The parser; a subcommand is required.
     """
-    parser = argparse.ArgumentParser(prog=prog, description=description)
+    parser = OneLineErrorParser(prog=prog, description=description)
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     for add in subcommands:
         add(sub)
