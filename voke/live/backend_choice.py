@@ -6,7 +6,7 @@ trained VGG-s-bn), but on a network whose fc1 inputs are dense (58 % non-zero on
 trained on background masks) ONNX Runtime's int8 fc1 was faster. So at session start
 :func:`choose_backend`:
 
-1. makes the masks of up to ``frames`` test frames of the run's own dataset with the reference
+1. makes the masks of up to ``frames`` (8) test frames of the run's own dataset with the reference
    pipeline (:func:`run_test_masks`), the masks the network will see live;
 2. builds every candidate back-end and compares its key points with fp32 eager PyTorch's on
    them (:func:`voke.live.backends.compare_backends`); a back-end whose key points move by more
@@ -23,6 +23,7 @@ float rounding), untimed.
 from __future__ import annotations
 
 import json
+import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
@@ -33,6 +34,8 @@ from voke.timing import time_interleaved
 
 #: How far a back-end's key points may lie from fp32 eager PyTorch's to be picked, mm.
 TOLERANCE_MM = 0.1
+#: Seconds of timed calls per back-end (at least one call per round).
+TIMING_S = 0.3
 #: The pick when no test frame can be read.
 FALLBACK = "compiled"
 
@@ -109,7 +112,7 @@ def choose_backend(
     threads: int | None = None,
     *,
     tolerance_mm: float = TOLERANCE_MM,
-    frames: int = 16,
+    frames: int = 8,
     candidates: Sequence[str] = BACKENDS,
 ) -> BackendChoice:
     """The fastest back-end whose key points agree with fp32 on the run's own test frames.
@@ -183,17 +186,28 @@ def pick_backend(
             f"of fp32 ({agreement}); add an fp32 back-end (compiled, onnx, torch)"
         )
     inputs = [m[None].astype(np.float32) for m in masks]
-    timed = time_interleaved(
-        {name: (lambda i, f=fn: f(inputs[i % len(inputs)])) for name, fn in eligible.items()},
-        {name: repeats for name in eligible},
-        rounds,
-        warmup=3,
-    )
+    calls = {name: (lambda i, f=fn: f(inputs[i % len(inputs)])) for name, fn in eligible.items()}
+    timed = time_interleaved(calls, _repeats(calls, repeats, rounds), rounds, warmup=2)
     forward_ms = {name: t["median"] for name, t in timed.items()}
     best = min(forward_ms, key=forward_ms.get)
     return BackendChoice(
         best, eligible[best], forward_ms, agreement, tolerance_mm, frames=len(masks)
     )
+
+
+def _repeats(calls: dict, most: int, rounds: int) -> dict[str, int]:
+    """Timed calls per back-end: about :data:`TIMING_S` of each, at least one per round.
+
+    A slow back-end (eager PyTorch on a loaded machine: a second a call) would otherwise hold
+    up the session's start for minutes.
+    """
+    out = {}
+    for name, call in calls.items():
+        start = time.perf_counter()
+        call(0)
+        first_s = time.perf_counter() - start
+        out[name] = int(np.clip(TIMING_S / max(first_s, 1e-6), rounds, most))
+    return out
 
 
 def backend_for_run(
