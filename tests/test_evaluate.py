@@ -85,7 +85,9 @@ def test_report_matches_a_hand_computation(tiny, sim_dataset, tmp_path_factory):
         tip_err_mm.mean() / train_err_mm.mean(), rel=1e-4
     )
     csv_text = (report.out_dir / "report.csv").read_text().splitlines()
-    assert csv_text[0].startswith("split,keypoint,n,mean_mm") and len(csv_text) == 7
+    # header, then the split's, the nearest-training-pose lookup's and the training rows
+    assert csv_text[0].startswith("split,keypoint,n,mean_mm") and len(csv_text) == 10
+    assert sum(r.startswith("test-lookup,") for r in csv_text) == 3
     assert "| p3 | 24 |" in (report.out_dir / "report.md").read_text()
     for plot in ("keypoints_3d.png", "errors.png"):
         assert (report.out_dir / plot).stat().st_size > 5000
