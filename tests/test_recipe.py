@@ -108,14 +108,26 @@ def test_shuffled_split_has_the_block_splits_shares_in_a_seeded_order():
     assert np.array_equal(via, shuffled)
 
 
-def test_cosine_schedule_ends_with_the_planned_epochs():
+def test_cosine_schedule_ends_with_the_planned_epochs_without_jumps():
     cfg = TrainConfig(lr_schedule="cosine", warmup_epochs=1, max_epochs=10)
-    plan = recipe.EpochPlan(10)
-    factor = recipe.lr_factor(cfg, 4, plan)
-    assert factor(39) == pytest.approx(recipe.lr_factor(cfg, 4)(39))
-    plan.epochs = 6  # re-planned: the decay now ends with the sixth epoch's last step
-    assert factor(23) < 0.01 * factor(4) and factor(24) == pytest.approx(0.0)
-    assert factor(2) == pytest.approx(0.75), "the warm-up does not depend on the plan"
+    plan = recipe.EpochPlan(10, steps_per_epoch=10, warmup_steps=10)
+    factor = recipe.lr_factor(cfg, 10, plan)
+    plain = recipe.lr_factor(cfg, 10)
+    assert [factor(s) for s in range(100)] == [plain(s) for s in range(100)], "an unchanged plan"
+    before = factor(30)
+    plan.replan(6, step=30)  # fewer epochs fit: the decay now ends with the sixth epoch
+    assert factor(30) == pytest.approx(before), "no jump where the plan changed"
+    assert factor(59) < 0.01 * before and factor(60) == pytest.approx(0.0)
+    assert all(factor(s) > factor(s + 1) for s in range(30, 60))
+    at_40 = factor(40)
+    plan.replan(9, step=40)  # more epochs fit again: the decay slows, the rate does not rise
+    assert factor(40) == pytest.approx(at_40)
+    values = [factor(s) for s in range(40, 91)]
+    assert all(a >= b for a, b in zip(values, values[1:])) and values[-1] == pytest.approx(0.0)
+    resumed = recipe.EpochPlan(10, steps_per_epoch=10, warmup_steps=10)
+    resumed.load_state_dict(plan.state_dict())
+    assert recipe.lr_factor(cfg, 10, resumed)(50) == factor(50)
+    assert factor(4) == pytest.approx(0.5), "the warm-up does not depend on the plan"
 
 
 def test_epochs_are_planned_from_the_budget_and_the_slowest_recent_epoch():
@@ -126,6 +138,16 @@ def test_epochs_are_planned_from_the_budget_and_the_slowest_recent_epoch():
     assert recipe.plan_epochs(budget, 5, 59.0, [10.0] * 5) == 5, "nothing more fits: stop"
     assert recipe.plan_epochs(budget, 2, 2.0, [1.0, 1.0]) == 30, "at most max_epochs"
     assert recipe.plan_epochs(TrainConfig(max_epochs=7), 3, 1e9, [1e9]) == 7, "no budget"
+
+
+def test_a_slower_epoch_shortens_the_plan_within_the_epoch():
+    budget = TrainConfig(max_epochs=30, time_budget_min=1.0)  # 60 s
+    # epoch 3 of 10 steps, 4 done at 1 s each after 20 s: it ends at 28 s (2 s of validation),
+    # then 12 s epochs: 2 more fit
+    assert recipe.plan_epochs_midway(budget, 3, (4, 10), 20.0, 1.0, 2.0) == 5
+    # the same steps at 4 s each: this epoch ends at 46 s, no other 42 s epoch fits
+    assert recipe.plan_epochs_midway(budget, 3, (4, 10), 20.0, 4.0, 2.0) == 3
+    assert recipe.plan_epochs_midway(budget, 3, (4, 10), 20.0, 1e-3, 0.0) == 30, "max_epochs"
 
 
 def test_precision_auto_times_every_supported_variant_and_keeps_the_fastest():

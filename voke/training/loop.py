@@ -283,6 +283,20 @@ def _write_run_files(
     write_json(out / "splits.json", {k: dataset.frame[v].tolist() for k, v in splits.items()})
 
 
+def _replan(
+    plan: recipe.EpochPlan,
+    epochs: int,
+    optimizer: torch.optim.Optimizer,
+    scheduler: torch.optim.lr_scheduler.LambdaLR,
+) -> None:
+    """Plan ``epochs`` from the scheduler's step on, and set the learning rate the plan gives."""
+    plan.replan(epochs, scheduler.last_epoch)
+    for group, base, factor in zip(
+        optimizer.param_groups, scheduler.base_lrs, scheduler.lr_lambdas
+    ):
+        group["lr"] = base * factor(scheduler.last_epoch)
+
+
 def _record_epochs(out: Path, planned: int, done: int) -> None:
     """Keep the planned and the finished epochs in ``run.yaml`` (``epochs_planned``, ``epochs_done``)."""
     meta = yaml.safe_load((out / "run.yaml").read_text())
@@ -437,7 +451,8 @@ def train(
         weight_decay=cfg.weight_decay,
         fused=d.device.type in ("cpu", "cuda"),
     )
-    plan = recipe.EpochPlan(cfg.max_epochs)  # re-planned before every epoch with a budget
+    # re-planned before every epoch with a budget
+    plan = recipe.EpochPlan(cfg.max_epochs, steps_per_epoch, cfg.warmup_epochs * steps_per_epoch)
     scheduler = torch.optim.lr_scheduler.LambdaLR(
         optimizer, recipe.lr_factor(cfg, steps_per_epoch, plan)
     )
@@ -457,6 +472,8 @@ def train(
         if average is not None:
             average.model.load_state_dict(ckpt["average"])
         state = ckpt["state"]
+        if "plan" in state:  # a budget run's re-planned schedule
+            plan.load_state_dict(state["plan"])
         history = ckpt["history"]
         elapsed_before = ckpt["elapsed_s"]
     if d.main:
@@ -472,16 +489,16 @@ def train(
     augment = recipe.augments(cfg)
     size = cfg.preprocess.output_size
     start_time = time.perf_counter()
+    budgeted = cfg.time_budget_min is not None
+    validation_s = 0.0  # the last epoch's validation time (the mid-epoch plan counts it)
     stop_reason = "max_epochs"
     for epoch in range(state["epoch"] + 1, cfg.max_epochs + 1):
         elapsed = elapsed_before + time.perf_counter() - start_time
         # the epochs that fit the budget; the cosine schedule ends with the last of them
         planned = recipe.plan_epochs(cfg, epoch - 1, elapsed, [r["epoch_time_s"] for r in history])
-        plan.epochs = _broadcast_int(planned, d)
-        for group, base, factor in zip(
-            optimizer.param_groups, scheduler.base_lrs, scheduler.lr_lambdas
-        ):
-            group["lr"] = base * factor(scheduler.last_epoch)
+        if budgeted and plan.progress(scheduler.last_epoch) >= 1.0:
+            planned = epoch - 1  # the decay ended (planned during the last epoch): stop
+        _replan(plan, _broadcast_int(planned, d), optimizer, scheduler)
         if plan.epochs < epoch:
             stop_reason = "time_budget"
             break
@@ -500,7 +517,18 @@ def train(
         )
         loss_sum, loss_count = 0.0, 0
         lr = optimizer.param_groups[0]["lr"]  # at the epoch's first step
-        for idx in bar:
+        for step, idx in enumerate(bar):
+            if budgeted and step:  # a slower machine shortens the plan within the epoch
+                now = time.perf_counter()
+                planned = recipe.plan_epochs_midway(
+                    cfg,
+                    epoch,
+                    (step, len(shards)),
+                    elapsed_before + now - start_time,
+                    (now - epoch_start) / step,
+                    validation_s,
+                )
+                _replan(plan, _broadcast_int(planned, d), optimizer, scheduler)
             x = _to_input(packed[idx], size, d.device, layout)
             if augment:
                 x = recipe.augment_masks(x, cfg).contiguous(memory_format=layout)
@@ -520,6 +548,7 @@ def train(
             bar.set_postfix(loss=f"{loss_sum / loss_count:.4f}")
         total, count = _all_reduce([loss_sum, loss_count], d)
         train_loss = float(total / max(count, 1))
+        validation_start = time.perf_counter()
         if len(splits["val"]):
             val_loss, tip_mm, tip_max_mm = _validate(
                 kept,
@@ -538,6 +567,7 @@ def train(
         bar.set_postfix(loss=f"{train_loss:.4f}", val_tip_mm=f"{tip_mm:.2f}")
         bar.close()
         epoch_s = time.perf_counter() - epoch_start
+        validation_s = time.perf_counter() - validation_start
         row = {
             "epoch": epoch,
             "lr": float(lr),
@@ -557,6 +587,7 @@ def train(
         else:
             state["bad_epochs"] += 1
         state["epoch"] = epoch
+        state["plan"] = plan.state_dict()  # as planned during the epoch, for --resume
         if d.main:
             if improved:
                 atomic_torch_save({"model": kept.state_dict(), "epoch": epoch}, out / "best.pt")

@@ -4,8 +4,10 @@
   warm-up followed by a cosine decay that reaches zero at the last optimisation step of the
   planned epochs (``cosine``), so a short run anneals within the budget it has. Without a time
   budget the plan is ``max_epochs``; with ``time_budget_min`` it is re-planned before every
-  epoch from the time left and the measured epoch time (:func:`plan_epochs`), so a run cut by
-  its budget has annealed too.
+  epoch from the time left and the measured epoch time (:func:`plan_epochs`) and during every
+  epoch from the pace of its steps (:func:`plan_epochs_midway`), the decay going on from where
+  it is (:class:`EpochPlan`), so a run cut by its budget has annealed too, even when the machine
+  slows down during its last epoch.
 - Loss (:func:`make_loss`): L1 or MSE on the standardised targets, or ``keypoint_mm``, the mean
   Euclidean key point error in millimetres, which is what evaluation scores. Standardising
   divides every coordinate by its spread, so the L1 loss counts a millimetre of the tip (which
@@ -40,14 +42,47 @@ LossFn = Callable[[torch.Tensor, torch.Tensor], torch.Tensor]
 
 
 class EpochPlan:
-    """The number of epochs a run plans to train, which the cosine schedule ends with.
+    """The epochs a run plans to train, which the cosine schedule's decay ends with.
 
-    Attributes:
+    The decay's progress runs from 0 at the end of the warm-up to 1 at the last step of the
+    planned epochs. When the plan changes (:meth:`replan`), the progress goes on from where it
+    is to 1 at the new plan's last step, so the learning rate never jumps; a plan that never
+    changes gives the plain cosine of ``epochs``.
+
+    Args:
         epochs: planned epochs in all (``max_epochs`` until :func:`plan_epochs` says otherwise).
+        steps_per_epoch: optimisation steps in one epoch.
+        warmup_steps: steps of the linear warm-up before the decay.
     """
 
-    def __init__(self, epochs: int) -> None:
+    def __init__(self, epochs: int, steps_per_epoch: int, warmup_steps: float = 0.0) -> None:
         self.epochs = epochs
+        self.steps_per_epoch = max(1, steps_per_epoch)
+        self.warmup_steps = warmup_steps
+        self._from_step, self._from_progress = warmup_steps, 0.0
+
+    def progress(self, step: int) -> float:
+        """The decay's progress at optimisation ``step`` (after the warm-up), 0 to 1."""
+        total = self.epochs * self.steps_per_epoch
+        done = (step - self._from_step) / max(1.0, total - self._from_step)
+        return min(1.0, self._from_progress + (1.0 - self._from_progress) * done)
+
+    def replan(self, epochs: int, step: int) -> None:
+        """Plan ``epochs`` in all from optimisation ``step`` on, going on from the progress there."""
+        if epochs == self.epochs:
+            return
+        if step > self.warmup_steps:
+            self._from_step, self._from_progress = step, self.progress(step)
+        self.epochs = epochs
+
+    def state_dict(self) -> dict:
+        """What :meth:`load_state_dict` restores (kept in a checkpoint for ``--resume``)."""
+        return {"epochs": self.epochs, "from_step": self._from_step, "from": self._from_progress}
+
+    def load_state_dict(self, state: dict) -> None:
+        """Continue a plan saved by :meth:`state_dict`."""
+        self.epochs = int(state["epochs"])
+        self._from_step, self._from_progress = float(state["from_step"]), float(state["from"])
 
 
 def plan_epochs(
@@ -77,6 +112,39 @@ def plan_epochs(
     return max(done, min(cfg.max_epochs, done + more))
 
 
+def plan_epochs_midway(
+    cfg: TrainConfig,
+    epoch: int,
+    steps: tuple[int, int],
+    elapsed_s: float,
+    step_s: float,
+    validation_s: float,
+) -> int:
+    """How many epochs in all fit the budget, re-planned during epoch ``epoch``.
+
+    From the pace of the epoch's steps so far: the epoch is expected to end after its remaining
+    steps at that pace and a validation as long as the last one, and further epochs to take as
+    long. So when the machine slows down during the last epochs, the plan shrinks at once and
+    the cosine schedule still ends with the last epoch that fits.
+
+    Args:
+        cfg: the recipe (``max_epochs``, ``time_budget_min``).
+        epoch: the epoch in progress (1-based).
+        steps: (steps done in this epoch, steps in an epoch).
+        elapsed_s: training time so far, seconds.
+        step_s: mean duration of this epoch's steps so far, seconds.
+        validation_s: the last epoch's validation time, seconds (0 before the first).
+
+    Returns:
+        Planned epochs in all, between ``epoch`` and ``max_epochs``.
+    """
+    done, per_epoch = steps
+    epoch_s = max(per_epoch * step_s + validation_s, 1e-9)
+    end_s = elapsed_s + (per_epoch - done) * step_s + validation_s
+    more = math.floor((cfg.time_budget_min * 60.0 - end_s) / epoch_s)
+    return max(epoch, min(cfg.max_epochs, epoch + more))
+
+
 def lr_factor(
     cfg: TrainConfig, steps_per_epoch: int, plan: EpochPlan | None = None
 ) -> Callable[[int], float]:
@@ -87,7 +155,7 @@ def lr_factor(
             ``max_epochs``).
         steps_per_epoch: optimisation steps in one epoch.
         plan: the planned epochs, read at every call (``cosine`` decays to zero at the last
-            step of ``plan.epochs``); None: ``max_epochs``.
+            step of the plan, :class:`EpochPlan`); None: ``max_epochs``.
 
     Returns:
         ``factor(step)`` for step = 0, 1, ... (the number of steps taken before this one).
@@ -97,14 +165,12 @@ def lr_factor(
         every = cfg.lr_halve_every_epochs * steps_per_epoch
         return lambda step: 0.5 ** (step // every)
     warmup = cfg.warmup_epochs * steps_per_epoch
-    plan = plan or EpochPlan(cfg.max_epochs)
+    plan = plan or EpochPlan(cfg.max_epochs, steps_per_epoch, warmup)
 
     def cosine(step: int) -> float:
         if step < warmup:
             return (step + 1) / warmup
-        total = plan.epochs * steps_per_epoch
-        progress = min(1.0, (step - warmup) / max(1.0, total - warmup))
-        return 0.5 * (1.0 + math.cos(math.pi * progress))
+        return 0.5 * (1.0 + math.cos(math.pi * plan.progress(step)))
 
     return cosine
 
