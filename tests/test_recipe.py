@@ -130,11 +130,12 @@ def test_cosine_schedule_ends_with_the_planned_epochs_without_jumps():
     assert factor(4) == pytest.approx(0.5), "the warm-up does not depend on the plan"
 
 
-def test_epochs_are_planned_from_the_budget_and_the_slowest_recent_epoch():
+def test_epochs_are_planned_from_the_budget_and_the_last_epochs_pace():
     budget = TrainConfig(max_epochs=30, time_budget_min=1.0)  # 60 s
     assert recipe.plan_epochs(budget, 0, 0.0, []) == 30, "the first epoch's time is unknown"
     assert recipe.plan_epochs(budget, 2, 20.0, [10.0, 10.0]) == 6
-    assert recipe.plan_epochs(budget, 3, 35.0, [5.0, 5.0, 15.0]) == 4, "the slowest of three"
+    assert recipe.plan_epochs(budget, 3, 35.0, [5.0, 5.0, 15.0]) == 4, "the last epoch's pace"
+    assert recipe.plan_epochs(budget, 3, 35.0, [15.0, 15.0, 5.0]) == 8
     assert recipe.plan_epochs(budget, 5, 59.0, [10.0] * 5) == 5, "nothing more fits: stop"
     assert recipe.plan_epochs(budget, 2, 2.0, [1.0, 1.0]) == 30, "at most max_epochs"
     assert recipe.plan_epochs(TrainConfig(max_epochs=7), 3, 1e9, [1e9]) == 7, "no budget"

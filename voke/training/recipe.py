@@ -90,8 +90,9 @@ def plan_epochs(
 ) -> int:
     """How many epochs in all fit the recipe's time budget, planned before epoch ``done + 1``.
 
-    The next epochs are expected to take as long as the slowest of the last three (the
-    machine's load changes), so an epoch is planned only when it is expected to end within
+    The next epochs are expected to take as long as the last one (the pace
+    :func:`plan_epochs_midway` then follows within each epoch, so a slowdown shortens the plan
+    while it happens), so an epoch is planned only when it is expected to end within
     ``time_budget_min``; at most ``max_epochs``. This is also the budget's stopping rule: the
     run stops when the plan is ``done``.
 
@@ -107,7 +108,7 @@ def plan_epochs(
     """
     if cfg.time_budget_min is None or not epoch_times_s:
         return cfg.max_epochs
-    epoch_s = max(max(epoch_times_s[-3:]), 1e-9)
+    epoch_s = max(epoch_times_s[-1], 1e-9)
     more = math.floor((cfg.time_budget_min * 60.0 - elapsed_s) / epoch_s)
     return max(done, min(cfg.max_epochs, done + more))
 

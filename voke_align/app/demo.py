@@ -188,8 +188,8 @@ def expected_epochs(rows: Sequence[dict], max_epochs: int, budget_min: float | N
 
     The training loop's own plan (:func:`voke.training.recipe.plan_epochs`, which its cosine
     schedule ends with): ``max_epochs``, or fewer when the time budget ends it first, an epoch
-    planned only if the slowest of the last three epochs would still end within the budget
-    (early stopping is not foreseen).
+    planned only if it would still end within the budget at the last epoch's pace (early
+    stopping is not foreseen).
     """
     from voke.config import TrainConfig
     from voke.training.recipe import plan_epochs
