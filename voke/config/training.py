@@ -52,7 +52,8 @@ class TrainConfig:
         split_blocks: number of contiguous time blocks the split cuts (1: test is the end).
         seed: seed of the weights, the batch order, dropout and a shuffled split.
         time_budget_min: training time limit in minutes (None: none): no epoch starts that
-            would end after it, judging by the slowest of the last three epochs.
+            would end after it at the last epoch's pace, and the cosine schedule ends with the
+            epochs planned to fit (re-planned before and during every epoch).
         pretrain: ``none``, or ``synthetic``: before the recorded frames, train on masks of
             the robot's model in random poses within its limits drawn through each camera
             (:mod:`voke.training.synthetic`).
