@@ -220,6 +220,35 @@ def test_a_run_away_fit_with_the_richer_model_is_flagged(robot, varying_arm):
     assert error_mm <= 5 or refiner.doubtful(refined)
 
 
+def test_chain_rule_jacobian_matches_re_projection(robot, rig):
+    """The richer models' outline Jacobian (through the backbone, the outline moving with its
+    cross-sections) against re-projecting the outline for each parameter changed."""
+    from voke.refine import pack_cameras
+    from voke.refine.tube import normal_jacobian, outline_normals, outline_samples
+
+    kxy = pcc_to_kxy(np.array([3.0, 2.0, 4.0]), np.array([0.4, 2.5, -1.0]))
+    cameras = cameras_holding(kxy, robot, rig)
+    cams, s = pack_cameras(cameras, 256), outline_samples(robot, 40)
+    for model in (SOFT, STRETCHY):
+        theta = linear_params(model, kxy, np.array([[1.5, -1.0], [0.5, 2.0], [-2.0, 0.0]]))
+        if model.stretch is not None:
+            theta[-3:] = [0.02, 0.05, 0.0]
+        outline, axis = tube_outline(theta, robot, cameras, 256, 40, model)
+        normals = np.zeros_like(outline)
+        outline_normals(outline, axis, normals)
+        J = np.zeros((2, 40, 2, len(theta) + 2))
+        no_end = np.zeros((2, 2))
+        normal_jacobian(model.pack(robot, s), theta, s, robot.diameter_m / 2, cams, outline,
+                        normals, True, J, no_end, no_end, np.zeros((2, len(theta) + 2)), False)  # fmt: skip
+        for k in range(len(theta)):
+            h = 1e-5 * np.eye(len(theta))[k]
+            plus, _ = tube_outline(theta + h, robot, cameras, 256, 40, model)
+            minus, _ = tube_outline(theta - h, robot, cameras, 256, 40, model)
+            along = np.sum((plus - minus) * normals, axis=-1) / 2e-5  # (C, N, 2), px per unit
+            np.testing.assert_allclose(J[..., k], along, atol=0.02 * np.abs(along).max() + 1e-9)
+        assert np.all(J[0, :, :, len(theta)] == 1.0) and np.all(J[1, :, :, len(theta)] == 0.0)
+
+
 def test_bend_ratio_is_the_largest_sub_segment_curvature_over_the_sections_max(robot):
     kxy = np.array([[4.0, 0.0], [0.0, 1.0], [0.0, 0.0]])
     slope = np.array([[2.0, 0.0], [0.0, 0.0], [0.0, 0.0]])
@@ -230,8 +259,9 @@ def test_bend_ratio_is_the_largest_sub_segment_curvature_over_the_sections_max(r
 
 
 def test_fits_that_run_away_bend_beyond_the_arm_and_are_flagged(robot, varying_arm):
-    """From starts 40-80 mm off: every fit off by more than 5 mm is doubtful; the good ones
-    stay within the arm's bending (bend ratio below MAX_BEND_RATIO) and are not flagged."""
+    """From starts 10-80 mm off, fitted without the coarse-to-fine restart: every fit off by
+    more than 5 mm is doubtful; the good ones stay within the arm's bending (bend ratio below
+    MAX_BEND_RATIO) and are not flagged. With the restart the runaways are good fits."""
     from voke.config import LiveConfig
     from voke.live.pipeline import SilhouetteRefiner
     from voke.refine import MAX_BEND_RATIO
@@ -241,23 +271,28 @@ def test_fits_that_run_away_bend_beyond_the_arm_and_are_flagged(robot, varying_a
         robot, shape_model=ShapeModelConfig("linear", 4, 0.01, lengthening=0.1)
     )
     rng = np.random.default_rng(3)
-    outcomes = []
+    outcomes, restarted_mm = [], []
     for kxy, truth, cameras, masks, _ in varying_arm:
-        refiner = SilhouetteRefiner(
-            cameras, soft_robot, RefineConfig(), live.refine_max_residual_px,
-            live.refine_min_matched,
-        )  # fmt: skip
+        thresholds = (live.refine_max_residual_px, live.refine_min_matched)
+        refiner, restarting = (
+            SilhouetteRefiner(cameras, soft_robot, RefineConfig(coarse_to_fine=c), *thresholds)
+            for c in (False, True)
+        )
         for offset_m in (0.010, 0.040, 0.060, 0.080, 0.080, 0.080):
-            start = start_off_by(kxy, robot, offset_m, rng)
-            refined = refiner(masks, None, np.stack(pcc_from_kxy(start), axis=-1))
+            start = np.stack(pcc_from_kxy(start_off_by(kxy, robot, offset_m, rng)), axis=-1)
+            refined = refiner(masks, None, start)
             error_mm = np.linalg.norm(refined.keypoints[-1] - truth[-1]) * 1e3
             outcomes.append((error_mm, refined.bend_ratio, refiner.doubtful(refined)))
+            if refined.ran_away:
+                again = restarting(masks, None, start)
+                restarted_mm.append(np.linalg.norm(again.keypoints[-1] - truth[-1]) * 1e3)
     bad = [o for o in outcomes if o[0] > 5]
     good = [o for o in outcomes if o[0] <= 5]
     # (one of them, 20 mm off, fits the outline well: residual and matched share let it through)
     assert bad and good, outcomes
     assert all(flagged for _, _, flagged in bad), outcomes
     assert all(ratio < MAX_BEND_RATIO and not flagged for _, ratio, flagged in good), outcomes
+    assert restarted_mm and max(restarted_mm) < 1.0, restarted_mm
 
 
 def test_soft_model_follows_the_simulators_soft_arm_through_the_mask_pipeline(robot, rig, board):

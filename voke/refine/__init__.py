@@ -78,6 +78,8 @@ class RefineConfig:
             the simulated rig's largest errors. Measured after the edge fit: synthetic masks
             of a tube about 5-6 %; the simulated rig's rendered frames mostly 15-36 %, a few
             between 8 and 10 % (a gate of 10 % let those take the step, and they got worse).
+        coarse_to_fine: a richer model than PCC whose fit runs away
+            (:attr:`Refinement.ran_away`) starts again: PCC first, then the model from PCC's fit.
         tip_end_offset_factor: where a shape model with a tip-end term expects the mask's end:
             this many edge offsets beyond the tube's end (the mask pipeline's rim is wider
             round the end than along the sides; measured on the simulated rig's PCC arm).
@@ -94,6 +96,7 @@ class RefineConfig:
     label_scale_px: float = 0.05
     label_max_wrong: float = 0.08
     tip_end_offset_factor: float = 2.0
+    coarse_to_fine: bool = True
 
     def __post_init__(self) -> None:
         if self.n_samples < 2 or self.max_iterations < 1:
@@ -332,9 +335,30 @@ def refine_silhouette(
 
     Returns:
         The refined shape, key points and per-camera residuals.
+
+    With ``cfg.coarse_to_fine`` a richer model than PCC whose fit runs away
+    (:attr:`Refinement.ran_away`) starts again: PCC from ``kxy0``, then the model from PCC's
+    fit (on the soft arm's rendered frames from 30 mm off: 4 of 40 fits ran away, up to 123
+    mm, none after; README).
     """
     cfg = cfg or RefineConfig()
     model = model or ShapeModel.of(robot)
+    refined = _refine(masks, cameras, robot, kxy0, cfg, model)
+    if cfg.coarse_to_fine and refined.ran_away and model != ShapeModel():
+        coarse = _refine(masks, cameras, robot, kxy0, cfg, ShapeModel())
+        refined = _refine(masks, cameras, robot, coarse.kxy, cfg, model)
+    return refined
+
+
+def _refine(
+    masks: np.ndarray,
+    cameras: Sequence[CameraGeometry],
+    robot: RobotConfig,
+    kxy0: np.ndarray,
+    cfg: RefineConfig,
+    model: ShapeModel,
+) -> Refinement:
+    """One fit of :func:`refine_silhouette` (same arguments), no restart."""
     masks = np.asarray(masks)
     if masks.ndim != 3 or masks.shape[1] != masks.shape[2]:
         raise ValueError(f"masks must have shape (C, S, S), got {masks.shape}")

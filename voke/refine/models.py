@@ -242,15 +242,17 @@ def stretched_arcs(shape, theta, s):
         return s
     lengths = shape.lengths
     n = lengths.shape[0]
+    factors = np.ones(n + 1)  # each section's length factor, then the tip cap's
+    for k in range(n):
+        factors[k] = 1.0 + stretch_of(shape, theta, k)
     out = np.empty(s.shape[0])
     for j in range(s.shape[0]):
         start, moved_start, k = 0.0, 0.0, 0
         while k < n and s[j] > start + lengths[k]:
-            moved_start += lengths[k] * (1.0 + stretch_of(shape, theta, k))
+            moved_start += lengths[k] * factors[k]
             start += lengths[k]
             k += 1
-        factor = 1.0 + stretch_of(shape, theta, k) if k < n else 1.0
-        out[j] = moved_start + (s[j] - start) * factor
+        out[j] = moved_start + (s[j] - start) * factors[k]
     return out
 
 

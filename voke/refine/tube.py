@@ -228,13 +228,24 @@ def normal_jacobian(
 
     The outline points' motion along their (fixed) normals per unit change of each shape
     parameter (forward differences, backward at a stretch's upper bound; only the
-    cross-sections a parameter moves, from ``shape.first``, are projected again), then 1 for
-    each camera's edge offset when it is fitted. With ``with_end`` the same for the tube's end
+    cross-sections a parameter moves, from ``shape.first``, are projected again; the models
+    with sub-segments or stretch by the chain rule through the backbone instead,
+    :func:`chain_jacobian`, about 0.6 times the time for the soft robot's), then 1 for each
+    camera's edge offset when it is fitted. With ``with_end`` the same for the tube's end
     points ``ends`` (C, 2) along ``end_normals`` (C, 2), else ``J_end`` stays 0.
     """
     n_theta = theta.shape[0]
     C, N = outline.shape[0], outline.shape[1]
     h = 1e-6
+    if shape.basis.shape[0] > 1 or shape.stretch:  # sub-segments: through the backbone
+        chain_jacobian(shape, theta, s, radius, cams, normals, J)
+        if with_end:
+            end_jacobian(shape, theta, radius, cams, ends, end_normals, J_end)
+        if fit_bias:
+            for c in range(C):
+                J[c, :, :, n_theta + c] = 1.0
+                J_end[c, n_theta + c] = 1.0
+        return
     moved = np.empty((C, N, 2, 2))
     moved_axis = np.empty((C, N, 2))
     moved_ends = np.empty((C, 2))
@@ -266,6 +277,117 @@ def normal_jacobian(
             J_end[c, n_theta + c] = 1.0
 
 
+@numba.njit(cache=True, nogil=True)
+def end_jacobian(shape, theta, radius, cams, ends, end_normals, J_end):
+    """Fill ``J_end`` (C, P): the end points' motion along ``end_normals`` per shape parameter.
+
+    Forward differences (backward at a stretch's upper bound), as :func:`normal_jacobian`.
+    """
+    C = ends.shape[0]
+    h = 1e-6
+    moved_ends = np.empty((C, 2))
+    moved_end_normals = np.empty((C, 2))
+    J_end[:] = 0.0
+    n_coeffs = 2 * shape.lengths.shape[0] * shape.basis.shape[1]
+    for k in range(theta.shape[0]):
+        theta_h = theta.copy()
+        step = -h if k >= n_coeffs and theta[k] + h > shape.upper else h
+        theta_h[k] += step
+        project_shape_end(shape, theta_h, radius, cams, moved_ends, moved_end_normals)
+        for c in range(C):
+            du, dv = moved_ends[c, 0] - ends[c, 0], moved_ends[c, 1] - ends[c, 1]
+            d = (end_normals[c, 0] * du + end_normals[c, 1] * dv) / step
+            J_end[c, k] = d if np.isfinite(d) else 0.0
+
+
+@numba.njit(cache=True, nogil=True)
+def outline_gradients(shape, theta, s, radius, cams, normals, centres, tangents, grads, arms):
+    """Per outline point, how its distance along its normal changes as its 3D point moves.
+
+    For the shape's cross-sections (``centres``, ``tangents`` (N, 3) filled here): ``grads``
+    (C, N, 2, 3) the gradient of the point's mask position along ``normals`` (C, N, 2, 2) with
+    respect to its base-frame position (the projection's Jacobian transposed times the normal,
+    pixels per metre, central differences), ``arms`` (C, N, 2, 3) the point's offset from its
+    cross-section's centre, metres. 0 where the normal is undefined.
+    """
+    shape_backbone(shape, theta, s, centres, tangents)
+    h = 1e-6
+    point, uv_plus, uv_minus = np.empty(3), np.empty(2), np.empty(2)
+    for c in range(cams.shape[0]):
+        cam = cams[c]
+        for j in range(s.shape[0]):
+            t0, t1, t2 = tangents[j, 0], tangents[j, 1], tangents[j, 2]
+            w0, w1, w2 = centres[j, 0] - cam[12], centres[j, 1] - cam[13], centres[j, 2] - cam[14]
+            along = w0 * t0 + w1 * t1 + w2 * t2
+            e0, e1, e2 = w0 - along * t0, w1 - along * t1, w2 - along * t2
+            dist = math.sqrt(e0 * e0 + e1 * e1 + e2 * e2)
+            e0, e1, e2 = e0 / dist, e1 / dist, e2 / dist
+            f0, f1, f2 = t1 * e2 - t2 * e1, t2 * e0 - t0 * e2, t0 * e1 - t1 * e0
+            cos_a = -radius / dist
+            sin_a = math.sqrt(max(0.0, 1.0 - cos_a * cos_a))
+            for side in range(2):
+                sin_side = sin_a if side == 0 else -sin_a
+                arms[c, j, side, 0] = radius * (cos_a * e0 + sin_side * f0)
+                arms[c, j, side, 1] = radius * (cos_a * e1 + sin_side * f1)
+                arms[c, j, side, 2] = radius * (cos_a * e2 + sin_side * f2)
+                nx, ny = normals[c, j, side, 0], normals[c, j, side, 1]
+                for i in range(3):
+                    for q in range(3):
+                        point[q] = centres[j, q] + arms[c, j, side, q]
+                    point[i] += h
+                    project_to_mask(point, cam, uv_plus)
+                    point[i] -= 2.0 * h
+                    project_to_mask(point, cam, uv_minus)
+                    du, dv = uv_plus[0] - uv_minus[0], uv_plus[1] - uv_minus[1]
+                    d = (nx * du + ny * dv) / (2.0 * h)
+                    grads[c, j, side, i] = d if np.isfinite(d) else 0.0
+
+
+@numba.njit(cache=True, nogil=True)
+def chain_jacobian(shape, theta, s, radius, cams, normals, J):
+    """Fill ``J`` (C, N, 2, n_theta...): the outline's Jacobian along its normals by the chain rule.
+
+    Each parameter moves the backbone's cross-sections (centre ``dc``, tangent ``dt``; forward
+    differences of the backbone alone, from ``shape.first``); an outline point moves with its
+    cross-section as a rigid body, ``dc + (t x dt) x arm``: its sliding round the circle, and
+    the turn about the tangent, keep it in the tube's tangent plane, which contains the
+    viewing ray, so they do not move it across the outline (to first order). Then the
+    projection's gradient along the normal (:func:`outline_gradients`) gives the pixels. One
+    projection gradient per point instead of a re-projection per parameter.
+    """
+    C, N = normals.shape[0], normals.shape[1]
+    centres, tangents = np.empty((N, 3)), np.empty((N, 3))
+    moved_centres, moved_tangents = np.empty((N, 3)), np.empty((N, 3))
+    grads, arms = np.empty((C, N, 2, 3)), np.empty((C, N, 2, 3))
+    outline_gradients(shape, theta, s, radius, cams, normals, centres, tangents, grads, arms)
+    J[:] = 0.0
+    h = 1e-6
+    n_coeffs = 2 * shape.lengths.shape[0] * shape.basis.shape[1]
+    dX = np.empty(3)
+    for k in range(theta.shape[0]):
+        theta_h = theta.copy()
+        step = -h if k >= n_coeffs and theta[k] + h > shape.upper else h
+        theta_h[k] += step
+        shape_backbone(shape, theta_h, s, moved_centres, moved_tangents, shape.first[k])
+        for j in range(shape.first[k], N):
+            dc0 = (moved_centres[j, 0] - centres[j, 0]) / step
+            dc1 = (moved_centres[j, 1] - centres[j, 1]) / step
+            dc2 = (moved_centres[j, 2] - centres[j, 2]) / step
+            dt0 = (moved_tangents[j, 0] - tangents[j, 0]) / step
+            dt1 = (moved_tangents[j, 1] - tangents[j, 1]) / step
+            dt2 = (moved_tangents[j, 2] - tangents[j, 2]) / step
+            t0, t1, t2 = tangents[j, 0], tangents[j, 1], tangents[j, 2]
+            w0, w1, w2 = t1 * dt2 - t2 * dt1, t2 * dt0 - t0 * dt2, t0 * dt1 - t1 * dt0
+            for c in range(C):
+                for side in range(2):
+                    a0, a1, a2 = arms[c, j, side, 0], arms[c, j, side, 1], arms[c, j, side, 2]
+                    dX[0] = dc0 + w1 * a2 - w2 * a1
+                    dX[1] = dc1 + w2 * a0 - w0 * a2
+                    dX[2] = dc2 + w0 * a1 - w1 * a0
+                    g = grads[c, j, side]
+                    J[c, j, side, k] = g[0] * dX[0] + g[1] * dX[1] + g[2] * dX[2]
+
+
 def outline_samples(robot: RobotConfig, n_samples: int) -> np.ndarray:
     """Arc lengths (n_samples,) of the tube's cross-sections, metres.
 
@@ -275,10 +397,11 @@ def outline_samples(robot: RobotConfig, n_samples: int) -> np.ndarray:
 
 
 @numba.njit(cache=True, nogil=True)
-def shape_backbone(shape, theta, s, centres, tangents):
+def shape_backbone(shape, theta, s, centres, tangents, first=0):
     """Backbone positions and tangents (N, 3) of the model's ``theta`` at nominal arc lengths ``s``.
 
-    The material points at ``s`` (N,), moved with their section's stretch.
+    The material points at ``s`` (N,), moved with their section's stretch; rows before
+    ``first`` are left as they are.
     """
     kxy, lengths = segments(shape, theta)
-    backbone(kxy, lengths, stretched_arcs(shape, theta, s), centres, tangents)
+    backbone(kxy, lengths, stretched_arcs(shape, theta, s), centres, tangents, first)
