@@ -20,7 +20,8 @@ and refines with the stale and with the measured pose. ``--doubtful`` refines fr
 80 mm off and counts how many fits with a tip error above 5 mm (and below) the live config's
 doubtful thresholds flag. ``--variation``, ``--profile``, ``--sag`` and ``--lengthening`` render
 an arm that is not PCC (``voke.sim.motion.BackboneOptions``); ``--model`` and its options choose
-the shape model fitted (default: the robot config's), ``--compare-pcc`` adds PCC's figures.
+the shape model fitted (default: the robot config's), ``--compare-pcc`` adds PCC's figures;
+``--no-coarse-to-fine`` fits the accuracy figures without the restart from PCC after a runaway.
 """
 
 from __future__ import annotations
@@ -35,7 +36,14 @@ import numpy as np
 from voke.config import PreprocessConfig, ShapeModelConfig, load_board, load_rig, load_robot
 from voke.live.fast_preprocess import PairMasker
 from voke.preprocess import crop_around
-from voke.refine import CameraGeometry, ShapeModel, refine_silhouette, rig_cameras, start_off_by
+from voke.refine import (
+    CameraGeometry,
+    RefineConfig,
+    ShapeModel,
+    refine_silhouette,
+    rig_cameras,
+    start_off_by,
+)
 from voke.shapes.pcc import pcc_from_kxy, pcc_to_kxy
 from voke.sim.motion import BackboneOptions
 from voke.sim.rig import SimOptions, SimRig
@@ -53,13 +61,15 @@ MOVES = {
 }
 
 
-def tip_errors_mm(frames, masks, cameras, robot, tip_offset_m, rng, model=None) -> np.ndarray:
+def tip_errors_mm(
+    frames, masks, cameras, robot, tip_offset_m, rng, model=None, cfg=None
+) -> np.ndarray:
     """Refined tip error (mm) of every frame from a start ``tip_offset_m`` off."""
     errors = []
     for frame, pair in zip(frames, masks):
         kxy = pcc_to_kxy(frame.kappa, frame.phi)
         start = kxy if tip_offset_m == 0 else start_off_by(kxy, robot, tip_offset_m, rng)
-        refined = refine_silhouette(pair, cameras, robot, start, model=model)
+        refined = refine_silhouette(pair, cameras, robot, start, cfg, model)
         errors.append(np.linalg.norm(refined.keypoints[-1] - frame.keypoints[-1]) * 1e3)
     return np.array(errors)
 
@@ -106,6 +116,9 @@ def main() -> None:
     parser.add_argument("--tip-end-weight", type=float, default=0.0)
     parser.add_argument("--model-lengthening", type=float, default=0.0, help="coupled, 0.1")
     parser.add_argument("--compare-pcc", action="store_true", help="PCC's figures beside")
+    parser.add_argument(
+        "--no-coarse-to-fine", action="store_true", help="no restart from PCC after a runaway"
+    )
     args = parser.parse_args()
     robot, rig, board = load_robot(ROBOT), load_rig(RIG), load_board(BOARD)
     variation = tuple(float(v) for v in args.variation.split(","))
@@ -136,12 +149,13 @@ def main() -> None:
     masks = masks_of(frames)
     print(f"{'PCC' if backbone.is_pcc else backbone} robot, {len(frames)} frames, crops {crops}")
     robot = with_model(args, robot)  # the rendered arm is the same, only the fit changes
+    cfg = RefineConfig(coarse_to_fine=not args.no_coarse_to_fine)
     models = {"model": ShapeModel.of(robot)} | ({"PCC": ShapeModel()} if args.compare_pcc else {})
     for name, fitted in models.items():
         print(f"{name}: {fitted}")
         all_errors, rng = [], np.random.default_rng(0)  # the same starts for every model
         for offset_mm in [float(v) for v in args.offsets_mm.split(",")]:
-            errors = tip_errors_mm(frames, masks, cameras, robot, offset_mm / 1e3, rng, fitted)
+            errors = tip_errors_mm(frames, masks, cameras, robot, offset_mm / 1e3, rng, fitted, cfg)
             all_errors.append(errors)
             print(f"  start {offset_mm:4.0f} mm off: {summary(errors, robot.length_m)}")
         print(f"  all starts: {summary(np.concatenate(all_errors), robot.length_m)}")
