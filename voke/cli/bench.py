@@ -185,7 +185,11 @@ def add_bench(sub: argparse._SubParsersAction) -> None:
     add_board_argument(p, default="base")
     p.add_argument("--backend", help="default back-end to time end to end (default: live's)")
     p.add_argument("--backends", help="comma-separated back-ends to time (default: all)")
-    p.add_argument("--threads", type=number_in(1, 1024, integer=True), help="threads (default: the live config's)")
+    p.add_argument(
+        "--threads",
+        type=number_in(1, 1024, integer=True),
+        help="threads (default: the live config's)",
+    )
     p.add_argument("--repeats", type=positive_int, default=300, help="timed calls per figure")
     p.add_argument("--archs", help="'all' or comma-separated registry names")
     p.add_argument(

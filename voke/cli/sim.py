@@ -54,7 +54,12 @@ def _add_scene_arguments(p: argparse.ArgumentParser) -> None:
         default="plain",
         help="plain: black void around the board; textured: a textured floor and walls",
     )
-    p.add_argument("--clutter", type=number_in(0, 100, integer=True), default=0, help="objects behind the robot")
+    p.add_argument(
+        "--clutter",
+        type=number_in(0, 100, integer=True),
+        default=0,
+        help="objects behind the robot",
+    )
     p.add_argument("--robot-color", type=rgb_color, help="robot body colour R,G,B (0..1)")
     p.add_argument(
         "--light-color",
