@@ -25,23 +25,32 @@ def _module_name(path: Path) -> str:
     return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
 
 
-def _imported_modules(path: Path) -> list[str]:
-    """Every absolute module name that ``path`` imports (``from a.b import c`` gives a.b, a.b.c)."""
+def _import_statements(path: Path) -> list[tuple[str, list[str] | None]]:
+    """Each import of ``path`` as (absolute module, names taken from it): ``import a.b`` gives
+    ("a.b", None), ``from .b import c`` in package a gives ("a.b", ["c"])."""
     tree = ast.parse(path.read_text(encoding="utf-8"), filename=str(path))
     package = _module_name(path).split(".")
     if path.name != "__init__.py":
         package = package[:-1]
-    names = []
+    statements: list[tuple[str, list[str] | None]] = []
     for node in ast.walk(tree):
         if isinstance(node, ast.Import):
-            names += [alias.name for alias in node.names]
+            statements += [(alias.name, None) for alias in node.names]
         elif isinstance(node, ast.ImportFrom):
             base = node.module or ""
             if node.level:
                 anchor = package[: len(package) - node.level + 1]
                 base = ".".join(anchor + ([node.module] if node.module else []))
-            names.append(base)
-            names += [f"{base}.{alias.name}" for alias in node.names]
+            statements.append((base, [alias.name for alias in node.names]))
+    return statements
+
+
+def _imported_modules(path: Path) -> list[str]:
+    """Every absolute module name that ``path`` imports (``from a.b import c`` gives a.b, a.b.c)."""
+    names = []
+    for base, taken in _import_statements(path):
+        names.append(base)
+        names += [f"{base}.{name}" for name in taken or ()]
     return names
 
 
@@ -209,22 +218,13 @@ def _file_of(module: str) -> Path | None:
 def _file_dependencies(path: Path) -> set[Path]:
     """The files of ours that ``path`` imports, lazy imports counted: ``from a.b import c``
     depends on ``a/b/c.py`` when that is a module, else on ``a.b``'s own file."""
-    tree = ast.parse(path.read_text(encoding="utf-8"), filename=str(path))
-    package = _module_name(path).split(".")
-    if path.name != "__init__.py":
-        package = package[:-1]
     modules: list[str] = []
-    for node in ast.walk(tree):
-        if isinstance(node, ast.Import):
-            modules += [alias.name for alias in node.names]
-        elif isinstance(node, ast.ImportFrom):
-            base = node.module or ""
-            if node.level:
-                anchor = package[: len(package) - node.level + 1]
-                base = ".".join(anchor + ([node.module] if node.module else []))
-            for alias in node.names:
-                full = f"{base}.{alias.name}"
-                modules.append(full if _file_of(full) else base)
+    for base, taken in _import_statements(path):
+        if taken is None:
+            modules.append(base)
+        for name in taken or ():
+            full = f"{base}.{name}"
+            modules.append(full if _file_of(full) else base)
     files = {_file_of(m) for m in modules if m.split(".")[0] in PACKAGES}
     return {f for f in files if f is not None and f != path}
 
