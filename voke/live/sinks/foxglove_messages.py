@@ -88,14 +88,10 @@ def compressed_image(data: bytes, fmt: str, t_s: float, frame_id: str) -> Compre
 def camera_calibration(view: CameraView, t_s: float) -> CameraCalibration:
     """``foxglove.CameraCalibration`` of a camera (frame ``view.name``), unrectified.
 
-    OpenCV's distortion with at most 5 coefficients is ``plumb_bob``, with more
-    ``rational_polynomial`` (the first 8); ``P`` is ``[K | 0]``.
+    The distortion as :meth:`CameraView.distortion` names it; ``P`` is ``[K | 0]``.
     """
     intr = view.intrinsics
-    dist = list(intr.dist)
-    model = "plumb_bob" if len(dist) <= 5 else "rational_polynomial"
-    size = 5 if model == "plumb_bob" else 8
-    dist = (dist + [0.0] * size)[:size]
+    model, dist = view.distortion()
     K = intr.K
     P = np.hstack([K, np.zeros((3, 1))])
     message = CameraCalibration(

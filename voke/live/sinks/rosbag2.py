@@ -119,13 +119,10 @@ def tf_message(types: Any, views: Sequence[CameraView], t_s: float) -> Any:
 def camera_info(types: Any, view: CameraView, t_s: float) -> Any:
     """``sensor_msgs/msg/CameraInfo`` of a camera (frame ``view.name``), unrectified.
 
-    OpenCV's distortion with at most 5 coefficients is ``plumb_bob``, with more
-    ``rational_polynomial`` (the first 8); ``P`` is ``[K | 0]``.
+    The distortion as :meth:`CameraView.distortion` names it; ``P`` is ``[K | 0]``.
     """
     intr = view.intrinsics
-    dist = list(intr.dist)
-    model = "plumb_bob" if len(dist) <= 5 else "rational_polynomial"
-    size = 5 if model == "plumb_bob" else 8
+    model, dist = view.distortion()
     roi = types["sensor_msgs/msg/RegionOfInterest"](
         x_offset=0, y_offset=0, height=0, width=0, do_rectify=False
     )
@@ -134,7 +131,7 @@ def camera_info(types: Any, view: CameraView, t_s: float) -> Any:
         height=intr.height,
         width=intr.width,
         distortion_model=model,
-        d=np.array((dist + [0.0] * size)[:size], dtype=np.float64),
+        d=np.array(dist, dtype=np.float64),
         k=intr.K.ravel().astype(np.float64),
         r=np.eye(3).ravel(),
         p=np.hstack([intr.K, np.zeros((3, 1))]).ravel().astype(np.float64),

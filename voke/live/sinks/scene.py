@@ -37,6 +37,20 @@ class CameraView:
     intrinsics: Intrinsics
     T_base_cam: np.ndarray | None = None
 
+    def distortion(self) -> tuple[str, list[float]]:
+        """The distortion as ROS's CameraInfo and Foxglove's CameraCalibration name it.
+
+        OpenCV's distortion with at most 5 coefficients is ``plumb_bob`` (5 coefficients, zeros
+        appended), with more ``rational_polynomial`` (the first 8).
+
+        Returns:
+            (model name, its coefficients).
+        """
+        dist = list(self.intrinsics.dist)
+        model = "plumb_bob" if len(dist) <= 5 else "rational_polynomial"
+        size = 5 if model == "plumb_bob" else 8
+        return model, (dist + [0.0] * size)[:size]
+
     def project(self, points_base: np.ndarray) -> np.ndarray | None:
         """(N, 3) points in the base frame, metres -> (N, 2) pixels, or None without a pose.
 
