@@ -533,13 +533,10 @@ def train(
             if augment:
                 x = recipe.augment_masks(x, cfg).contiguous(memory_format=layout)
             y = torch.from_numpy(encoded[idx]).to(d.device)
-            with recipe.autocast(precision, d.device):
-                loss = loss_fn(model(x), y)
-            optimizer.zero_grad(set_to_none=True)
-            scaler.scale(loss).backward()
             lr_last = optimizer.param_groups[0]["lr"]
-            scaler.step(optimizer)
-            scaler.update()
+            loss = recipe.training_step(
+                model, x, y, loss_fn, optimizer, scaler, precision, d.device
+            )
             scheduler.step()
             if average is not None:
                 average.update(net)

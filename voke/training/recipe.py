@@ -297,6 +297,42 @@ def grad_scaler(precision: Precision, device: torch.device) -> torch.amp.GradSca
     return torch.amp.GradScaler(device.type, enabled=enabled)
 
 
+def training_step(
+    model: nn.Module,
+    x: torch.Tensor,
+    y: torch.Tensor,
+    loss_fn: Callable[[torch.Tensor, torch.Tensor], torch.Tensor],
+    optimizer: torch.optim.Optimizer,
+    scaler: torch.amp.GradScaler,
+    precision: Precision,
+    device: torch.device,
+) -> torch.Tensor:
+    """One optimiser step on a batch: forward under the precision's autocast, scaled backward.
+
+    The training loop, the synthetic pretraining and the precision timing all step this way.
+
+    Args:
+        model: the network (or its DDP wrapper), in training mode.
+        x: (B, C, S, S) input masks.
+        y: (B, D) standardised targets.
+        loss_fn: ``loss_fn(outputs, y)`` -> a 0-d loss.
+        optimizer: the optimiser of ``model``'s parameters.
+        scaler: from :func:`grad_scaler`.
+        precision: the autocast precision.
+        device: where ``model`` runs.
+
+    Returns:
+        The batch's loss, a 0-d tensor.
+    """
+    with autocast(precision, device):
+        loss = loss_fn(model(x), y)
+    optimizer.zero_grad(set_to_none=True)
+    scaler.scale(loss).backward()
+    scaler.step(optimizer)
+    scaler.update()
+    return loss
+
+
 def augments(cfg: TrainConfig) -> bool:
     """Whether the recipe asks for any mask-space augmentation."""
     return any((cfg.augment_shift_px, cfg.augment_rotate_deg, cfg.augment_scale, cfg.augment_erase))

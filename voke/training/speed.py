@@ -143,12 +143,7 @@ def training_step(
     y = torch.randn(batch, output_size, device=device)
 
     def step(_: int) -> float:
-        with recipe.autocast(precision, device):
-            loss = loss_fn(net(x), y)
-        optimizer.zero_grad(set_to_none=True)
-        scaler.scale(loss).backward()
-        scaler.step(optimizer)
-        scaler.update()
+        loss = recipe.training_step(net, x, y, loss_fn, optimizer, scaler, precision, device)
         if device.type == "cuda":
             torch.cuda.synchronize()
         return loss.item()

@@ -300,12 +300,7 @@ def pretrain(
                 x = recipe.augment_masks(x, cfg)
             x = x.contiguous(memory_format=layout)
             y = torch.from_numpy(encoded[np.sort(idx)]).to(device)
-            with recipe.autocast(precision, device):
-                loss = loss_fn(net(x), y)
-            optimizer.zero_grad(set_to_none=True)
-            scaler.scale(loss).backward()
-            scaler.step(optimizer)
-            scaler.update()
+            loss = recipe.training_step(net, x, y, loss_fn, optimizer, scaler, precision, device)
             scheduler.step()
             loss_sum += loss.item() * len(idx)
         loss_mean = loss_sum / len(kxy)
