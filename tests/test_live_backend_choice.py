@@ -37,6 +37,7 @@ def test_auto_keeps_the_fastest_backend_that_agrees_with_fp32(tiny):
     # the int8 back-ends move the key points; a tolerance below that leaves them out
     strict = choose_backend(run, threads=2, frames=6, tolerance_mm=1e-3)
     assert not {"torch-int8", "onnx-int8"} & set(strict.forward_ms)
+    assert set(strict.forward_ms) == {k for k, v in strict.agreement_mm.items() if v <= 1e-3}
     with pytest.raises(ValueError, match="keeps the key points within"):
         choose_backend(run, frames=2, tolerance_mm=1e-9, candidates=["onnx-int8"])
 

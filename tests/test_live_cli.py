@@ -153,7 +153,8 @@ def test_backends_agree_on_real_masks(tiny, sim_dataset):
         error_mm = np.linalg.norm(keypoints - reference, axis=-1).max() * 1e3
         # fp32 back-ends agree to float rounding; int8 weights move the key points, but by far
         # less than the robot's size (a broken quantisation gives metres, not millimetres).
-        assert error_mm < (0.001 if "int8" not in name else 10.0), (name, error_mm)
+        quantised = "int8" in name or name.endswith("-w8")
+        assert error_mm < (10.0 if quantised else 0.001), (name, error_mm)
 
 
 def test_estimator_from_run_equals_the_runs_prediction(tiny, sim_dataset):

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import copy
+
 import numpy as np
 import pytest
 import torch
@@ -15,7 +17,12 @@ from voke.live.backends import (
     onnx_bytes,
 )
 from voke.live.fast_preprocess import max_abs_difference
-from voke.live.kernels import LargestComponent, sparse_linear
+from voke.live.kernels import (
+    LargestComponent,
+    quantize_columns,
+    sparse_linear,
+    sparse_linear_int8,
+)
 from voke.nets.vgg_s_bn import VGGsBN
 from voke.preprocess import background_difference, largest_component
 
@@ -67,6 +74,41 @@ def test_sparse_linear_skips_zero_inputs_exactly_and_handles_dense_ones():
         relu = np.full(70, np.nan, np.float32)
         sparse_linear(x, weight_t, bias, True, relu)
         np.testing.assert_allclose(relu, np.maximum(out, 0), rtol=1e-6, atol=1e-6)
+
+
+def test_int8_weights_round_each_output_by_its_own_scale():
+    rng = np.random.default_rng(4)
+    weight_t = rng.standard_normal((300, 70)).astype(np.float32) * rng.uniform(0.01, 5, 70)
+    weight_t[:, 5] = 0  # an output without weights keeps scale 1
+    weight_q, scale = quantize_columns(weight_t)
+    assert weight_q.dtype == np.int8 and scale.shape == (70,) and scale[5] == 1
+    assert np.abs(weight_q).max(axis=0)[np.arange(70) != 5].min() == 127
+    assert np.all(np.abs(weight_q * scale - weight_t) <= scale / 2 * (1 + 1e-6))
+    bias = rng.standard_normal(70).astype(np.float32)
+    for density in (0.0, 0.05, 1.0):
+        x = (rng.random(300) * (rng.random(300) < density)).astype(np.float32)
+        out = np.full(70, np.nan, np.float32)
+        sparse_linear_int8(x, weight_q, scale, bias, False, out)
+        np.testing.assert_allclose(out, bias + scale * (x @ weight_q), rtol=1e-5, atol=1e-5)
+        relu = np.full(70, np.nan, np.float32)
+        sparse_linear_int8(x, weight_q, scale, bias, True, relu)
+        np.testing.assert_allclose(relu, np.maximum(out, 0), rtol=1e-6, atol=1e-6)
+
+
+def test_compiled_w8_is_the_network_with_fc1s_weights_rounded(net):
+    masks = _masks(2, seed=6)
+    backend = make_backend("compiled-w8", net, threads=2)
+    assert isinstance(backend, CompiledBackend) and backend.name == "compiled-w8"
+    assert backend.head.dense is None  # int8 weights: the kernel reads 8 MB for any input
+    rounded = copy.deepcopy(net)
+    with torch.no_grad():
+        weight_q, scale = quantize_columns(rounded.head[1].weight.numpy().T.copy())
+        rounded.head[1].weight.copy_(torch.from_numpy((weight_q * scale).T.copy()))
+    np.testing.assert_allclose(
+        backend(masks), make_backend("torch", rounded)(masks), rtol=0, atol=1e-5
+    )
+    exact = make_backend("torch", net)(masks)
+    assert 0 < np.abs(backend(masks) - exact).max() < 0.05 * np.abs(exact).max()
 
 
 def test_head_equals_pytorch_sparse_or_dense(net):

@@ -27,7 +27,8 @@ class LiveConfig:
             ``voke.live.backend_choice``), ``compiled`` (VGG-s-bn's first block and head as
             compiled kernels, the rest in ONNX Runtime), ``torch`` (eager, channels-last),
             ``torch-int8`` (int8 fully connected layers), ``torchscript``, ``onnx`` (ONNX
-            Runtime) or ``onnx-int8``.
+            Runtime), ``onnx-int8`` or ``compiled-w8`` (``compiled`` with fc1's weights in
+            int8, one scale per output; inputs and sums fp32).
         backend_tolerance_mm: ``auto`` picks only back-ends whose key points lie within this
             of fp32 eager PyTorch's on the run's test frames, mm.
         threads: intra-op threads of the back-end.
@@ -44,7 +45,7 @@ class LiveConfig:
     camera_timeout_s: float = field(default=2.0, metadata=within(0, 3600, low_open=True))
     reconnect: bool = False
     backend: Literal[
-        "auto", "torch", "torch-int8", "torchscript", "onnx", "onnx-int8", "compiled"
+        "auto", "torch", "torch-int8", "torchscript", "onnx", "onnx-int8", "compiled", "compiled-w8"
     ] = "auto"
     backend_tolerance_mm: float = field(default=0.1, metadata=within(0, 1e3))
     threads: int = field(default=2, metadata=within(1, 1024))

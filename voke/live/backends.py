@@ -19,6 +19,13 @@ turns into key points. Back-ends (:data:`BACKENDS`):
   kernels (numba), its other convolution blocks in ONNX Runtime (:class:`CompiledBackend`);
   fp32 throughout, equal to ``torch`` up to float rounding. Other networks (or an exported
   file) run whole in ONNX Runtime, as ``onnx``.
+* ``compiled-w8``: ``compiled`` with fc1's weights in int8, one scale per output (weight-only:
+  the inputs, the sums and every other layer stay fp32;
+  :func:`voke.live.kernels.sparse_linear_int8`).
+  fc1 reads 8 MB instead of 33 MB, which pays most where its inputs are dense. Unlike the
+  dynamic int8 back-ends it does not round the activations: on a dense trained network its key
+  points lay 0.02 mm from fp32's (``torch-int8`` 0.36, ``onnx-int8`` 0.16 mm). Other networks
+  run whole in ONNX Runtime, as ``compiled``.
 
 A quantised back-end changes the outputs; check the change on a test split (``voke bench
 --run ... --accuracy``, see :func:`compare_backends`) before using it.
@@ -41,7 +48,7 @@ from typing import Protocol
 import numpy as np
 
 #: Back-end names, in the order benchmarks list them.
-BACKENDS = ("torch", "torch-int8", "torchscript", "onnx", "onnx-int8", "compiled")
+BACKENDS = ("torch", "torch-int8", "torchscript", "onnx", "onnx-int8", "compiled", "compiled-w8")
 ONNX_INPUT, ONNX_OUTPUT = "masks", "outputs"
 
 
@@ -291,11 +298,16 @@ class CompiledHead:
     untrained or barely trained network: half of them non-zero) go to ``dense``, which reads all
     weights with every core. Equal to PyTorch's up to float rounding.
 
+    With ``int8_weights`` fc1's weights are int8 with one scale per output
+    (:func:`voke.live.kernels.sparse_linear_int8`): 8 MB to read, so the kernel is used for
+    every input and ``dense`` is not needed. That changes the outputs by the weights' rounding.
+
     Args:
         head: ``VGGsBN.head`` (Flatten, Linear, ReLU, Dropout, Linear).
         dense: the head for dense inputs, ``(B, K) -> (B, D)``, or None to use the sparse
             kernel always.
         max_density: the share of non-zero inputs up to which the sparse kernel is used.
+        int8_weights: store fc1's weights in int8 (fc2, 1000 x D, stays float32).
     """
 
     #: The default ``max_density``: the sparse kernel in one thread reads a share d of the
@@ -307,8 +319,11 @@ class CompiledHead:
         head,
         dense: Callable[[np.ndarray], np.ndarray] | None = None,
         max_density: float = MAX_DENSITY,
+        int8_weights: bool = False,
     ) -> None:
         import torch
+
+        from voke.live.kernels import quantize_columns
 
         linears = [m for m in head if isinstance(m, torch.nn.Linear)]
         if len(linears) != 2:
@@ -318,12 +333,14 @@ class CompiledHead:
                 (np.ascontiguousarray(m.weight.float().numpy().T), m.bias.float().numpy().copy())
                 for m in linears
             ]
-        self.dense = dense
+        #: fc1's int8 weights (K, N) and their scales (N,), or None for float32 ones.
+        self.fc1_int8 = quantize_columns(self.layers[0][0]) if int8_weights else None
+        self.dense = None if int8_weights else dense
         self.max_density = max_density
 
     def __call__(self, features: np.ndarray) -> np.ndarray:
         """(B, K) float32 features -> (B, D) float32 outputs."""
-        from voke.live.kernels import sparse_linear
+        from voke.live.kernels import sparse_linear, sparse_linear_int8
 
         features = np.ascontiguousarray(features, dtype=np.float32)
         if self.dense is not None and (
@@ -334,7 +351,10 @@ class CompiledHead:
         hidden = np.empty((len(features), w1.shape[1]), np.float32)
         out = np.empty((len(features), w2.shape[1]), np.float32)
         for b, x in enumerate(features):
-            sparse_linear(x, w1, b1, True, hidden[b])
+            if self.fc1_int8 is None:
+                sparse_linear(x, w1, b1, True, hidden[b])
+            else:
+                sparse_linear_int8(x, *self.fc1_int8, b1, True, hidden[b])
             sparse_linear(hidden[b], w2, b2, False, out[b])
         return out
 
@@ -346,19 +366,30 @@ class CompiledBackend:
     2-5 (:func:`onnx_middle_of_vgg`), and :class:`CompiledHead` (sparse fc1; ONNX Runtime for dense
     inputs). The outputs equal the eager model's up to float rounding.
 
+    With ``int8_weights`` (the ``compiled-w8`` back-end) fc1's weights are int8
+    (:class:`CompiledHead`), and the outputs move by their rounding.
+
     Args:
         net: a :class:`voke.nets.vgg_s_bn.VGGsBN` (eval mode).
         input_shape: (B, C, S, S) of the inputs (batch may vary).
         threads: ONNX Runtime's intra-op threads (the compiled layers run in the caller's).
+        int8_weights: fc1's weights in int8, one scale per output.
     """
 
-    name = "compiled"
-
-    def __init__(self, net, input_shape: Sequence[int], threads: int | None = None) -> None:
+    def __init__(
+        self,
+        net,
+        input_shape: Sequence[int],
+        threads: int | None = None,
+        int8_weights: bool = False,
+    ) -> None:
+        self.name = "compiled-w8" if int8_weights else "compiled"
         self.first = CompiledFirstBlock(net)
         self.middle = OnnxBackend(onnx_middle_of_vgg(net, input_shape), threads)
-        dense = OnnxBackend(onnx_bytes(net.head, (1, net.head[1].in_features)), threads)
-        self.head = CompiledHead(net.head, dense)
+        dense = None
+        if not int8_weights:
+            dense = OnnxBackend(onnx_bytes(net.head, (1, net.head[1].in_features)), threads)
+        self.head = CompiledHead(net.head, dense, int8_weights=int8_weights)
 
     def __call__(self, masks: np.ndarray) -> np.ndarray:
         """(B, C, S, S) bool or float32 masks -> (B, D) float32."""
@@ -435,8 +466,8 @@ def make_backend(
         return TorchScriptBackend(torchscript_module(net, input_shape))
     from voke.nets.vgg_s_bn import VGGsBN
 
-    if name == "compiled" and model_file is None and isinstance(net, VGGsBN):
-        return CompiledBackend(net, input_shape, threads)
+    if name in ("compiled", "compiled-w8") and model_file is None and isinstance(net, VGGsBN):
+        return CompiledBackend(net, input_shape, threads, int8_weights=name == "compiled-w8")
     if model_file is not None:
         model = Path(model_file).read_bytes()
     else:

@@ -15,7 +15,9 @@
   separate pooling take 0.7 ms), fused with its ReLU, pooling and the next batch norm; equal to
   PyTorch's up to float rounding.
 * :func:`sparse_linear`: a fully connected layer that reads only the weight rows of non-zero
-  inputs (VGG-s-bn's fc1 after ReLU and pooling).
+  inputs (VGG-s-bn's fc1 after ReLU and pooling); :func:`sparse_linear_int8` the same
+  with 8-bit weights, one scale per output (:func:`quantize_columns`), float32 inputs and
+  sums.
 * :class:`LargestComponent`: :func:`voke.preprocess.largest_component` from the mask's runs of
   pixels, in OpenCV's label order (``connectedComponentsWithStats`` took 0.4-0.5 ms of a 256 px mask).
 
@@ -330,6 +332,57 @@ def sparse_linear(x, weight_t, bias, relu, out):
             out[i] = max(out[i], np.float32(0.0))
 
 
+def quantize_columns(weight_t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """A layer's weights as int8 with one scale per output (weight-only quantisation).
+
+    Args:
+        weight_t: (K, N) float32, the layer's weight transposed (one row per input).
+
+    Returns:
+        weight_q (K, N) int8, ``round(weight_t / scale)`` within [-127, 127]; scale (N,) float32,
+        each output's largest absolute weight / 127 (1 for an output whose weights are all 0).
+    """
+    largest = np.abs(weight_t).max(axis=0)
+    scale = np.where(largest > 0, largest / 127, 1).astype(np.float32)
+    weight_q = np.clip(np.rint(weight_t / scale), -127, 127).astype(np.int8)
+    return np.ascontiguousarray(weight_q), scale
+
+
+@numba.njit(
+    "void(float32[::1], int8[:, ::1], float32[::1], float32[::1], boolean, float32[::1])",
+    nogil=True,
+    cache=True,
+    boundscheck=False,
+    fastmath={"contract"},
+)
+def sparse_linear_int8(x, weight_q, scale, bias, relu, out):
+    """:func:`sparse_linear` with int8 weights: ``out = bias + scale * (x @ weight_q)``.
+
+    The inputs and the sums stay float32; only the weights are 8-bit (:func:`quantize_columns`),
+    a quarter of the memory traffic of float32 weights. Reads only the rows of non-zero inputs.
+
+    Args:
+        x: (K,) float32 inputs.
+        weight_q: (K, N) int8 weights, one row per input.
+        scale: (N,) float32, each output's weight scale.
+        bias: (N,) float32.
+        relu: apply a ReLU.
+        out: (N,) float32 result.
+    """
+    n = out.shape[0]
+    for i in range(n):
+        out[i] = np.float32(0.0)
+    for j in range(x.shape[0]):
+        v = x[j]
+        if v != 0:
+            row = weight_q[j]  # a contiguous row: the inner loop vectorises
+            for i in range(n):
+                out[i] += v * np.float32(row[i])
+    for i in range(n):
+        y = out[i] * scale[i] + bias[i]
+        out[i] = max(y, np.float32(0.0)) if relu else y
+
+
 @numba.njit(nogil=True, cache=True)
 def _root(parent, i):
     """The root of run ``i`` in the union-find forest ``parent``, halving the path."""
@@ -438,6 +491,8 @@ __all__ = [
     "affine_into_padded",
     "area_taps",
     "conv3x3_relu_pool_affine",
+    "quantize_columns",
     "run_min_max_network",
     "sparse_linear",
+    "sparse_linear_int8",
 ]
