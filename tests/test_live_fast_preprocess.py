@@ -10,7 +10,13 @@ import numpy as np
 import pytest
 
 from voke.config import CropConfig, PreprocessConfig
-from voke.live.fast_preprocess import SORT7, FastMasker, Median7, PairMasker
+from voke.live.fast_preprocess import (
+    SORT7,
+    FastMasker,
+    Median7,
+    PairMasker,
+    thresholded_median,
+)
 from voke.live.kernels import AreaResize, area_taps
 from voke.preprocess import preprocess_image, preprocess_pair
 
@@ -54,6 +60,22 @@ def test_area_resize_equals_opencv(src_size):
     for image in images:
         expected = cv2.resize(image, (256, 256), interpolation=cv2.INTER_AREA)
         np.testing.assert_array_equal(resize(image), expected)
+
+
+@pytest.mark.parametrize("ksize", [1, 3, 7, 17])
+def test_thresholded_median_equals_median_then_threshold(ksize):
+    rng = np.random.default_rng(ksize)
+    for shape, level in (((64, 64), 30.0), ((37, 90), 30.5), ((256, 256), 127), ((20, 20), 0)):
+        # grey levels near the threshold, in blobs and noise, so that windows are close calls
+        noise = rng.integers(-4, 5, shape)
+        blobs = cv2.resize(rng.integers(0, 2, (6, 6)).astype(np.uint8), shape[::-1]).astype(int) * 8
+        image = np.clip(int(level) - 4 + blobs + noise, 0, 255).astype(np.uint8)
+        median = cv2.medianBlur(image, ksize) if ksize > 1 else image
+        expected = cv2.threshold(median, level, 255, cv2.THRESH_BINARY_INV)[1]
+        got = thresholded_median(image, ksize, level)
+        assert got.dtype == np.uint8 and got.shape == shape
+        np.testing.assert_array_equal(got, expected)
+        assert 0 < np.count_nonzero(expected) < expected.size or level == 0
 
 
 def test_area_taps_sum_to_one_and_reject_other_cases():

@@ -213,8 +213,21 @@ def threshold_image(median: np.ndarray, cfg: PreprocessConfig) -> np.ndarray:
         )
     if method == "otsu":
         return cv2.threshold(median, 0, 255, cv2.THRESH_BINARY_INV | cv2.THRESH_OTSU)[1]
-    level = cfg.background_threshold if method == "background" else 127  # else color_key
-    return cv2.threshold(median, level, 255, cv2.THRESH_BINARY_INV)[1]
+    return cv2.threshold(median, fixed_threshold_level(cfg), 255, cv2.THRESH_BINARY_INV)[1]
+
+
+def fixed_threshold_level(cfg: PreprocessConfig) -> float | None:
+    """The one grey level step 5 compares every pixel with, or None for the other methods.
+
+    ``background``: ``background_threshold``; ``color_key``: 127 (half the key similarity).
+    The adaptive methods compare with a local mean, ``otsu`` with a level of the image's own
+    histogram.
+    """
+    if cfg.threshold_method == "background":
+        return cfg.background_threshold
+    if cfg.threshold_method == "color_key":
+        return 127
+    return None
 
 
 def largest_component(mask: np.ndarray) -> np.ndarray:
@@ -234,13 +247,21 @@ def mask_from_median(median: np.ndarray, cfg: PreprocessConfig) -> tuple[np.ndar
     Returns (threshold, eroded, dilated, mask), the mask (S, S) bool.
     """
     thr = threshold_image(median, cfg)
+    return (thr, *mask_from_threshold(thr, cfg))
+
+
+def mask_from_threshold(thr: np.ndarray, cfg: PreprocessConfig) -> tuple[np.ndarray, ...]:
+    """Step 6 and the output on the (S, S) uint8 threshold image (0 or 255).
+
+    Returns (eroded, dilated, mask), the mask (S, S) bool.
+    """
     kernel = np.ones((cfg.morph_ksize, cfg.morph_ksize), np.uint8)
     eroded = cv2.erode(thr, kernel, iterations=cfg.erode_iterations)
     dilated = cv2.dilate(eroded, kernel, iterations=cfg.dilate_iterations)
     mask = dilated == 0 if cfg.invert else dilated > 0
     if cfg.largest_component:
         mask = largest_component(mask)
-    return thr, eroded, dilated, mask
+    return eroded, dilated, mask
 
 
 def crop_and_resize(gray: np.ndarray, crop: CropConfig | None, output_size: int) -> np.ndarray:
