@@ -40,6 +40,22 @@ def sensor(tiny):
     return voke.ShapeSensor.load(tiny, backend="torch")
 
 
+def test_the_default_backend_is_auto_as_in_voke_live(tiny, sim_dataset):
+    from voke.live.backends import BACKENDS
+
+    with voke.ShapeSensor.load(tiny) as sensor:
+        choice = sensor.backend_choice
+        assert choice is not None and choice.name in BACKENDS and choice.frames > 0
+        assert sensor.estimator.backend is choice.backend and choice.backend.name == choice.name
+        assert choice.agreement_mm[choice.name] <= choice.tolerance_mm == 0.1
+        assert choice.forward_ms[choice.name] == min(choice.forward_ms.values())
+        images = _dataset_images(sim_dataset, 0)
+        expected, _ = Estimator.from_run(load_run(tiny), "torch").estimate(images)
+        error_m = np.linalg.norm(sensor.estimate(images).keypoints - expected, axis=-1)
+        assert error_m.max() <= 0.1e-3
+    assert voke.ShapeSensor.load(tiny, backend="torch").backend_choice is None
+
+
 def _dataset_images(dataset_dir: Path, index: int) -> dict[str, np.ndarray]:
     dataset = read_dataset(dataset_dir)
     return {cam: dataset.load_image(cam, index) for cam in dataset.meta.cameras}

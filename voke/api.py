@@ -34,6 +34,7 @@ import numpy as np
 
 if TYPE_CHECKING:
     from voke.config import RigConfig
+    from voke.live.backend_choice import BackendChoice
     from voke.live.pipeline import Estimator
     from voke.training.run import LoadedRun
 
@@ -65,8 +66,10 @@ class ShapeReading:
         novelty_mm: how unlike the run's training poses the estimate is (distance of the key
             points to the nearest training pose, mean over the key points, mm), or None for a run
             without its training poses (trained before VOKE wrote them).
-        novel: whether ``novelty_mm`` is above the run's threshold (a pose unlike those trained
-            on, where the error grows), or None without novelty.
+        novel: the run's novelty flag: the reading's tip error is likely above 3 % of the
+            length (a refined reading by its fit's bend ratio, an unrefined one by its masks'
+            distance from the training masks, each above the run's threshold from its
+            validation split: :mod:`voke.training.novelty`), or None without novelty.
     """
 
     keypoints: np.ndarray
@@ -162,11 +165,16 @@ class ShapeSensor:
     Args:
         run: a loaded run (:func:`voke.training.load_run`).
         estimator: its :class:`voke.live.pipeline.Estimator` (with a refiner to refine).
+        backend_choice: what ``backend="auto"`` timed and compared
+            (:class:`voke.live.backend_choice.BackendChoice`), or None for a named back-end.
     """
 
-    def __init__(self, run: LoadedRun, estimator: Estimator) -> None:
+    def __init__(
+        self, run: LoadedRun, estimator: Estimator, backend_choice: BackendChoice | None = None
+    ) -> None:
         self.run = run
         self.estimator = estimator
+        self.backend_choice = backend_choice
         rig = run.rig
         self.image_sizes: dict[str, tuple[int, int]] = (
             {} if rig is None else {c.name: tuple(c.image_size) for c in rig.cameras}
@@ -177,7 +185,7 @@ class ShapeSensor:
     def load(
         cls,
         run_dir: str | os.PathLike[str],
-        backend: str = "compiled",
+        backend: str = "auto",
         threads: int | None = None,
         *,
         refine: bool = False,
@@ -187,7 +195,11 @@ class ShapeSensor:
 
         Args:
             run_dir: the run folder.
-            backend: an inference back-end (:data:`voke.live.backends.BACKENDS`).
+            backend: an inference back-end (:data:`voke.live.backends.BACKENDS`), or ``auto``
+                (the default, as ``voke live``'s: every back-end timed on the run's network and
+                test frames, the fastest whose key points lie within 0.1 mm of fp32's kept,
+                :func:`voke.live.backend_choice.choose_backend`, timed at load; the pick in
+                :attr:`backend_choice`).
             threads: intra-op threads of the back-end (default: the back-end's).
             refine: refine every estimate on its masks (``voke live --refine silhouette``), so
                 that readings carry the fit's residual and ``doubtful``.
@@ -199,6 +211,7 @@ class ShapeSensor:
                 ``refine`` without camera poses.
         """
         from voke.config import LiveConfig
+        from voke.live.backend_choice import choose_backend
         from voke.live.pipeline import Estimator
         from voke.live.session import live_refiner
         from voke.training import load_run
@@ -209,7 +222,12 @@ class ShapeSensor:
             refiner = live_refiner(run, LiveConfig(refine="silhouette"), run.rig, reference)
         elif reference is not None:
             raise ValueError(f"reference {reference}: only used with refine=True")
-        return cls(run, Estimator.from_run(run, backend, threads, refiner=refiner))
+        choice = None
+        if backend == "auto":
+            tolerance_mm = LiveConfig().backend_tolerance_mm
+            choice = choose_backend(run, threads, tolerance_mm=tolerance_mm)
+        forward = backend if choice is None else choice.backend
+        return cls(run, Estimator.from_run(run, forward, threads, refiner=refiner), choice)
 
     # -- lifetime --------------------------------------------------------------------------
 
@@ -315,7 +333,8 @@ class ShapeSensor:
                 doubtful=estimator.refiner.doubtful(fit),
             )
         if estimator.novelty is not None:  # of the key points given, as the live engine's
-            novelty = estimator.novelty.assess(reading.keypoints)
+            fitted = fit if estimator.refiner is not None else None
+            novelty = estimator.novelty.assess(reading.keypoints, masks, fitted)
             reading = replace(reading, novelty_mm=novelty.novelty_mm, novel=novelty.novel)
         if estimator.refiner is None and estimator.novelty is None:
             return reading

@@ -269,12 +269,16 @@ def accuracy_vs_fp32(
 
 
 def _step_functions(frames: Sequence[np.ndarray], crop, cfg: PreprocessConfig) -> dict:
-    """The preprocessing steps of the live implementation, one by one (and OpenCV's median)."""
+    """The preprocessing steps of the live implementation, one by one (and OpenCV's median).
+
+    For a fixed-level method (``background``, ``color_key``) also the median and threshold by
+    counting (``median7_threshold_by_count``), which the live path runs instead of the median.
+    """
     import cv2
 
-    from voke.live.fast_preprocess import Median7
+    from voke.live.fast_preprocess import Median7, thresholded_median
     from voke.live.kernels import AreaResize
-    from voke.preprocess import mask_from_median, resolve_crop
+    from voke.preprocess import fixed_threshold_level, mask_from_median, resolve_crop
 
     box = resolve_crop(crop, frames[0].shape[1], frames[0].shape[0])
     size = cfg.output_size
@@ -292,7 +296,7 @@ def _step_functions(frames: Sequence[np.ndarray], crop, cfg: PreprocessConfig) -
     if box.size > size and box.size % size:  # the live path's own resize
         resize = AreaResize(box.size, size)
         steps["resize_area_kernel"] = lambda i: resize(grays[i % n])
-    return steps | {
+    steps |= {
         "resize_area_opencv": lambda i: cv2.resize(
             grays[i % n], (size, size), interpolation=cv2.INTER_AREA
         ),
@@ -300,6 +304,10 @@ def _step_functions(frames: Sequence[np.ndarray], crop, cfg: PreprocessConfig) -
         "median7_opencv": lambda i: cv2.medianBlur(small[i % n], 7),
         "threshold_and_morphology": threshold_morphology,
     }
+    level = fixed_threshold_level(cfg)
+    if level is not None:
+        steps["median7_threshold_by_count"] = lambda i: thresholded_median(small[i % n], 7, level)
+    return steps
 
 
 def _paper_threshold_function(frames: Sequence[np.ndarray], crop, cfg: PreprocessConfig) -> dict:
