@@ -28,7 +28,7 @@ from voke.shapes.pcc import pcc_forward, pcc_from_kxy, pcc_to_kxy
 
 LINEAR = ShapeModel("linear", 4, variation_prior=1.0)
 STRETCHY = ShapeModel("linear", 4, 0.01, (0.97, 1.12), 0.0, tip_end_weight=8.0)
-SOFT = ShapeModel("linear", 4, 0.01, lengthening=0.1)  # configs/robots/waxcast-stripes-soft.yaml
+SOFT = ShapeModel("linear", 4, 0.01, lengthening=0.1)  # the soft robot's model, without its sag
 
 
 def linear_params(model: ShapeModel, kxy, slope, stretch=None) -> np.ndarray:
@@ -107,6 +107,37 @@ def test_coupled_lengthening_follows_each_sections_mean_bending(robot):
     assert model.n_params(3) == 12  # no parameter of its own
 
 
+def test_gravity_sag_follows_the_simulators_sagging_arm(robot):
+    """With ``gravity_sag`` the model's backbone is the simulator's sagging one (its parameters
+    the actuated bending, curvature x4 along each section, 10 % lengthening); without, PCC's
+    parameters miss the sagging tip by centimetres."""
+    from voke.sim.motion import (
+        BackboneOptions,
+        backbone_frames,
+        stretch_arc_lengths,
+        stretched_lengths,
+    )
+
+    kxy = np.array([[3.0, 2.0], [-1.0, 2.5], [2.0, -3.0]])
+    rest, s = np.asarray(robot.sections_m), np.asarray(robot.keypoint_s_m)
+    for variation, lengthening, within_mm in ((0.0, 0.0, 0.2), (1.2, 0.1, 1.0)):
+        arm = BackboneOptions(variation, gravity_sag=5.0, lengthening=lengthening)
+        lengths = stretched_lengths(kxy, rest, robot.motion.max_curvature, lengthening)
+        truth = backbone_frames(kxy, lengths, stretch_arc_lengths(s, rest, lengths), arm)
+        sagging = ShapeModel("linear", 4, lengthening=lengthening, gravity_sag=5.0)
+        theta = linear_params(sagging, kxy, kxy * variation / 2)  # the simulator's profile
+        errors_mm = np.linalg.norm(
+            backbone_points(theta, robot, s, sagging) - truth[:, :3, 3], axis=1
+        )
+        assert np.max(errors_mm) * 1e3 < within_mm
+        unsagged = dataclasses.replace(sagging, gravity_sag=0.0)
+        missed = backbone_points(theta, robot, s, unsagged)[-1] - truth[-1, :3, 3]
+        assert np.linalg.norm(missed) > 0.01
+    assert ShapeModel(gravity_sag=5.0).n_params(3) == 6  # no parameter of its own
+    with pytest.raises(ValueError, match="gravity_sag"):
+        ShapeModel(gravity_sag=-1.0)
+
+
 def test_shape_model_config_loads_and_rejects_bad_values(tmp_path, robot):
     path = tmp_path / "robot.yaml"
     base = config_to_dict(robot)
@@ -117,7 +148,7 @@ def test_shape_model_config_loads_and_rejects_bad_values(tmp_path, robot):
     loaded = load_config(path, type(robot))
     assert ShapeModel.of(loaded) == ShapeModel("linear", 4, 0.0, (0.97, 1.12), 0.0, 0.0)
     soft = load_config("configs/robots/waxcast-stripes-soft.yaml", type(robot))
-    assert ShapeModel.of(soft) == ShapeModel("linear", 4, 0.01, lengthening=0.1)
+    assert ShapeModel.of(soft) == ShapeModel("linear", 4, 0.01, lengthening=0.1, gravity_sag=5.0)
     assert ShapeModel.of(robot) == ShapeModel()
     for bad in (
         {"kind": "cubic"},
@@ -229,7 +260,7 @@ def test_chain_rule_jacobian_matches_re_projection(robot, rig):
     kxy = pcc_to_kxy(np.array([3.0, 2.0, 4.0]), np.array([0.4, 2.5, -1.0]))
     cameras = cameras_holding(kxy, robot, rig)
     cams, s = pack_cameras(cameras, 256), outline_samples(robot, 40)
-    for model in (SOFT, STRETCHY):
+    for model in (SOFT, STRETCHY, dataclasses.replace(SOFT, gravity_sag=5.0)):
         theta = linear_params(model, kxy, np.array([[1.5, -1.0], [0.5, 2.0], [-2.0, 0.0]]))
         if model.stretch is not None:
             theta[-3:] = [0.02, 0.05, 0.0]

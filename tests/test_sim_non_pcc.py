@@ -95,6 +95,15 @@ def test_backbone_options_reject_what_no_arm_does():
     assert BackboneOptions(curvature_variation=[0.1, 0.2]).curvature_variation == (0.1, 0.2)
 
 
+def test_a_robot_config_describes_its_arm_by_its_shape_model(robot):
+    from voke.config import load_robot
+    from voke.sim.motion import robot_backbone
+
+    soft = robot_backbone(load_robot("configs/robots/waxcast-stripes-soft.yaml"))
+    assert soft == BackboneOptions(gravity_sag=5.0, lengthening=0.1) and not soft.is_pcc
+    assert robot_backbone(robot).is_pcc
+
+
 def test_sections_lengthen_with_their_bending_and_carry_the_material():
     rest = np.array([0.1, 0.2])
     kxy = np.array([[5.0, 0.0], [0.0, 2.5]])  # section 1 at max curvature, section 2 half

@@ -9,7 +9,8 @@ Through the real mask pipeline, from perturbed ground-truth starts (no trained n
     # an arm that is not PCC (issue 23's): curvature 0.4-1.6 along each section, sag, sections
     # up to 10 % longer when bent; the robot's shape model, or another, PCC's beside it
     MUJOCO_GL=egl .venv/bin/python tools/refine_sim.py --variation 1.2 --sag 5 --lengthening 0.1 \
-        --model linear --segments 4 --variation-prior 0.01 --model-lengthening 0.1 --compare-pcc
+        --model linear --segments 4 --variation-prior 0.01 --model-lengthening 0.1 --model-sag 5 \
+        --compare-pcc
 
 Frames: ``--frames`` pairs of WaxCast with stripes evenly over 200 s of its motion; crop boxes
 around the union of the robot's silhouettes plus 10 % (as ``voke preprocess auto-crop``). Each
@@ -81,7 +82,7 @@ def with_model(args, robot):
     stretch = tuple(float(v) for v in args.stretch.split(",")) if args.stretch else None
     model = ShapeModelConfig(
         args.model, args.segments, args.variation_prior, stretch, args.stretch_prior,
-        args.tip_end_weight, args.model_lengthening,
+        args.tip_end_weight, args.model_lengthening, args.model_sag,
     )  # fmt: skip
     return dataclasses.replace(robot, shape_model=model)
 
@@ -115,6 +116,7 @@ def main() -> None:
     parser.add_argument("--stretch-prior", type=float, default=0.0)
     parser.add_argument("--tip-end-weight", type=float, default=0.0)
     parser.add_argument("--model-lengthening", type=float, default=0.0, help="coupled, 0.1")
+    parser.add_argument("--model-sag", type=float, default=0.0, help="gravity sag, 1/m per m")
     parser.add_argument("--compare-pcc", action="store_true", help="PCC's figures beside")
     parser.add_argument(
         "--no-coarse-to-fine", action="store_true", help="no restart from PCC after a runaway"

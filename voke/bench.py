@@ -112,13 +112,18 @@ def render_pairs(
 ) -> tuple[list[list[np.ndarray]], list[np.ndarray]]:
     """``count`` frame pairs of the simulated robot and each pair's true bending components (n, 2).
 
-    The pairs are spread over the robot's motion.
+    The pairs are spread over the robot's motion. The arm is the one the robot config describes
+    (:func:`voke.sim.motion.robot_backbone`: a soft robot's lengthening and sag; PCC without a
+    ``shape_model``); the bending components are the PCC fit to its section ends.
     """
     from voke.shapes.pcc import pcc_to_kxy
-    from voke.sim.rig import SimRig
+    from voke.sim.motion import robot_backbone
+    from voke.sim.rig import SimOptions, SimRig
 
+    backbone = robot_backbone(robot)
+    options = None if backbone.is_pcc else SimOptions(backbone=backbone)
     pairs, kxy = [], []
-    with SimRig(robot, rig, board) as sim:
+    with SimRig(robot, rig, board, options) as sim:
         for t in np.linspace(0.5, 6.0, count):
             frame = sim.render(t)
             pairs.append([frame.images[c] for c in sim.camera_names])

@@ -23,3 +23,4 @@ shape_model:
   segments: 4           # constant-curvature sub-segments that carry it
   variation_prior: 0.01 # px^2 m^2: keeps the variation near zero where the masks say little
   lengthening: 0.1      # a section is 10 % longer when bent to its max_curvature
+  gravity_sag: 5.0      # 1/m of bending towards base -z per m of arm beyond (as --gravity-sag 5)

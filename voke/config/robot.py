@@ -76,6 +76,9 @@ class ShapeModelConfig:
             silhouette's end does not constrain the tip).
         lengthening: instead of ``stretch``: how much longer a section is when bent to its
             ``motion.max_curvature``, in proportion below it (0.1: 10 %), no free parameter.
+        gravity_sag: the arm's own sag under gravity (base -z), 1/m of bending per metre of
+            arm beyond the point (0: none): bending the model adds to its parameters', so
+            they (and the lengthening they drive) are the actuated bending; no parameter.
     """
 
     kind: Literal["pcc", "linear", "quadratic"] = "pcc"
@@ -85,6 +88,7 @@ class ShapeModelConfig:
     stretch_prior: float = field(default=0.0, metadata=NON_NEGATIVE)
     tip_end_weight: float = field(default=0.0, metadata=NON_NEGATIVE)
     lengthening: float = field(default=0.0, metadata=within(0, 1, high_open=True))
+    gravity_sag: float = field(default=0.0, metadata=NON_NEGATIVE)
 
     def __post_init__(self) -> None:
         if self.lengthening and self.stretch is not None:

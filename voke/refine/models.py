@@ -14,7 +14,10 @@ of the sub-segment's centre ``u`` in ``[-1, 1]`` along the section as the basis.
 ``variation_prior`` (px^2 per (1/m)^2, the cost of a unit coefficient, as one outline point a
 pixel off costs 1/2), so the fit stays near PCC where the masks do not say otherwise. With
 ``stretch`` bounds each section's length is a parameter too (its relative change, within the
-bounds), and the cross-sections and key points move with the material they sit on.
+bounds), and the cross-sections and key points move with the material they sit on. With
+``gravity_sag`` the arm's own sag under gravity (towards base -z, in proportion to the arm's
+length beyond each sub-segment) adds to every sub-segment's bending, so the parameters, and
+the lengthening they drive, are the actuated bending alone (:func:`voke.refine.tube.shape_segments`).
 
 Parameter vector (``theta``): the coefficients ``(n, q, 2)`` row by row, then ``n`` relative
 stretches when fitted; the solvers append the cameras' edge offsets.
@@ -39,9 +42,10 @@ _COEFFICIENTS = {"pcc": 1, "linear": 2, "quadratic": 3}
 #: all; ``free`` whether they are parameters, within ``lower``..``upper`` relative change, else
 #: they follow the bending: ``lengthening * min(1, |c_0| / kmax)`` with ``kmax`` (n,) 1/m;
 #: ``prior`` (n_theta,) each parameter's prior weight; ``first`` (n_theta,) the first
-#: cross-section each parameter moves; ``cap`` the rigid tip cap's length, m.
+#: cross-section each parameter moves; ``cap`` the rigid tip cap's length, m; ``sag`` the
+#: gravity sag, 1/m per m of overhang (0: none).
 Shape = namedtuple(
-    "Shape", "basis lengths stretch free lower upper lengthening kmax prior first cap"
+    "Shape", "basis lengths stretch free lower upper lengthening kmax prior first cap sag"
 )
 
 
@@ -62,6 +66,9 @@ class ShapeModel:
             ``motion.max_curvature``, in proportion to its mean curvature below it (0.1: 10 %
             longer at full bend; the law of an arm whose chambers lengthen as they bend, the
             simulator's ``--lengthening``); no parameter of its own.
+        gravity_sag: the arm's sag under gravity, bending towards base -z of this many 1/m
+            per metre of (unstretched) arm beyond each sub-segment's middle (the simulator's
+            ``--gravity-sag`` law); no parameter of its own.
     """
 
     kind: str = "pcc"
@@ -71,6 +78,7 @@ class ShapeModel:
     stretch_prior: float = 0.0
     tip_end_weight: float = 0.0
     lengthening: float = 0.0
+    gravity_sag: float = 0.0
 
     def __post_init__(self) -> None:
         if self.kind not in _COEFFICIENTS:
@@ -86,8 +94,10 @@ class ShapeModel:
             raise ValueError(
                 f"stretch bounds must satisfy 0 < lower <= 1 <= upper, got {self.stretch}"
             )
-        if min(self.variation_prior, self.stretch_prior, self.tip_end_weight) < 0:
-            raise ValueError("variation_prior, stretch_prior and tip_end_weight must be >= 0")
+        if min(self.variation_prior, self.stretch_prior, self.tip_end_weight, self.gravity_sag) < 0:
+            raise ValueError(
+                "variation_prior, stretch_prior, tip_end_weight and gravity_sag must be >= 0"
+            )
         if not 0 <= self.lengthening < 1 or (self.lengthening and self.stretch is not None):
             raise ValueError(
                 f"lengthening must lie in [0, 1) and exclude stretch bounds, got "
@@ -108,6 +118,7 @@ class ShapeModel:
             cfg.stretch_prior,
             cfg.tip_end_weight,
             cfg.lengthening,
+            cfg.gravity_sag,
         )
 
     @property
@@ -181,6 +192,7 @@ class ShapeModel:
             prior,
             first.astype(np.int64),
             float(robot.length_m - lengths.sum()),
+            float(self.gravity_sag),
         )
 
 

@@ -200,13 +200,47 @@ def project_end(kxy, lengths, s_end, radius, cams, ends, end_normals):
 
 
 @numba.njit(cache=True, nogil=True)
+def shape_segments(shape, theta):
+    """The sub-segments' bending components (n m, 2), 1/m, and lengths (n m,), m, of ``theta``.
+
+    :func:`voke.refine.models.segments` plus the gravity sag (``shape.sag``, 1/m per m): each
+    sub-segment bends towards base -z by ``sag`` times the unstretched arm's length beyond its
+    middle, times the part of -z across its tangent there, as the simulator's
+    ``--gravity-sag`` (first order: the sub-segment's own bending gives the middle's tangent).
+    The sag depends on the sub-segments before it only, so a parameter still moves only the
+    cross-sections from its section on.
+    """
+    kxy, lengths = segments(shape, theta)
+    if shape.sag == 0.0:
+        return kxy, lengths
+    kxy = kxy.copy()  # for PCC, ``segments`` returns a view of ``theta``
+    m = shape.basis.shape[0]
+    rest = shape.lengths
+    beyond = np.sum(rest)  # unstretched arm beyond the current sub-segment's start
+    R = np.eye(3)
+    R_loc, R_mid, p_loc = np.empty((3, 3)), np.empty((3, 3)), np.empty(3)
+    for i in range(kxy.shape[0]):
+        sub_rest = rest[i // m] / m
+        arc(kxy[i, 0], kxy[i, 1], 0.5 * lengths[i], R_loc, p_loc)
+        R_mid[:] = R @ R_loc
+        overhang = beyond - 0.5 * sub_rest
+        # -z in the middle's frame is -R_mid[2, :]; its part across the tangent bends the arm
+        kxy[i, 0] -= shape.sag * overhang * R_mid[2, 0]
+        kxy[i, 1] -= shape.sag * overhang * R_mid[2, 1]
+        arc(kxy[i, 0], kxy[i, 1], lengths[i], R_loc, p_loc)
+        R = R @ R_loc
+        beyond -= sub_rest
+    return kxy, lengths
+
+
+@numba.njit(cache=True, nogil=True)
 def project_shape(shape, theta, s, radius, cams, outline, axis, first=0, with_axis=True):
     """:func:`project_outline` of the shape model's parameters ``theta`` (``shape``: its kernels' view).
 
     Cross-sections at the nominal arc lengths ``s`` (N,), moved with the material when the
     model stretches; returns the sub-segments' bending components and lengths.
     """
-    kxy, lengths = segments(shape, theta)
+    kxy, lengths = shape_segments(shape, theta)
     arcs = stretched_arcs(shape, theta, s)
     project_outline(kxy, lengths, arcs, radius, cams, outline, axis, first, with_axis)
     return kxy, lengths
@@ -215,7 +249,7 @@ def project_shape(shape, theta, s, radius, cams, outline, axis, first=0, with_ax
 @numba.njit(cache=True, nogil=True)
 def project_shape_end(shape, theta, radius, cams, ends, end_normals):
     """:func:`project_end` of the shape model's parameters ``theta``: the tube's far end."""
-    kxy, lengths = segments(shape, theta)
+    kxy, lengths = shape_segments(shape, theta)
     project_end(kxy, lengths, np.sum(lengths) + shape.cap, radius, cams, ends, end_normals)
 
 
@@ -403,5 +437,5 @@ def shape_backbone(shape, theta, s, centres, tangents, first=0):
     The material points at ``s`` (N,), moved with their section's stretch; rows before
     ``first`` are left as they are.
     """
-    kxy, lengths = segments(shape, theta)
+    kxy, lengths = shape_segments(shape, theta)
     backbone(kxy, lengths, stretched_arcs(shape, theta, s), centres, tangents, first)

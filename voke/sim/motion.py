@@ -128,6 +128,19 @@ class BackboneOptions:
         return values
 
 
+def robot_backbone(robot: RobotConfig) -> BackboneOptions:
+    """The deviations from PCC that a robot config describes: its ``shape_model``'s.
+
+    The lengthening with bending and the gravity sag of the refinement's shape model (none
+    without one: the PCC arm). A varying curvature along the sections is something the model
+    may fit, not an amount the config states, so it stays 0.
+    """
+    model = getattr(robot, "shape_model", None)
+    if model is None:
+        return BackboneOptions()
+    return BackboneOptions(gravity_sag=model.gravity_sag, lengthening=model.lengthening)
+
+
 def stretched_lengths(
     kxy: np.ndarray, lengths: np.ndarray, max_curvature: np.ndarray, lengthening: float
 ) -> np.ndarray:
