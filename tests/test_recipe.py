@@ -219,6 +219,10 @@ def test_bench_train_times_every_precision_and_layout(tmp_path, capsys):
     variants = result["variants"]
     medians = {name: v["ms_per_sample"]["median"] for name, v in variants.items()}
     assert result["auto"] == min(medians, key=medians.get)
+    choice = result["auto_choice"]  # precision: auto's own short timing, and how its pick fares
+    assert choice["picked"] in variants and set(choice["ms_per_sample"]) == set(variants)
+    ratio = medians[choice["picked"]] / medians[result["auto"]]
+    assert choice["vs_fastest"] == pytest.approx(ratio) and choice["vs_fastest"] >= 1
     expected = {"fp32", "bf16"} if recipe.cpu_has_bf16() else {"fp32"}
     assert {v["precision"] for v in variants.values()} == expected
     assert {v["layout"] for v in variants.values()} == {"NCHW", "channels-last"}
