@@ -5,7 +5,7 @@ Times (median and 90th percentile over many repeats, after a warm-up):
 * preprocessing of one 640x480 frame: the live implementation
   (:class:`voke.live.fast_preprocess.FastMasker`) and the reference
   (:func:`voke.preprocess.preprocess_image`), and of a camera pair (cameras in parallel
-  threads);
+  threads, the live path's way, and one after the other);
 * the network's forward pass at batch 1 for every back-end (:data:`voke.live.backends.BACKENDS`);
 * the whole path from two 640x480 RGB frames to 3D key points with the default back-end
   (:meth:`voke.live.pipeline.Estimator.estimate`), and the same path done the straightforward
@@ -413,6 +413,7 @@ def run_bench(
 
     masker = FastMasker(crops[0], cfg, setup.backgrounds[0])
     pair_masker = PairMasker(crops, cfg, parallel=True, backgrounds=setup.backgrounds)
+    sequential_masker = PairMasker(crops, cfg, parallel=False, backgrounds=setup.backgrounds)
     masks = [pair_masker(pair)[None].astype(np.float32) for pair in pairs]
     if default_backend == "auto":  # what a live session would pick, on the run's test frames
         choice = _auto_backend(setup, masks, threads)
@@ -434,6 +435,7 @@ def run_bench(
             frames[i % nf], crops[0], cfg, setup.backgrounds[0]
         ),
         "preprocess_pair_ms": lambda i: pair_masker(pairs[i % npairs]),
+        "preprocess_pair_sequential_ms": lambda i: sequential_masker(pairs[i % npairs]),
         # the paper's adaptive threshold on the same frames, for a run with another method
         **_paper_threshold_function(frames, crops[0], cfg),
         "decode_ms": lambda i: setup.decode(outputs),
@@ -531,6 +533,7 @@ def format_bench(result: dict) -> str:
         f"preprocess one {w}x{h} frame (reference)  {q(result['preprocess_reference_ms'])}",
         *_paper_threshold_line(result, q),
         f"preprocess a pair (cameras in parallel)   {q(result['preprocess_pair_ms'])}",
+        f"  the same, one camera after the other    {q(result['preprocess_pair_sequential_ms'])}",
     ]
     for name, t in result.get("preprocess_steps_ms", {}).items():
         lines.append(f"  step {name:<34} {q(t)}")
