@@ -163,7 +163,10 @@ def test_pretraining_writes_its_record_and_the_run_its_novelty_files(
     splits = json.loads((out / "splits.json").read_text())
     assert len(read_training_poses(out)) == len(splits["train"])
     model = load_novelty(out, tip=2)
-    assert model is not None and model.threshold_mm > 0
+    assert model is not None and model.mask_threshold > 0 and model.masks is not None
+    novelty = json.loads((out / "novelty.json").read_text())
+    assert novelty["version"] == 2 and novelty["refined"]["measure"] == "bend_ratio"
+    assert novelty["refined"]["n_fits"] > 0  # the simulated rig's poses: refits were made
     report = evaluate_run(out, cache_dir=mask_cache_dir(tmp_path_factory), progress=False)
     assert report.lookup_stats is not None and len(report.coverage_tip_mm) == len(report.frames)
     # the lookup answers with the nearest training pose: its tip error is that pose's distance
@@ -179,18 +182,19 @@ def test_pretraining_writes_its_record_and_the_run_its_novelty_files(
 # --------------------------------------------------------------------------------------------
 
 
-def test_novelty_model_flags_estimates_above_its_threshold():
+def test_novelty_model_measures_the_distance_to_the_training_poses():
     from voke.training.novelty import NoveltyModel
 
     train = np.zeros((4, 2, 3))
     train[:, :, 2] = [[0.1, 0.2]] * 4
     train[:, 1, 0] = [0.0, 0.01, 0.02, 0.03]
-    model = NoveltyModel(train, threshold_mm=5.0, tip=1)
+    model = NoveltyModel(train, tip=1)
     near, far = train[1].copy(), train[3].copy()
     near[1, 0] += 0.002
     far[1, 0] += 0.02
-    assert model.assess(near).novelty_mm == pytest.approx(1.0) and not model.assess(near).novel
-    assert model.assess(far).novelty_mm == pytest.approx(10.0) and model.assess(far).novel
+    assert model.assess(near).novelty_mm == pytest.approx(1.0)
+    assert model.assess(far).novelty_mm == pytest.approx(10.0)
+    assert model.novelty_mm(np.stack([near, far])) == pytest.approx([1.0, 10.0])
 
 
 def test_messages_and_the_live_view_carry_the_novelty(tmp_path):

@@ -8,8 +8,11 @@ poses it was trained on. These pure functions measure that:
   averaged over the key points;
 - :func:`lookup_predictions` is the baseline that returns that nearest training pose (what a
   network that only memorised its training frames could do at best, knowing the true pose);
-- :func:`novelty_threshold` finds where the network's error starts to grow with the distance
-  of its estimate from the training poses (the live novelty flag's threshold);
+- :func:`mask_thumbnails` and :class:`MaskIndex` measure how unlike the training frames' masks
+  a frame's masks are (the novelty of the network's input);
+- :func:`novelty_threshold` finds where the error starts to grow with a novelty score, and
+  :func:`separating_threshold` the value that best separates large errors from small ones
+  (the live novelty flag's thresholds, :mod:`voke.training.novelty`);
 - :func:`workspace_fill`, :func:`section_spread` and :func:`block_distances` summarise a
   recording (``voke dataset coverage``).
 
@@ -110,6 +113,72 @@ def lookup_predictions(train: np.ndarray, query: np.ndarray, tip: int) -> np.nda
     return out
 
 
+#: cells along each edge of a mask thumbnail (16 cells of 16 pixels for 256-pixel masks)
+THUMBNAIL_GRID = 16
+#: training frames whose thumbnail distances are averaged
+MASK_NEIGHBOURS = 5
+
+
+def mask_thumbnails(masks: np.ndarray, grid: int = THUMBNAIL_GRID) -> np.ndarray:
+    """Each frame's masks as one vector of the share of pixels on per cell.
+
+    Every mask is cut into ``grid`` x ``grid`` square cells of ``S // grid`` pixels (the last
+    ``S % grid`` rows and columns are left out).
+
+    Args:
+        masks: (N, C, S, S) or (C, S, S) bool or 0/1, S at least ``grid``.
+        grid: cells along each edge.
+
+    Returns:
+        (N, C * grid^2) or (C * grid^2,) float32, each value in [0, 1].
+    """
+    masks = np.asarray(masks)
+    single = masks.ndim == 3
+    batch = masks[None] if single else masks
+    n, c, size, _ = batch.shape
+    cell = size // grid
+    if cell == 0:
+        raise ValueError(f"masks of {size} px are smaller than the {grid} x {grid} cells")
+    kept = batch[:, :, : grid * cell, : grid * cell]
+    cells = kept.reshape(n, c, grid, cell, grid, cell).astype(np.float32)
+    out = cells.mean(axis=(3, 5)).reshape(n, -1)
+    return out[0] if single else out
+
+
+class MaskIndex:
+    """The training frames' mask thumbnails, for the distance of new masks from them.
+
+    The distance of a frame is the Euclidean distance of its thumbnail
+    (:func:`mask_thumbnails`) from the nearest ``neighbours`` training thumbnails, averaged:
+    how unlike every recorded input the network's input is, whatever the network answers.
+
+    Args:
+        thumbnails: (N, D) the training frames' thumbnails.
+        neighbours: how many nearest training frames are averaged.
+    """
+
+    def __init__(self, thumbnails: np.ndarray, neighbours: int = MASK_NEIGHBOURS) -> None:
+        self.thumbnails = np.asarray(thumbnails, dtype=np.float32)
+        if self.thumbnails.ndim != 2 or len(self.thumbnails) == 0:
+            raise ValueError(f"expected thumbnails (N, D), got {self.thumbnails.shape}")
+        self.neighbours = int(min(neighbours, len(self.thumbnails)))
+        self._norms = np.einsum("nd,nd->n", self.thumbnails, self.thumbnails)
+
+    def distance(self, thumbnails: np.ndarray) -> np.ndarray:
+        """(M,) distances of thumbnails (M, D) from the training ones (unitless, >= 0)."""
+        q = np.atleast_2d(np.asarray(thumbnails, dtype=np.float32))
+        if q.shape[1] != self.thumbnails.shape[1]:
+            raise ValueError(
+                f"thumbnails of {q.shape[1]} values, the training ones have "
+                f"{self.thumbnails.shape[1]} (another mask size?)"
+            )
+        squared = (
+            np.einsum("md,md->m", q, q)[:, None] + self._norms[None] - 2 * q @ self.thumbnails.T
+        )
+        nearest = np.partition(np.maximum(squared, 0.0), self.neighbours - 1, axis=1)
+        return np.sqrt(nearest[:, : self.neighbours]).mean(axis=1).astype(float)
+
+
 @dataclass(frozen=True)
 class NoveltyThreshold:
     """Where the error starts to grow with the novelty.
@@ -167,6 +236,43 @@ def novelty_threshold(
             threshold = float(novelty[b[0]])
             break
     return NoveltyThreshold(threshold, base, float(factor), int(len(novelty)))
+
+
+def separating_threshold(
+    score: np.ndarray, error_mm: np.ndarray, large_mm: float, small_mm: float
+) -> float | None:
+    """The score that best separates frames with large errors from frames with small ones.
+
+    Over the frames with an error above ``large_mm`` and those below ``small_mm``, the
+    threshold maximises the share of large-error frames above it less the share of
+    small-error frames above it; where one range of thresholds does that best (two groups
+    that separate leave a gap), its middle. Use it where the error does not grow gradually
+    with the score but jumps (a fit that converged or ran off).
+
+    Args:
+        score: (M,) a score that is higher for worse frames.
+        error_mm: (M,) each frame's error, mm.
+        large_mm: errors above this should be flagged, mm.
+        small_mm: errors below this should not, mm.
+
+    Returns:
+        The threshold (flag ``score > threshold``), or None without frames of either kind.
+    """
+    score = np.asarray(score, dtype=float)
+    error_mm = np.asarray(error_mm, dtype=float)
+    ok = np.isfinite(score) & np.isfinite(error_mm)
+    large, small = score[ok & (error_mm > large_mm)], score[ok & (error_mm < small_mm)]
+    if len(large) == 0 or len(small) == 0:
+        return None
+    values = np.unique(np.concatenate([large, small]))
+    gain = np.array(
+        [np.mean(large > v) - np.mean(small > v) for v in values]
+    )  # flagging above each value
+    best = values[gain >= gain.max() - 1e-12]
+    lo = best.min()
+    above = values[values > best.max()]
+    hi = above.min() if len(above) else best.max()
+    return float((lo + hi) / 2) if len(above) else float(lo)
 
 
 @dataclass(frozen=True)

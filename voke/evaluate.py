@@ -126,7 +126,11 @@ class EvalReport:
             network that only memorised its training frames could reach at best.
         novelty_mm: (M,) distance of each estimate from the nearest training pose, mean over
             the key points, mm (what the live engine reports).
-        novelty_threshold_mm: the run's novelty threshold (``novelty.json``), or None.
+        novel: (M,) the run's novelty flag of each estimate (:mod:`voke.training.novelty`:
+            a refined one by its bend ratio, the network's by its masks), or None for a run
+            without one.
+        refine_bend_ratio: (M,) each refined fit's bend ratio
+            (:attr:`voke.refine.Refinement.bend_ratio`), or None without refinement.
     """
 
     run: Path
@@ -149,7 +153,8 @@ class EvalReport:
     coverage_mean_mm: np.ndarray | None = None
     lookup_stats: list[KeypointStats] | None = None
     novelty_mm: np.ndarray | None = None
-    novelty_threshold_mm: float | None = None
+    novel: np.ndarray | None = None
+    refine_bend_ratio: np.ndarray | None = None
 
     def tip_stats(
         self, train: bool = False, refined: bool = False, lookup: bool = False
@@ -198,12 +203,7 @@ def _coverage_dict(report: EvalReport) -> dict:
         },
         "novelty": {
             "mean_mm": float(np.nanmean(report.novelty_mm)),
-            "threshold_mm": report.novelty_threshold_mm,
-            "flagged": (
-                int((report.novelty_mm > report.novelty_threshold_mm).sum())
-                if report.novelty_threshold_mm is not None
-                else None
-            ),
+            "flagged": None if report.novel is None else int(report.novel.sum()),
         },
     }
 
@@ -288,19 +288,21 @@ def refine_predictions(
         progress: a progress bar.
 
     Returns:
-        refined key points (M, K, 3), metres; residuals (M, C), image pixels.
+        refined key points (M, K, 3), metres; residuals (M, C), image pixels; bend ratios (M,)
+        (:attr:`voke.refine.Refinement.bend_ratio`).
     """
     from voke.progress import progress_bar
 
     size = run.preprocess.output_size
     refined = np.empty_like(predicted)
     residual = np.empty((len(indices), len(cameras)))
+    bend = np.empty(len(indices))
     for i in progress_bar(range(len(indices)), desc="refine", unit="frame", disable=not progress):
         masks = unpack_masks(packed[indices[i] : indices[i] + 1], size)[0]
         start = start_from_keypoints(predicted[i], run.robot)
         result = refine_silhouette(masks, cameras, run.robot, start, cfg)
-        refined[i], residual[i] = result.keypoints, result.residual_px
-    return refined, residual
+        refined[i], residual[i], bend[i] = result.keypoints, result.residual_px, result.bend_ratio
+    return refined, residual, bend
 
 
 def evaluate_run(
@@ -367,10 +369,10 @@ def evaluate_run(
         lookup_predictions(train_poses, truth, tip_k), truth, names, length
     )
     novelty_model = load_novelty(run.path, tip_k)
-    refined = refined_stats = residual = None
+    refined = refined_stats = residual = bend = None
     if refine == "silhouette":
         cameras = refine_cameras(run, dataset, reference)
-        refined, residual = refine_predictions(
+        refined, residual, bend = refine_predictions(
             run, packed, indices, predicted, cameras, refine_cfg, progress
         )
         refined_stats = keypoint_stats(refined, truth, names, length)
@@ -398,7 +400,8 @@ def evaluate_run(
         coverage_mean_mm=nearest.mean_mm,
         lookup_stats=lookup_stats,
         novelty_mm=nearest_poses(train_poses, estimates, tip_k).mean_mm,
-        novelty_threshold_mm=None if novelty_model is None else novelty_model.threshold_mm,
+        novel=None if novelty_model is None else _novel(novelty_model, run, packed, indices, bend),
+        refine_bend_ratio=bend,
     )
     if not write:
         return report
@@ -408,6 +411,15 @@ def evaluate_run(
     out_dir = Path(out_dir)
     write_report(report, out_dir)
     return dataclasses.replace(report, out_dir=out_dir)
+
+
+def _novel(model, run: LoadedRun, packed: np.ndarray, indices: np.ndarray, bend) -> np.ndarray:
+    """The run's novelty flags (M,) of the estimates: refined ones by their bend ratios (M,)."""
+    if bend is not None:
+        return model.flags(bend_ratio=bend)
+    size = run.preprocess.output_size
+    chunks = [indices[i : i + 256] for i in range(0, len(indices), 256)]
+    return np.concatenate([model.flags(masks=unpack_masks(packed[c], size)) for c in chunks])
 
 
 # --------------------------------------------------------------------------------------------
@@ -525,12 +537,8 @@ def _coverage_summary(report: EvalReport) -> list[str]:
     lookup = report.tip_stats(lookup=True)
     net = report.tip_stats()
     flagged = ""
-    if report.novelty_threshold_mm is not None:
-        n = int((report.novelty_mm > report.novelty_threshold_mm).sum())
-        flagged = (
-            f"; {n} of {len(report.novelty_mm)} estimates novel (above the run's threshold "
-            f"{report.novelty_threshold_mm:.1f} mm)"
-        )
+    if report.novel is not None:
+        flagged = f"; {int(report.novel.sum())} of {len(report.novel)} estimates flagged novel"
     return [
         f"- coverage: the true tip lies {np.nanmean(report.coverage_tip_mm):.2f} mm from the "
         f"nearest training pose's on average (max {np.nanmax(report.coverage_tip_mm):.2f} mm), "

@@ -63,6 +63,11 @@ def _cmd_train(args: argparse.Namespace) -> int:
     cfg = apply_overrides(cfg, args.epochs, args.batch_size, args.time_budget_min)
     if args.pretrain is not None:
         cfg = dataclasses.replace(cfg, pretrain=args.pretrain)
+    poses = None
+    if args.reference:
+        from voke.refine import reference_poses
+
+        poses = reference_poses(args.reference)
     result = train(
         dataset,
         cfg,
@@ -71,6 +76,7 @@ def _cmd_train(args: argparse.Namespace) -> int:
         resume=args.resume,
         cache_dir=args.cache_dir,
         progress=not args.no_progress,
+        camera_poses=poses,
     )
     if int(os.environ.get("RANK", "0")) == 0:
         from voke.evaluate import plot_learning_curve
@@ -118,6 +124,12 @@ def add_train(sub: argparse._SubParsersAction) -> None:
         choices=("none", "synthetic"),
         help="override pretrain: synthetic first trains on masks of the robot's model in random "
         "poses (pretrain_poses, pretrain_epochs in the recipe)",
+    )
+    p.add_argument(
+        "--reference",
+        help="camera poses, a reference saved by 'voke-align save': the synthetic pretraining "
+        "draws its masks and the novelty flag refits its validation frames with them (default: "
+        "the simulated rig's poses; a real rig needs it for --pretrain synthetic)",
     )
     p.add_argument("--cache-dir", help="mask cache folder (default: DATASET/.cache)")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")

@@ -65,8 +65,9 @@ class Pipeline:
         window: number of recent estimates the rates and latencies are computed over.
         max_estimates: stop after this many estimates (None: until the source ends or stop()).
         sink_queue_size: capacity of a sink's queue when the sink names none.
-        novelty: ``keypoints (K, 3) -> Novelty`` (:class:`voke.training.novelty.NoveltyModel`'s
-            ``assess``) for each estimate, or None.
+        novelty: ``(keypoints (K, 3), masks (C, S, S), refinement or None) -> Novelty``
+            (:class:`voke.training.novelty.NoveltyModel`'s ``assess``) for each estimate, or
+            None.
     """
 
     STAGES = ("preprocess", "inference")
@@ -208,7 +209,11 @@ class Pipeline:
                     - refine_ms
                     - (item.t_read_s - frame.t_capture_s) * 1e3,
                 )
-                novelty = None if self.novelty is None else self.novelty(keypoints)
+                novelty = (
+                    None
+                    if self.novelty is None
+                    else self.novelty(keypoints, item.masks, refinement)
+                )
                 estimate = Estimate(
                     seq=frame.seq,
                     t_capture_s=frame.t_capture_s,

@@ -33,7 +33,10 @@ class Estimate:
         doubtful: the refinement's residual says the estimate should not be trusted.
         novelty_mm: distance from the estimate to the run's nearest training pose, mean over
             the key points, mm (:mod:`voke.training.novelty`), or None for a run without one.
-        novel: ``novelty_mm`` is above the run's threshold: a pose unlike those trained on.
+        novel: the run's novelty flag: the estimate's tip error is likely above 3 % of the
+            length (a refined estimate by its fit's bend ratio, an unrefined one by its masks'
+            distance from the training masks, each above the run's threshold from its
+            validation split: :mod:`voke.training.novelty`).
     """
 
     seq: int

@@ -369,6 +369,7 @@ def train(
     cache_dir: str | os.PathLike | None = None,
     progress: bool = True,
     on_epoch: Callable[[dict], None] | None = None,
+    camera_poses: dict[str, np.ndarray] | None = None,
 ) -> TrainResult:
     """Train a network on a dataset and write the run folder (see :mod:`voke.training.run`).
 
@@ -383,6 +384,10 @@ def train(
         progress: show progress bars (rank 0 only).
         on_epoch: called on rank 0 after each finished epoch with its metrics row (the keys
             of :data:`METRIC_COLUMNS`, plus ``max_epochs``), e.g. to report progress in a UI.
+        camera_poses: the cameras' measured poses ``{camera: T_base_cam (4, 4)}`` (a
+            ``voke-align save`` reference's, :func:`voke.refine.reference_poses`) for the
+            synthetic pretraining's masks and the novelty flag's refits; the simulated rig's
+            ``sim_pose``s without them.
 
     Returns:
         What was done; the weights are in ``out/best.pt`` and ``out/last.pt``.
@@ -406,6 +411,8 @@ def train(
 
     crops = rig_crops(rig, dataset.meta.cameras)
     backgrounds = rig_backgrounds(rig, dataset.meta.cameras)
+    if cfg.pretrain == "synthetic" and not resume:  # a camera without a pose stops here
+        synthetic.pretrain_cameras(rig, dataset.meta.cameras, camera_poses)
     if d.main:
         packed = load_or_compute_masks(
             dataset, cfg.preprocess, crops, cache_dir, progress, backgrounds=backgrounds
@@ -441,7 +448,16 @@ def train(
     pretrained = None
     if cfg.pretrain == "synthetic" and not resume:  # every rank the same (seeded) weights
         pretrained = synthetic.pretrain_for_run(
-            net, cfg, codec, dataset, rig, packed, splits["train"], d.device, progress and d.main
+            net,
+            cfg,
+            codec,
+            dataset,
+            rig,
+            packed,
+            splits["train"],
+            d.device,
+            progress and d.main,
+            poses=camera_poses,
         )
     steps_per_epoch = len(_batches(splits["train"], cfg.batch_size, cfg.seed, 1))
     # the fused AdamW step takes 7 ms per step for VGG-s-bn on 2 CPU cores, the default 25-45 ms
@@ -610,7 +626,9 @@ def train(
             break
     elapsed_total = elapsed_before + time.perf_counter() - start_time
     if d.main and state["best_epoch"]:  # the run's training poses and novelty threshold
-        novelty.write_run_novelty(out, dataset.keypoints, dataset.frame, packed, splits)
+        novelty.write_run_novelty(
+            out, dataset.keypoints, dataset.frame, packed, splits, camera_poses
+        )
     if d.world > 1:
         dist.destroy_process_group()
     return TrainResult(

@@ -5,16 +5,21 @@ them, with something close to one of them (``voke.coverage``). Pretraining on ma
 robot's own model in random poses within its limits shows it the whole workspace first. The
 masks come from VOKE's model code, not from a renderer, so the method works on a real rig:
 
-1. the robot's outline in each camera (:func:`voke.refine.tube_outline`: the tube around the
-   PCC backbone seen through the camera's intrinsics, measured pose and crop box) is filled
-   between consecutive cross-sections (:func:`model_masks`);
-2. the mask pipeline's own look is measured on the recording's training frames
+1. random shapes within the robot's limits in the robot config's shape model
+   (:func:`random_shapes`: PCC, or curvature linear or quadratic along each section, or
+   lengthening or stretching sections, :mod:`voke.refine.models`);
+2. the robot's outline in each camera (:func:`voke.refine.tube_outline`: the tube around the
+   model's backbone seen through the camera's intrinsics, pose and crop box) is filled between
+   consecutive cross-sections (:func:`model_masks`); the camera poses are a ``voke-align save``
+   reference's where one is given, the simulated rig's ``sim_pose`` otherwise
+   (:func:`pretrain_cameras`);
+3. the mask pipeline's own look is measured on the recording's training frames
    (:func:`measure_mask_style`): per camera the rim the pipeline's edge lies outside the model's
    (the dilation that best matches its masks), the pixels that are on in nearly every frame
    (the tag board's blob at the base) and the share of speckle away from the robot;
-3. every synthetic mask gets that rim, the static blob, speckle at the measured rate and a
+4. every synthetic mask gets that rim, the static blob, speckle at the measured rate and a
    small random camera pose error (:func:`synthetic_masks`);
-4. :func:`pretrain` fits the network to them before the recorded frames (``pretrain:
+5. :func:`pretrain` fits the network to them before the recorded frames (``pretrain:
    synthetic`` in the recipe), in the recipe's precision, loss and augmentation.
 """
 
@@ -34,7 +39,8 @@ from torch import nn
 from voke.config import RobotConfig, TrainConfig
 from voke.coverage import keypoints_of_kxy, random_kxy
 from voke.progress import progress_bar
-from voke.refine import CameraGeometry, tube_outline
+from voke.refine import CameraGeometry, backbone_points, tube_outline
+from voke.refine.models import ShapeModel
 from voke.shapes.pcc import pcc_from_kxy
 from voke.training import recipe
 from voke.training.masks import unpack_masks
@@ -44,6 +50,84 @@ from voke.training.targets import TargetCodec, raw_targets
 N_SECTIONS_DRAWN = 96
 #: dilations tried when measuring the pipeline's rim, mask pixels
 RIM_CANDIDATES_PX = tuple(range(0, 13))
+#: standard deviation of a random curvature-variation coefficient, as a share of its section's
+#: ``max_curvature`` (smaller where the model's ``variation_prior`` says so)
+VARIATION_SHARE = 0.25
+
+
+def _variation_scale(mean_kxy: np.ndarray, variation: np.ndarray, kmax: float) -> float:
+    """The largest ``t`` in [0, 1] with ``|mean + t * variation[i]| <= kmax`` for every row.
+
+    Args:
+        mean_kxy: (2,) a section's mean bending components, within ``kmax``, 1/m.
+        variation: (m, 2) each sub-segment's bending on top of the mean, 1/m.
+        kmax: the section's largest curvature, 1/m.
+    """
+    a = np.sum(variation**2, axis=1)
+    b = variation @ mean_kxy
+    c = float(mean_kxy @ mean_kxy) - kmax**2  # <= 0: the mean lies within the limit
+    moving = a > 1e-18
+    roots = (-b[moving] + np.sqrt(np.maximum(b[moving] ** 2 - a[moving] * c, 0.0))) / a[moving]
+    return float(min(1.0, *roots)) if len(roots) else 1.0
+
+
+def random_shapes(
+    robot: RobotConfig, model: ShapeModel, n: int, seed: int = 0
+) -> tuple[np.ndarray, np.ndarray]:
+    """``n`` random shapes of ``model`` within the robot's limits.
+
+    Each section's mean bending is :func:`voke.coverage.random_kxy`'s (uniform over the disc of
+    ``motion.max_curvature``; for PCC that is the whole shape, drawn from the same stream). A
+    linear or quadratic model adds variation coefficients, normal with a standard deviation of
+    :data:`VARIATION_SHARE` of the section's limit (or the model's prior's, ``1 /
+    sqrt(variation_prior)``, where smaller), shrunk where a sub-segment would bend beyond the
+    limit; a stretching model draws each section's relative stretch uniformly within its
+    bounds. A lengthening model has no parameter of its own (its lengths follow the bending).
+
+    Args:
+        robot: the robot (sections, ``motion.max_curvature``).
+        model: the shape model (:meth:`ShapeModel.of` the robot).
+        n: number of shapes.
+        seed: the draw's seed.
+
+    Returns:
+        mean bending components (n, sections, 2), 1/m; the model's parameters (n, n_theta).
+    """
+    kxy = random_kxy(robot, n, seed)
+    if model == ShapeModel():
+        return kxy, kxy.reshape(n, -1)
+    rng = np.random.default_rng([seed, 0x5A3E])
+    sections, q = robot.n_sections, model.coefficients
+    kmax = np.asarray(robot.motion.max_curvature, dtype=float)
+    sigma = VARIATION_SHARE * kmax
+    if model.variation_prior > 0:
+        sigma = np.minimum(sigma, 1.0 / np.sqrt(model.variation_prior))
+    basis = model.basis()
+    theta = np.empty((n, model.n_params(sections)))
+    for i in range(n):
+        coeffs = np.zeros((sections, q, 2))
+        coeffs[:, 0] = kxy[i]
+        if q > 1:
+            coeffs[:, 1:] = rng.normal(size=(sections, q - 1, 2)) * sigma[:, None, None]
+            if robot.motion.kind == "strokes":  # a planar arm bends in one plane only
+                coeffs[:, 1:, 1] = 0.0
+            for j in range(sections):
+                variation = basis[:, 1:] @ coeffs[j, 1:]
+                coeffs[j, 1:] *= _variation_scale(kxy[i, j], variation, kmax[j])
+        stretch = []
+        if model.stretch is not None:
+            stretch = rng.uniform(model.stretch[0] - 1.0, model.stretch[1] - 1.0, sections)
+        theta[i] = np.concatenate([coeffs.ravel(), stretch])
+    return kxy, theta
+
+
+def shape_keypoints(theta: np.ndarray, robot: RobotConfig, model: ShapeModel) -> np.ndarray:
+    """Key points (N, K, 3), metres, of shapes ``theta`` (N, n_theta) of ``model``."""
+    theta = np.asarray(theta, dtype=float)
+    if model == ShapeModel():
+        return keypoints_of_kxy(theta.reshape(len(theta), -1, 2), robot)
+    s = np.asarray(robot.keypoint_s_m, dtype=float)
+    return np.stack([backbone_points(t, robot, s, model) for t in theta])
 
 
 @dataclass(frozen=True)
@@ -72,17 +156,23 @@ class MaskStyle:
 
 
 def model_masks(
-    kxy: np.ndarray, robot: RobotConfig, cameras: Sequence[CameraGeometry], size: int
+    params: np.ndarray,
+    robot: RobotConfig,
+    cameras: Sequence[CameraGeometry],
+    size: int,
+    model: ShapeModel | None = None,
 ) -> np.ndarray:
     """The model's silhouette (C, S, S) bool in each camera's mask of one pose.
 
     Args:
-        kxy: (sections, 2) bending components, 1/m.
+        params: the shape: for PCC (``model`` None) the bending components (sections, 2),
+            1/m; else the model's parameter vector (n_theta,).
         robot: the robot (sections, length with the tip cap, diameter).
         cameras: one geometry per mask (intrinsics, ``T_base_cam``, crop box).
         size: the masks' edge S, pixels.
+        model: the shape model (None: PCC).
     """
-    outline, axis = tube_outline(kxy, robot, cameras, size, N_SECTIONS_DRAWN)
+    outline, axis = tube_outline(params, robot, cameras, size, N_SECTIONS_DRAWN, model)
     out = np.zeros((len(cameras), size, size), np.uint8)
     fixed = np.round(outline * 16).astype(np.int32)  # 4 fractional bits for fillConvexPoly
     centres = np.round(axis * 16).astype(np.int32)
@@ -167,15 +257,19 @@ def jittered(camera: CameraGeometry, rng: np.random.Generator, deg: float, mm: f
 
 
 def synthetic_masks(
-    kxy: np.ndarray,
+    params: np.ndarray,
     robot: RobotConfig,
     cameras: Sequence[CameraGeometry],
     size: int,
     style: MaskStyle,
     seed: int = 0,
     progress: bool = False,
+    model: ShapeModel | None = None,
 ) -> np.ndarray:
-    """Styled masks of the model in the poses ``kxy`` (N, sections, 2), packed.
+    """Styled masks of the model in the poses ``params``, packed.
+
+    ``params`` holds one pose per row: for PCC (``model`` None) bending components (N,
+    sections, 2), 1/m; else the model's parameters (N, n_theta) (:func:`random_shapes`).
 
     Each pose is drawn through cameras jittered by the style's pose error, dilated by each
     camera's rim, joined with its static blob and sprinkled with speckle (single pixels grown
@@ -186,11 +280,11 @@ def synthetic_masks(
     """
     rng = np.random.default_rng([seed, 0x5A17])
     n_cams = len(cameras)
-    out = np.empty((len(kxy), n_cams, size, size // 8), np.uint8)
+    out = np.empty((len(params), n_cams, size, size // 8), np.uint8)
     grow = np.ones((3, 3), np.uint8)
-    for i in progress_bar(range(len(kxy)), desc="synthetic masks", disable=not progress):
+    for i in progress_bar(range(len(params)), desc="synthetic masks", disable=not progress):
         moved = [jittered(cam, rng, style.jitter_deg, style.jitter_mm) for cam in cameras]
-        pair = model_masks(kxy[i], robot, moved, size)
+        pair = model_masks(params[i], robot, moved, size, model)
         for c in range(n_cams):
             mask = _dilate(pair[c], int(style.rim_px[c])) | style.static[c]
             seeds = (rng.random((size, size)) < style.speckle[c] / 9.0).astype(np.uint8)
@@ -200,11 +294,24 @@ def synthetic_masks(
     return out
 
 
-def synthetic_targets(kxy: np.ndarray, robot: RobotConfig, kind: str) -> np.ndarray:
-    """The unstandardised targets (N, D) of synthetic poses (N, sections, 2)."""
+def synthetic_targets(
+    params: np.ndarray, robot: RobotConfig, kind: str, model: ShapeModel | None = None
+) -> np.ndarray:
+    """The unstandardised targets (N, D) of synthetic poses.
+
+    Args:
+        params: for PCC (``model`` None) bending components (N, sections, 2), 1/m; else the
+            model's parameters (N, n_theta); a PCC run's targets are each section's mean bending.
+        robot: the robot.
+        kind: the run's target kind (``keypoints`` or ``pcc``).
+        model: the shape model (None: PCC).
+    """
+    model = model or ShapeModel()
+    params = np.asarray(params, dtype=float)
+    kxy = np.stack([model.mean_kxy(p.ravel()) for p in params]) if len(params) else params
     kappa, phi = pcc_from_kxy(kxy.reshape(-1, 2))
     pcc = np.stack([kappa, phi], axis=-1).reshape(kxy.shape)
-    return raw_targets(kind, keypoints_of_kxy(kxy, robot), pcc)
+    return raw_targets(kind, shape_keypoints(params.reshape(len(params), -1), robot, model), pcc)
 
 
 @dataclass(frozen=True)
@@ -256,22 +363,25 @@ def pretrain(
 ) -> PretrainResult:
     """Train ``net`` in place on ``cfg.pretrain_poses`` synthetic poses for ``cfg.pretrain_epochs``.
 
-    AdamW with the recipe's learning rate and weight decay, a linear warm-up over the first
+    The poses are :func:`random_shapes` of the robot config's shape model. AdamW with the recipe's learning rate and weight decay, a linear warm-up over the first
     epoch and a cosine decay to zero at the end; the recipe's loss, precision and mask-space
     augmentation; targets standardised with the recorded training split's statistics
     (``codec``), so the output layer carries over. Seeded by the recipe's seed.
     """
     start = time.perf_counter()
-    kxy = random_kxy(robot, cfg.pretrain_poses, cfg.seed)
+    model = ShapeModel.of(robot)
+    _, params = random_shapes(robot, model, cfg.pretrain_poses, cfg.seed)
+    drawn = None if model == ShapeModel() else model
     size = cfg.preprocess.output_size
-    packed = synthetic_masks(kxy, robot, cameras, size, style, cfg.seed, progress)
-    encoded = codec.encode(synthetic_targets(kxy, robot, cfg.target)).astype(np.float32)
+    packed = synthetic_masks(params, robot, cameras, size, style, cfg.seed, progress, drawn)
+    targets = synthetic_targets(params, robot, cfg.target, drawn)
+    encoded = codec.encode(targets).astype(np.float32)
     render_s = time.perf_counter() - start
 
     start = time.perf_counter()
     precision = recipe.resolve_precision(cfg.precision, device)
     layout = recipe.memory_format(precision, device)
-    steps_per_epoch = -(-len(kxy) // cfg.batch_size)
+    steps_per_epoch = -(-len(params) // cfg.batch_size)
     schedule = dataclasses.replace(
         cfg, lr_schedule="cosine", warmup_epochs=1.0, max_epochs=cfg.pretrain_epochs
     )
@@ -287,7 +397,7 @@ def pretrain(
         torch.manual_seed(
             int(np.random.SeedSequence([cfg.seed, epoch, 0x5A17]).generate_state(1)[0])
         )
-        order = np.random.default_rng([cfg.seed, epoch, 0x5A17]).permutation(len(kxy))
+        order = np.random.default_rng([cfg.seed, epoch, 0x5A17]).permutation(len(params))
         batches = [order[i : i + cfg.batch_size] for i in range(0, len(order), cfg.batch_size)]
         bar = progress_bar(
             batches, desc=f"pretrain {epoch}/{cfg.pretrain_epochs}", disable=not progress
@@ -303,10 +413,41 @@ def pretrain(
             loss = recipe.training_step(net, x, y, loss_fn, optimizer, scaler, precision, device)
             scheduler.step()
             loss_sum += loss.item() * len(idx)
-        loss_mean = loss_sum / len(kxy)
+        loss_mean = loss_sum / len(params)
     return PretrainResult(
-        len(kxy), cfg.pretrain_epochs, render_s, time.perf_counter() - start, loss_mean, style
+        len(params), cfg.pretrain_epochs, render_s, time.perf_counter() - start, loss_mean, style
     )
+
+
+def pretrain_cameras(
+    rig, cameras: Sequence[str], poses: dict[str, np.ndarray] | None = None
+) -> list[CameraGeometry]:
+    """The cameras the synthetic masks are drawn through.
+
+    Intrinsics and crop boxes from ``rig``; the poses from ``poses`` (a reference saved by
+    ``voke-align save``, :func:`voke.refine.reference_poses`), else, for a simulated rig, its
+    cameras' ``sim_pose``.
+
+    Args:
+        rig: the cameras with the crop boxes the masks are made with.
+        cameras: the camera names, in mask order.
+        poses: ``{camera: T_base_cam (4, 4)}``, metres, or None.
+
+    Raises:
+        ValueError: no rig, or a camera with neither a pose in ``poses`` nor a ``sim_pose``.
+    """
+    from voke.refine import rig_cameras, simulated_poses
+
+    if rig is None:
+        raise ValueError("pretrain synthetic: no rig with the cameras' intrinsics and crop boxes")
+    known = {**simulated_poses(rig), **(poses or {})}
+    missing = [name for name in cameras if name not in known]
+    if missing:
+        raise ValueError(
+            f"pretrain synthetic: camera {missing[0]!r} of rig {rig.name!r} has no pose to draw "
+            "the synthetic masks with: give --reference, a file saved by 'voke-align save'"
+        )
+    return rig_cameras(rig, cameras, poses)
 
 
 def pretrain_for_run(
@@ -320,6 +461,7 @@ def pretrain_for_run(
     device: torch.device,
     progress: bool = True,
     n_style_frames: int = 48,
+    poses: dict[str, np.ndarray] | None = None,
 ) -> PretrainResult:
     """Measure the mask style on the training frames, then :func:`pretrain` (``voke train``).
 
@@ -328,21 +470,23 @@ def pretrain_for_run(
         cfg: the recipe (``pretrain_poses``, ``pretrain_epochs`` and the training settings).
         codec: the recorded training split's target statistics.
         dataset: the recording (:class:`voke.data.dataset.Dataset`: robot, cameras, key points).
-        rig: the cameras with the crop boxes the masks are made with, and their poses (the
-            simulated rig's, or measured ones).
+        rig: the cameras with the crop boxes the masks are made with (and, for the simulated
+            rig, their poses).
         packed: (N, C, S, S/8) the dataset's packed masks.
         train_idx: the training frames.
         device: the training device.
         progress: progress bars.
         n_style_frames: training frames, evenly spread, the style is measured on.
+        poses: the cameras' measured poses ``{camera: T_base_cam (4, 4)}`` (a ``voke-align
+            save`` reference's), which win over the rig's simulated ones.
 
     Raises:
-        ValueError: a camera has no pose (:func:`voke.refine.rig_cameras`).
+        ValueError: a camera has no pose (:func:`pretrain_cameras`).
     """
-    from voke.refine import rig_cameras, start_from_keypoints
+    from voke.refine import start_from_keypoints
 
     robot = dataset.meta.robot
-    geometry = rig_cameras(rig, dataset.meta.cameras)
+    geometry = pretrain_cameras(rig, dataset.meta.cameras, poses)
     spread = np.linspace(0, len(train_idx) - 1, min(n_style_frames, len(train_idx)))
     pick = train_idx[spread.astype(int)]
     masks = unpack_masks(packed[pick], cfg.preprocess.output_size).astype(bool)

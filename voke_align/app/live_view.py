@@ -81,16 +81,18 @@ def refinement_markdown(estimate, camera_names: Sequence[str]) -> str:
 def novelty_markdown(estimate) -> str:
     """The live view's novelty line; empty for a run without training poses.
 
-    The estimate's distance from the nearest training pose, and a warning when it is above the
-    run's threshold (a pose unlike those the network was trained on: its error can be large).
+    The estimate's distance from the nearest training pose, and a warning when the run's
+    novelty flag is set (:mod:`voke.training.novelty`: its tip error is likely above 3 % of the
+    length).
     """
     if getattr(estimate, "novelty_mm", None) is None:
         return ""
     line = f"Distance to the nearest training pose: {estimate.novelty_mm:.1f} mm."
     if estimate.novel:
         line = (
-            "⚠ **Novel pose**: unlike any the network was trained on, so the estimate may be "
-            "far off; record such poses and train again. " + line
+            "⚠ **Novel pose**: the estimate is likely off by more than 3 % of the length (a "
+            "pose unlike those trained on, or a fit that ran off); record such poses and train "
+            "again. " + line
         )
     return line
 

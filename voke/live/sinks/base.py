@@ -84,8 +84,9 @@ def estimate_message(estimate: Estimate) -> dict:
         refined estimate (``voke live --refine silhouette``) the network's ``"raw_keypoints"``,
         each camera's fit ``"residual_px"`` and ``"doubtful"`` (true when the fit is too poor
         to trust), and for a run with training poses ``"novelty_mm"`` (the estimate's distance
-        from the nearest training pose, mean over the key points) and ``"novel"`` (above the
-        run's threshold). Metres, base frame; seconds of Unix time.
+        from the nearest training pose, mean over the key points) and ``"novel"`` (the run's
+        novelty flag: the tip error is likely above 3 % of the length). Metres, base frame;
+        seconds of Unix time.
     """
     message = {
         "seq": int(estimate.seq),
