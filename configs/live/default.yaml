@@ -4,7 +4,7 @@ queue_size: 2            # frame pairs waiting in front of each stage; full queu
 max_pair_skew_s: 0.010   # largest capture-stamp difference in a pair, seconds (free-running cameras: >= half a frame period)
 camera_timeout_s: 2.0    # a camera silent this long has stopped (error, or reopened with reconnect)
 reconnect: false         # reopen a stopped camera instead of ending with an error
-backend: auto            # auto | compiled | torch | torch-int8 | torchscript | onnx | onnx-int8; auto times them at start (voke bench compares them)
+backend: auto            # auto | compiled | compiled-w8 | torch | torch-int8 | torchscript | onnx | onnx-int8; auto times them at start (voke bench compares them)
 backend_tolerance_mm: 0.1  # auto keeps only back-ends whose key points lie this close to fp32's (millimetres)
 threads: 2               # intra-op threads of the back-end
 refine: none             # none | silhouette: refine each estimate on its masks with the cameras' measured poses
