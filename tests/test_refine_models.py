@@ -289,6 +289,34 @@ def test_bend_ratio_is_the_largest_sub_segment_curvature_over_the_sections_max(r
     assert ShapeModel().bend_ratio(kxy.ravel(), robot) == pytest.approx(4.0 / 5.0)
 
 
+def test_tip_spread_grows_where_the_masks_do_not_see_the_tip(robot, rig):
+    """Gauss-Newton's tip spread: small with the whole outline seen by both cameras, larger
+    with the distal third of one camera's outline unmatched, several times the flag's threshold
+    with one camera alone."""
+    from voke.refine import MAX_TIP_SPREAD_MM, pack_cameras
+    from voke.refine.solve import tip_spread
+    from voke.refine.tube import outline_samples
+
+    kxy = pcc_to_kxy(np.array([3.0, 2.0, 4.0]), np.array([0.4, 2.5, -1.0]))
+    cameras = cameras_holding(kxy, robot, rig)
+    cams, s = pack_cameras(cameras, 256), outline_samples(robot, 64)
+    tip_s = float(robot.keypoint_s_m[-1])
+
+    def spread_mm(model, weights):
+        theta = model.start(kxy)
+        return 1e3 * tip_spread(model.pack(robot, s), theta, s, 0.02, cams, weights, True, tip_s)
+
+    seen = np.ones((2, 64, 2))
+    distal_hidden = seen.copy()
+    distal_hidden[0, 43:] = 0.0
+    one_camera = seen.copy()
+    one_camera[1] = 0.0
+    for model in (ShapeModel(), dataclasses.replace(SOFT, gravity_sag=5.0)):
+        both, hidden = spread_mm(model, seen), spread_mm(model, distal_hidden)
+        assert both < MAX_TIP_SPREAD_MM / 2 and hidden > 1.5 * both, (both, hidden)
+        assert spread_mm(model, one_camera) > 4 * MAX_TIP_SPREAD_MM
+
+
 def test_fits_that_run_away_bend_beyond_the_arm_and_are_flagged(robot, varying_arm):
     """From starts 10-80 mm off, fitted without the coarse-to-fine restart: every fit off by
     more than 5 mm is doubtful; the good ones stay within the arm's bending (bend ratio below

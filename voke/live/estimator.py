@@ -90,11 +90,12 @@ class SilhouetteRefiner:
         return refine_silhouette(masks, self.cameras, self.robot, start, self.cfg)
 
     def doubtful(self, refinement: Refinement) -> bool:
-        """Whether the fit is too poor to trust the estimate, or bent beyond the arm's reach."""
+        """Whether the fit is too poor to trust, bent beyond the arm's reach, or its tip unpinned."""
         return bool(
             refinement.worst_residual_px() > self.max_residual_px
             or np.min(refinement.matched_fraction) < self.min_matched
             or refinement.ran_away
+            or refinement.unpinned
         )
 
 

@@ -42,7 +42,7 @@ from voke.refine.cameras import (
 )
 from voke.refine.edges import blurred_masks
 from voke.refine.models import ShapeModel
-from voke.refine.solve import circle_start, fit_keypoints, fit_silhouette
+from voke.refine.solve import circle_start, fit_keypoints, fit_silhouette, tip_spread
 from voke.refine.tube import outline_samples, project_shape, shape_backbone
 from voke.shapes.pcc import pcc_from_kxy, pcc_to_kxy
 
@@ -125,6 +125,13 @@ class RefineConfig:
 #: "Shape models of the refinement").
 MAX_BEND_RATIO = 2.0
 
+#: A fit whose masks let the tip move more than this (mm, :attr:`Refinement.tip_spread_mm`)
+#: has an unpinned tip (:attr:`Refinement.unpinned`, part of the live doubtful flag). On the
+#: issue-23 soft arm's rendered frames the good fits stay below 2.3 mm; the one frame whose
+#: tip points out of cam0's crop and along cam1's viewing ray, fitted 4.5-6 mm off from every
+#: start without running away, lies at 2.9-3.8 (README, "Shape models of the refinement").
+MAX_TIP_SPREAD_MM = 2.5
+
 
 @dataclass(frozen=True)
 class Refinement:
@@ -149,6 +156,9 @@ class Refinement:
         bend_ratio: the largest curvature along the refined backbone (any sub-segment) over
             its section's ``motion.max_curvature``: a fit bent far beyond what the arm can
             bend has run away (the soft arm's good fits stay below 1.7, measured).
+        tip_spread_mm: how far the masks let the tip move, mm: the tip's standard deviation
+            along its least pinned direction for one mask pixel of noise on every outline
+            point that found an edge (Gauss-Newton, :func:`voke.refine.solve.tip_spread`).
 
     ``kappa`` and ``phi`` are each section's mean bending (the model's first coefficient).
     """
@@ -165,6 +175,7 @@ class Refinement:
     lengths_m: np.ndarray | None = None
     model: ShapeModel | None = None
     bend_ratio: float = 0.0
+    tip_spread_mm: float = 0.0
 
     @property
     def kxy(self) -> np.ndarray:
@@ -180,6 +191,11 @@ class Refinement:
     def ran_away(self) -> bool:
         """Whether the fit bent beyond :data:`MAX_BEND_RATIO` times what the arm can bend."""
         return self.bend_ratio > MAX_BEND_RATIO
+
+    @property
+    def unpinned(self) -> bool:
+        """Whether the masks let the tip move more than :data:`MAX_TIP_SPREAD_MM`."""
+        return self.tip_spread_mm > MAX_TIP_SPREAD_MM
 
     def worst_residual_px(self) -> float:
         """The larger camera residual, image pixels (what marks an estimate as doubtful)."""
@@ -398,6 +414,10 @@ def _refine(
         ]
     )
     kappa, phi = pcc_from_kxy(model.mean_kxy(theta))
+    tip_s = float(robot.keypoint_s_m[-1])
+    spread_m = tip_spread(
+        shape, theta, s, robot.diameter_m / 2, cams, w, cfg.fit_edge_offset, tip_s
+    )
     return Refinement(
         kappa=kappa,
         phi=phi,
@@ -411,11 +431,13 @@ def _refine(
         lengths_m=model.section_lengths(theta, robot),
         model=model,
         bend_ratio=model.bend_ratio(theta, robot),
+        tip_spread_mm=1e3 * spread_m,
     )
 
 
 __all__ = [
     "MAX_BEND_RATIO",
+    "MAX_TIP_SPREAD_MM",
     "CameraGeometry",
     "RefineConfig",
     "Refinement",

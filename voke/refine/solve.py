@@ -19,6 +19,7 @@ raises the damping and tries again. The fits differ only in their cost:
   serve the next. It ends with :func:`fit_labels` on the binary masks' pixel labels
   (:mod:`voke.refine.labels`) where the mask is a sampled tube.
 - :func:`fit_keypoints`: the PCC backbone through given key points (least squares), a start.
+- :func:`tip_spread`: how well a converged edge fit pins the tip (Gauss-Newton's covariance).
 
 Parameter vectors: the shape model's ``theta`` (``kxy`` (n, 2) row by row for PCC), then the C
 edge offsets when they are fitted.
@@ -49,6 +50,7 @@ from voke.refine.tube import (
     outline_normals,
     project_shape,
     project_shape_end,
+    shape_backbone,
 )
 
 #: What a :data:`Problem`'s trial cost measures.
@@ -333,6 +335,48 @@ def fit_silhouette(
                                end_offsets)  # fmt: skip
     edge_residuals(offsets, bias, scale, r, w)
     return theta, bias, r, w, offsets, end_offsets, iterations, converged
+
+
+@numba.njit(cache=True, nogil=True)
+def tip_spread(shape, theta, s, radius, cams, w, fit_bias, s_tip):
+    """How far the masks let the tip move: metres along its least pinned direction.
+
+    Gauss-Newton's covariance of the edge fit at its result ``theta`` (the outline points'
+    weights ``w`` (C, N, 2) of the fit's last scale, 0 where no edge was found; the model's
+    prior; the edge offsets fitted along when ``fit_bias``) for one mask pixel of noise on
+    every outline point, carried to the backbone point at nominal arc length ``s_tip``: the
+    square root of the largest eigenvalue of the tip's (3, 3) covariance. Large where the
+    outline that matched leaves the tip free, e.g. a tip pointing out of one camera's crop
+    and along the other's viewing ray.
+    """
+    n_theta = theta.shape[0]
+    C, N = w.shape[0], w.shape[1]
+    P = n_theta + (C if fit_bias else 0)
+    outline, axis = np.empty((C, N, 2, 2)), np.empty((C, N, 2))
+    normals = np.empty((C, N, 2, 2))
+    project_shape(shape, theta, s, radius, cams, outline, axis)
+    outline_normals(outline, axis, normals)
+    J, no_end = np.zeros((C, N, 2, P)), np.zeros((C, 2))
+    normal_jacobian(shape, theta, s, radius, cams, outline, normals, fit_bias, J, no_end,
+                    no_end, np.zeros((C, P)), False)  # fmt: skip
+    A, _ = normal_equations(J, np.zeros((C, N, 2)), w)
+    add_prior(shape, theta, A, np.zeros(P), 1.0)
+    at = np.array([s_tip])
+    tip, tangent = np.empty((1, 3)), np.empty((1, 3))
+    moved = np.empty((1, 3))
+    shape_backbone(shape, theta, at, tip, tangent)
+    J_tip = np.zeros((3, P))
+    h = 1e-6
+    for k in range(n_theta):
+        theta_h = theta.copy()
+        theta_h[k] += h
+        shape_backbone(shape, theta_h, at, moved, tangent)
+        for i in range(3):
+            J_tip[i, k] = (moved[0, i] - tip[0, i]) / h
+    for k in range(P):  # a direction no outline point sees gets a huge spread, not none
+        A[k, k] += 1e-6
+    covariance = J_tip @ np.linalg.solve(A, J_tip.T)
+    return math.sqrt(max(np.max(np.linalg.eigvalsh(covariance)), 0.0))
 
 
 @numba.njit(cache=True, nogil=True)
