@@ -76,9 +76,10 @@ class ShapeModelConfig:
             silhouette's end does not constrain the tip).
         lengthening: instead of ``stretch``: how much longer a section is when bent to its
             ``motion.max_curvature``, in proportion below it (0.1: 10 %), no free parameter.
-        gravity_sag: the arm's own sag under gravity (base -z), 1/m of bending per metre of
-            arm beyond the point (0: none): bending the model adds to its parameters', so
-            they (and the lengthening they drive) are the actuated bending; no parameter.
+        gravity_sag: the arm's own sag under gravity: bending towards base -z of this many
+            1/m per metre of arm beyond each point (0: none), added to the parameters'
+            bending, so that they (and the lengthening they drive) are the actuated bending;
+            no parameter of its own.
     """
 
     kind: Literal["pcc", "linear", "quadratic"] = "pcc"
