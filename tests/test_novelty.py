@@ -132,7 +132,7 @@ def test_calibration_places_both_thresholds_from_the_validation_frames(robot, ri
     assert refined["measure"] == "bend_ratio" and refined["n_fits"] == 10 * (1 + RANDOM_STARTS)
     assert refined["n_small"] >= 10  # at least every fit from the network's estimate converged
     if refined["threshold"] is not None:  # random starts that ran off: the cut between them
-        assert 0.6 < refined["threshold"] < 50
+        assert 1.0 <= refined["threshold"] < 50  # never below what the arm can bend
     assert calibrate(train, masks, predicted, truth, robot, None)["refined"] is None
 
 

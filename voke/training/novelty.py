@@ -10,7 +10,7 @@ recording (README, "Coverage, novelty and synthetic pretraining"):
   pose bends no more than the arm can (about 1 at most); one that ran off to a wrong shape
   bends far beyond. The threshold is placed between the two on refits of the validation
   frames, from the network's estimates and from random poses (:func:`refit_validation`,
-  :func:`voke.coverage.separating_threshold`).
+  :func:`voke.coverage.separating_threshold`), never below 1.
 - **network** (``mask_distance``): how unlike every training frame's masks the frame's masks
   are (:class:`voke.coverage.MaskIndex`): a network that behaves like a lookup of its
   training frames is off where its input is new, whatever pose it answers. The threshold is
@@ -64,6 +64,10 @@ SMALL_SHARE = 0.01
 RANDOM_STARTS = 3
 #: validation frames refitted at most (evenly spread), so a long recording calibrates in seconds
 MAX_REFIT_FRAMES = 150
+#: the refined threshold's floor: a fit bent no more than the arm's ``max_curvature`` is never
+#: flagged (validation poses that bend little can put the gap's middle below it: 0.99 on the
+#: 500-frame prefix of the 1500-frame recording)
+MIN_BEND_THRESHOLD = 1.0
 
 
 def write_training_poses(
@@ -328,6 +332,8 @@ def calibrate(
             val_masks[pick], val_predicted[pick], val_truth[pick], robot, cameras
         )
         threshold = separating_threshold(bend, fit_error, large_mm, small_mm)
+        if threshold is not None:  # never below what the arm can bend
+            threshold = max(threshold, MIN_BEND_THRESHOLD)
         data["refined"] = {
             "measure": "bend_ratio",
             "threshold": threshold,
@@ -336,8 +342,8 @@ def calibrate(
             "n_small": int(np.sum(fit_error < small_mm)),
             "from": f"refits of the validation frames from the network's estimates and from "
             f"{RANDOM_STARTS} random poses each: the bend ratio that best separates the fits "
-            "with a tip error above large_mm from those below small_mm (null: the "
-            "refinement's own limit)",
+            "with a tip error above large_mm from those below small_mm, at least "
+            f"{MIN_BEND_THRESHOLD} (null: the refinement's own limit)",
         }
     return data
 
