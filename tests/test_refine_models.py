@@ -295,16 +295,21 @@ def test_tip_spread_grows_where_the_masks_do_not_see_the_tip(robot, rig):
     with one camera alone."""
     from voke.refine import MAX_TIP_SPREAD_MM, pack_cameras
     from voke.refine.solve import tip_spread
-    from voke.refine.tube import outline_samples
+    from voke.refine.tube import normal_jacobian, outline_normals, outline_samples
 
     kxy = pcc_to_kxy(np.array([3.0, 2.0, 4.0]), np.array([0.4, 2.5, -1.0]))
     cameras = cameras_holding(kxy, robot, rig)
     cams, s = pack_cameras(cameras, 256), outline_samples(robot, 64)
-    tip_s = float(robot.keypoint_s_m[-1])
 
     def spread_mm(model, weights):
-        theta = model.start(kxy)
-        return 1e3 * tip_spread(model.pack(robot, s), theta, s, 0.02, cams, weights, True, tip_s)
+        theta, shape = model.start(kxy), model.pack(robot, s)
+        outline, axis = tube_outline(theta, robot, cameras, 256, 64, model)
+        normals = np.zeros_like(outline)
+        outline_normals(outline, axis, normals)
+        J, no_end = np.zeros((2, 64, 2, len(theta) + 2)), np.zeros((2, 2))
+        normal_jacobian(shape, theta, s, robot.diameter_m / 2, cams, outline, normals, True, J,
+                        no_end, no_end, np.zeros((2, len(theta) + 2)), False)  # fmt: skip
+        return 1e3 * tip_spread(shape, theta, J, weights, float(robot.keypoint_s_m[-1]))
 
     seen = np.ones((2, 64, 2))
     distal_hidden = seen.copy()

@@ -42,7 +42,7 @@ from voke.refine.cameras import (
 )
 from voke.refine.edges import blurred_masks
 from voke.refine.models import ShapeModel
-from voke.refine.solve import circle_start, fit_keypoints, fit_silhouette, tip_spread
+from voke.refine.solve import circle_start, fit_keypoints, fit_silhouette
 from voke.refine.tube import outline_samples, project_shape, shape_backbone
 from voke.shapes.pcc import pcc_from_kxy, pcc_to_kxy
 
@@ -386,7 +386,7 @@ def _refine(
     size = masks.shape[1]
     cams = pack_cameras(cameras, size)
     s, shape = _packed_shape(model, robot, cfg.n_samples)
-    theta, bias, r, w, offsets, _, iterations, converged = fit_silhouette(
+    theta, bias, r, w, offsets, _, iterations, converged, spread_m = fit_silhouette(
         blurred_masks(masks, cfg.edge_blur_px),
         np.ascontiguousarray(masks, dtype=np.bool_),
         model.start(kxy0),
@@ -404,6 +404,7 @@ def _refine(
         float(cfg.label_max_wrong),
         float(model.tip_end_weight),
         float(cfg.tip_end_offset_factor),
+        float(robot.keypoint_s_m[-1]),
     )
     image_px = 1.0 / cams[:, 29]  # image pixels per mask pixel
     matched = np.isfinite(offsets) & (np.abs(r) < 3 * cfg.loss_scale_px)
@@ -414,10 +415,6 @@ def _refine(
         ]
     )
     kappa, phi = pcc_from_kxy(model.mean_kxy(theta))
-    tip_s = float(robot.keypoint_s_m[-1])
-    spread_m = tip_spread(
-        shape, theta, s, robot.diameter_m / 2, cams, w, cfg.fit_edge_offset, tip_s
-    )
     return Refinement(
         kappa=kappa,
         phi=phi,

@@ -224,6 +224,7 @@ def fit_silhouette(
     label_max_wrong,
     end_weight,
     end_offset_factor,
+    tip_s,
 ):
     """Levenberg-Marquardt with iteratively re-searched edges and a shrinking Cauchy scale.
 
@@ -233,9 +234,11 @@ def fit_silhouette(
     searched within ``search_px`` at every iteration under a Cauchy loss of the fixed scale
     ``search_px / 2``: one point, so it keeps its pull when the sides' scale has shrunk.
     Then ``label_iterations`` on the pixel labels of the binary masks ``labels`` (C, S, S).
+    The edge fit's last Jacobian and weights give the tip's spread (:func:`tip_spread`, at
+    nominal arc length ``tip_s``), metres.
 
     Returns (theta (n_theta,), bias (C,), residual r (C, N, 2), weights (C, N, 2), offsets (C,
-    N, 2), end offsets (C,), iterations, converged).
+    N, 2), end offsets (C,), iterations, converged, tip spread).
     """
     n_theta = theta0.shape[0]
     C = cams.shape[0]
@@ -319,6 +322,7 @@ def fit_silhouette(
         if at_final_scale and (not accepted or step < step_tol):
             converged = True  # no step lowers the cost, or the last one was negligible
             break
+    spread = tip_spread(shape, theta, J, w, tip_s)
     if label_iterations > 0:
         edge_residuals(offsets, bias, scale, r, w)
         matched = np.isfinite(offsets) & (np.abs(r) < 3.0 * loss_scale_px)
@@ -334,36 +338,28 @@ def fit_silhouette(
                 find_end_edges(masks, ends, end_normals, end_offset_factor * bias, search_px,
                                end_offsets)  # fmt: skip
     edge_residuals(offsets, bias, scale, r, w)
-    return theta, bias, r, w, offsets, end_offsets, iterations, converged
+    return theta, bias, r, w, offsets, end_offsets, iterations, converged, spread
 
 
 @numba.njit(cache=True, nogil=True)
-def tip_spread(shape, theta, s, radius, cams, w, fit_bias, s_tip):
+def tip_spread(shape, theta, J, w, s_tip):
     """How far the masks let the tip move: metres along its least pinned direction.
 
-    Gauss-Newton's covariance of the edge fit at its result ``theta`` (the outline points'
-    weights ``w`` (C, N, 2) of the fit's last scale, 0 where no edge was found; the model's
-    prior; the edge offsets fitted along when ``fit_bias``) for one mask pixel of noise on
-    every outline point, carried to the backbone point at nominal arc length ``s_tip``: the
-    square root of the largest eigenvalue of the tip's (3, 3) covariance. Large where the
-    outline that matched leaves the tip free, e.g. a tip pointing out of one camera's crop
-    and along the other's viewing ray.
+    Gauss-Newton's covariance of an edge fit at ``theta`` (the outline's Jacobian ``J`` (C, N,
+    2, P) along its normals, the shape parameters' columns first; the outline points' weights
+    ``w`` (C, N, 2) of the fit's last scale, 0 where no edge was found; the model's prior) for
+    one mask pixel of noise on every outline point, carried to the backbone point at nominal
+    arc length ``s_tip``: the square root of the largest eigenvalue of the tip's (3, 3)
+    covariance. Large where the outline that matched leaves the tip free, e.g. a tip pointing
+    out of one camera's crop and along the other's viewing ray.
     """
-    n_theta = theta.shape[0]
-    C, N = w.shape[0], w.shape[1]
-    P = n_theta + (C if fit_bias else 0)
-    outline, axis = np.empty((C, N, 2, 2)), np.empty((C, N, 2))
-    normals = np.empty((C, N, 2, 2))
-    project_shape(shape, theta, s, radius, cams, outline, axis)
-    outline_normals(outline, axis, normals)
-    J, no_end = np.zeros((C, N, 2, P)), np.zeros((C, 2))
-    normal_jacobian(shape, theta, s, radius, cams, outline, normals, fit_bias, J, no_end,
-                    no_end, np.zeros((C, P)), False)  # fmt: skip
-    A, _ = normal_equations(J, np.zeros((C, N, 2)), w)
-    add_prior(shape, theta, A, np.zeros(P), 1.0)
+    n_theta, P = theta.shape[0], J.shape[3]
+    A, g = normal_equations(J, np.zeros(w.shape), w)
+    add_prior(shape, theta, A, g, 1.0)
+    for k in range(P):  # a direction no outline point sees gets a huge spread, not none
+        A[k, k] += 1e-6
     at = np.array([s_tip])
-    tip, tangent = np.empty((1, 3)), np.empty((1, 3))
-    moved = np.empty((1, 3))
+    tip, tangent, moved = np.empty((1, 3)), np.empty((1, 3)), np.empty((1, 3))
     shape_backbone(shape, theta, at, tip, tangent)
     J_tip = np.zeros((3, P))
     h = 1e-6
@@ -373,8 +369,6 @@ def tip_spread(shape, theta, s, radius, cams, w, fit_bias, s_tip):
         shape_backbone(shape, theta_h, at, moved, tangent)
         for i in range(3):
             J_tip[i, k] = (moved[0, i] - tip[0, i]) / h
-    for k in range(P):  # a direction no outline point sees gets a huge spread, not none
-        A[k, k] += 1e-6
     covariance = J_tip @ np.linalg.solve(A, J_tip.T)
     return math.sqrt(max(np.max(np.linalg.eigvalsh(covariance)), 0.0))
 

@@ -217,18 +217,22 @@ def shape_segments(shape, theta):
     m = shape.basis.shape[0]
     rest = shape.lengths
     beyond = np.sum(rest)  # unstretched arm beyond the current sub-segment's start
-    R = np.eye(3)
-    R_loc, R_mid, p_loc = np.empty((3, 3)), np.empty((3, 3)), np.empty(3)
+    z = np.array([0.0, 0.0, 1.0])  # base z in the current sub-segment's start frame (R's row 2)
+    R_loc, p_loc = np.empty((3, 3)), np.empty(3)
     for i in range(kxy.shape[0]):
         sub_rest = rest[i // m] / m
         arc(kxy[i, 0], kxy[i, 1], 0.5 * lengths[i], R_loc, p_loc)
-        R_mid[:] = R @ R_loc
+        # base z in the middle's frame; -z's part across the tangent bends the arm
+        z_x = z[0] * R_loc[0, 0] + z[1] * R_loc[1, 0] + z[2] * R_loc[2, 0]
+        z_y = z[0] * R_loc[0, 1] + z[1] * R_loc[1, 1] + z[2] * R_loc[2, 1]
         overhang = beyond - 0.5 * sub_rest
-        # -z in the middle's frame is -R_mid[2, :]; its part across the tangent bends the arm
-        kxy[i, 0] -= shape.sag * overhang * R_mid[2, 0]
-        kxy[i, 1] -= shape.sag * overhang * R_mid[2, 1]
+        kxy[i, 0] -= shape.sag * overhang * z_x
+        kxy[i, 1] -= shape.sag * overhang * z_y
         arc(kxy[i, 0], kxy[i, 1], lengths[i], R_loc, p_loc)
-        R = R @ R_loc
+        z0 = z[0] * R_loc[0, 0] + z[1] * R_loc[1, 0] + z[2] * R_loc[2, 0]
+        z1 = z[0] * R_loc[0, 1] + z[1] * R_loc[1, 1] + z[2] * R_loc[2, 1]
+        z[2] = z[0] * R_loc[0, 2] + z[1] * R_loc[1, 2] + z[2] * R_loc[2, 2]
+        z[0], z[1] = z0, z1
         beyond -= sub_rest
     return kxy, lengths
 
