@@ -95,7 +95,9 @@ class Recording:
 
 
 def test_slow_inference_drops_oldest_and_the_wait_stays_bounded(sim_dataset):
-    # The replay delivers as fast as it decodes; the stand-in network takes 40 ms a pair.
+    # The replay delivers as fast as it decodes; the stand-in network takes 100 ms a pair, far
+    # longer than decoding a pair even on a loaded machine (with 40 ms a run at load 9 once
+    # decoded no faster than it inferred, so nothing was dropped).
     finished = [0]
     source = Recording(DatasetSource(sim_dataset, loop=True), finished)
     seq_of, ahead = {}, []
@@ -108,7 +110,7 @@ def test_slow_inference_drops_oldest_and_the_wait_stays_bounded(sim_dataset):
     def infer(masks):
         seq = seq_of.pop(id(masks))
         ahead.append(finished[0] - source.finished_at_read[seq])
-        result = _mask_centroid_infer(0.040)(masks)
+        result = _mask_centroid_infer(0.100)(masks)
         finished[0] += 1
         return result
 
