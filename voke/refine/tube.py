@@ -96,6 +96,31 @@ def backbone(kxy, lengths, s, centres, tangents, first=0):
 
 
 @numba.njit(cache=True, nogil=True)
+def silhouette_arms(centre, tangent, cam, radius, arms):
+    """Fill ``arms`` (2, 3), the offsets (metres) from a cross-section's centre to its silhouette.
+
+    The two silhouette points are seen from the camera centre ``cam[12:15]``. For the
+    cross-section (centre c, unit tangent t) seen from the camera centre C: e is the
+    unit part of c - C normal to t, f = t x e, and the offsets are r (cos a e +- sin a f) with
+    cos a = -r / |(c - C) normal to t|; ``arms[0]`` takes +, ``arms[1]`` -.
+    """
+    t0, t1, t2 = tangent[0], tangent[1], tangent[2]
+    w0, w1, w2 = centre[0] - cam[12], centre[1] - cam[13], centre[2] - cam[14]
+    along = w0 * t0 + w1 * t1 + w2 * t2
+    e0, e1, e2 = w0 - along * t0, w1 - along * t1, w2 - along * t2
+    dist = math.sqrt(e0 * e0 + e1 * e1 + e2 * e2)
+    e0, e1, e2 = e0 / dist, e1 / dist, e2 / dist
+    f0, f1, f2 = t1 * e2 - t2 * e1, t2 * e0 - t0 * e2, t0 * e1 - t1 * e0
+    cos_a = -radius / dist
+    sin_a = math.sqrt(max(0.0, 1.0 - cos_a * cos_a))
+    for side in range(2):
+        sin_side = sin_a if side == 0 else -sin_a
+        arms[side, 0] = radius * (cos_a * e0 + sin_side * f0)
+        arms[side, 1] = radius * (cos_a * e1 + sin_side * f1)
+        arms[side, 2] = radius * (cos_a * e2 + sin_side * f2)
+
+
+@numba.njit(cache=True, nogil=True)
 def project_outline(kxy, lengths, s, radius, cams, outline, axis, first=0, with_axis=True):
     """The tube's outline in every camera's mask, in pixels, for bending components ``kxy``.
 
@@ -104,35 +129,22 @@ def project_outline(kxy, lengths, s, radius, cams, outline, axis, first=0, with_
     projected centre.
     Cross-sections before ``first`` are left as they are (a change of a section's bending
     moves only the cross-sections beyond its start), and ``axis`` too without ``with_axis``.
-
-    For a cross-section (centre c, unit tangent t) seen from the camera centre C: e is the unit
-    part of c - C normal to t, f = t x e, and the silhouette points are c + r (cos a e +- sin a
-    f) with cos a = -r / |(c - C) normal to t|.
+    The silhouette points are the centres plus :func:`silhouette_arms`.
     """
     N = s.shape[0]
     centres = np.empty((N, 3))
     tangents = np.empty((N, 3))
     backbone(kxy, lengths, s, centres, tangents, first)
-    point = np.empty(3)
+    point, arms = np.empty(3), np.empty((2, 3))
     for c in range(cams.shape[0]):
         cam = cams[c]
         for j in range(first, N):
-            t0, t1, t2 = tangents[j, 0], tangents[j, 1], tangents[j, 2]
-            w0, w1, w2 = centres[j, 0] - cam[12], centres[j, 1] - cam[13], centres[j, 2] - cam[14]
-            along = w0 * t0 + w1 * t1 + w2 * t2
-            e0, e1, e2 = w0 - along * t0, w1 - along * t1, w2 - along * t2
-            dist = math.sqrt(e0 * e0 + e1 * e1 + e2 * e2)
-            e0, e1, e2 = e0 / dist, e1 / dist, e2 / dist
-            f0, f1, f2 = t1 * e2 - t2 * e1, t2 * e0 - t0 * e2, t0 * e1 - t1 * e0
-            cos_a = -radius / dist
-            sin_a = math.sqrt(max(0.0, 1.0 - cos_a * cos_a))
+            silhouette_arms(centres[j], tangents[j], cam, radius, arms)
             if with_axis:
                 project_to_mask(centres[j], cam, axis[c, j])
             for side in range(2):
-                sin_side = sin_a if side == 0 else -sin_a
-                point[0] = centres[j, 0] + radius * (cos_a * e0 + sin_side * f0)
-                point[1] = centres[j, 1] + radius * (cos_a * e1 + sin_side * f1)
-                point[2] = centres[j, 2] + radius * (cos_a * e2 + sin_side * f2)
+                for q in range(3):
+                    point[q] = centres[j, q] + arms[side, q]
                 project_to_mask(point, cam, outline[c, j, side])
 
 
@@ -354,20 +366,8 @@ def outline_gradients(shape, theta, s, radius, cams, normals, centres, tangents,
     for c in range(cams.shape[0]):
         cam = cams[c]
         for j in range(s.shape[0]):
-            t0, t1, t2 = tangents[j, 0], tangents[j, 1], tangents[j, 2]
-            w0, w1, w2 = centres[j, 0] - cam[12], centres[j, 1] - cam[13], centres[j, 2] - cam[14]
-            along = w0 * t0 + w1 * t1 + w2 * t2
-            e0, e1, e2 = w0 - along * t0, w1 - along * t1, w2 - along * t2
-            dist = math.sqrt(e0 * e0 + e1 * e1 + e2 * e2)
-            e0, e1, e2 = e0 / dist, e1 / dist, e2 / dist
-            f0, f1, f2 = t1 * e2 - t2 * e1, t2 * e0 - t0 * e2, t0 * e1 - t1 * e0
-            cos_a = -radius / dist
-            sin_a = math.sqrt(max(0.0, 1.0 - cos_a * cos_a))
+            silhouette_arms(centres[j], tangents[j], cam, radius, arms[c, j])
             for side in range(2):
-                sin_side = sin_a if side == 0 else -sin_a
-                arms[c, j, side, 0] = radius * (cos_a * e0 + sin_side * f0)
-                arms[c, j, side, 1] = radius * (cos_a * e1 + sin_side * f1)
-                arms[c, j, side, 2] = radius * (cos_a * e2 + sin_side * f2)
                 nx, ny = normals[c, j, side, 0], normals[c, j, side, 1]
                 for i in range(3):
                     for q in range(3):
