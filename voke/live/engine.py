@@ -85,7 +85,7 @@ class Pipeline:
         window: int = 120,
         max_estimates: int | None = None,
         sink_queue_size: int = 64,
-        novelty: Callable[[np.ndarray], object] | None = None,
+        novelty: Callable[[np.ndarray, np.ndarray, object], object] | None = None,
     ) -> None:
         self.source = source
         self.novelty = novelty
